@@ -1,0 +1,293 @@
+"""Problem files: ``problems/*.toml`` (ARM.md section 4) -> :class:`Problem`.
+
+A problem is an arm, a start configuration and a task.  The task is turned
+into targets here, once: a tip position [m] and a unit tip direction (the tip
+frame's z axis) for every node, and the node times [s].
+
+Task kinds and their keys (all lengths in m, angles in deg, times in s):
+
+``arc`` (paper eqs. 25-27)
+    ``center`` (3), ``radius_vector`` (3, not parallel to ``normal``),
+    ``normal`` (3, non-zero, normalised), ``angle_deg`` ([start, end]),
+    ``nodes`` (>= 2, equally spaced in angle), ``node_time`` (> 0),
+    ``direction`` (3, non-zero, normalised): ``P(eta) = center + exp(eta [n]x) radius_vector``.
+``waypoints``
+    ``points`` (list of >= 1 points, one node each), ``direction`` (one for
+    all) or ``directions`` (one per point), ``node_time`` (> 0).
+
+Every key is checked; an unknown table or key is an error (a typo must not
+become a silent default).  Errors are :class:`ProblemError`, whose message
+names the file, the key, what was found and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .kinematics.arm import Arm
+
+
+class ProblemError(ValueError):
+    """A problem file that cannot be used; the message says where and why.
+
+    Attributes: ``path`` (the file, or None), ``key`` (dotted key, or None).
+    """
+
+    def __init__(self, path, key: str | None, message: str):
+        self.path = None if path is None else str(path)
+        self.key = key
+        where = self.path or "<problem>"
+        if key:
+            where += f": {key}"
+        super().__init__(f"{where}: {message}")
+
+
+@dataclass(frozen=True)
+class Targets:
+    """What the tip must do at each node."""
+
+    positions: np.ndarray
+    """(nodes, 3) tip positions in [m], base frame."""
+    directions: np.ndarray
+    """(nodes, 3) unit tip directions (the tip frame's z axis)."""
+    times: np.ndarray
+    """(nodes,) node times in [s], starting at 0."""
+
+    @property
+    def nodes(self) -> int:
+        return len(self.times)
+
+
+@dataclass(frozen=True)
+class Problem:
+    """An arm, where it starts, and the targets it must follow."""
+
+    name: str
+    """Short name (the file's stem), used for result folders."""
+    arm: Arm
+    start: np.ndarray
+    """(N, 2) active angles at t = 0 before the first node, in [rad]."""
+    task: dict[str, Any]
+    """The task table as given (kind and keys), for reports."""
+    targets: Targets
+    path: Path | None = None
+    """The file it was read from, if any."""
+    node_time: float = field(default=0.1)
+    """Time from node to node in [s]."""
+
+
+PAPER_ARC = "paper_arc"
+
+
+def packaged_problem(name: str = PAPER_ARC) -> Path:
+    """Path of a problem file shipped inside eqplan (default: the paper's arc)."""
+    return Path(str(resources.files("eqplan") / "data" / f"{name}.toml"))
+
+
+# ------------------------------------------------------------------ checks
+class _Reader:
+    """Typed access to one table, with errors that name the file and key."""
+
+    def __init__(self, path, table: dict, prefix: str, allowed: set[str]):
+        self.path, self.table, self.prefix = path, table, prefix
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            raise ProblemError(
+                path,
+                f"{prefix}.{unknown[0]}" if prefix else unknown[0],
+                f"unknown key; expected one of: {', '.join(sorted(allowed))}",
+            )
+
+    def key(self, name: str) -> str:
+        return f"[{self.prefix}] {name}" if self.prefix else name
+
+    def fail(self, name: str, message: str):
+        raise ProblemError(self.path, self.key(name), message)
+
+    def get(self, name: str, default=None, required: bool = True):
+        if name not in self.table:
+            if required and default is None:
+                self.fail(name, "missing; it is required")
+            return default
+        return self.table[name]
+
+    def number(self, name, value=None, *, minimum=None, maximum=None, strict=True, default=None):
+        v = self.get(name, default) if value is None else value
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(name, f"expected a number, found {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            self.fail(name, f"expected a finite number, found {v!r}")
+        if minimum is not None and (v <= minimum if strict else v < minimum):
+            self.fail(name, f"expected a number {'>' if strict else '>='} {minimum:g}, found {v:g}")
+        if maximum is not None and (v >= maximum if strict else v > maximum):
+            self.fail(name, f"expected a number {'<' if strict else '<='} {maximum:g}, found {v:g}")
+        return v
+
+    def integer(self, name, *, minimum: int):
+        v = self.get(name)
+        if isinstance(v, bool) or not isinstance(v, int):
+            self.fail(name, f"expected an integer >= {minimum}, found {v!r}")
+        if v < minimum:
+            self.fail(name, f"expected an integer >= {minimum}, found {v}")
+        return v
+
+    def vector(self, name, value=None, *, nonzero=False, length=3):
+        v = self.get(name) if value is None else value
+        if not isinstance(v, list) or len(v) != length:
+            self.fail(name, f"expected a list of {length} numbers, found {v!r}")
+        out = np.array([self.number(name, x) for x in v])
+        if nonzero and not np.linalg.norm(out) > 0:
+            self.fail(name, f"expected a non-zero vector, found {v!r}")
+        return out
+
+
+def _unit(v):
+    return v / np.linalg.norm(v)
+
+
+def _arm(path, data) -> Arm:
+    t = data.get("arm")
+    if not isinstance(t, dict):
+        raise ProblemError(path, "[arm]", "missing table; it is required")
+    r = _Reader(path, t, "arm", {"segments", "joints_per_segment", "link_length", "joint_limit_deg"})
+    n_seg = r.integer("segments", minimum=1)
+    n_joint = r.integer("joints_per_segment", minimum=1)
+    ll = r.get("link_length")
+    if isinstance(ll, list):
+        if len(ll) != n_seg:
+            r.fail("link_length", f"expected a list of exactly {n_seg} lengths (one per segment), found {len(ll)}")
+        lengths = tuple(r.number("link_length", x, minimum=0.0) for x in ll)
+    else:
+        lengths = (r.number("link_length", ll, minimum=0.0),) * n_seg
+    limit = r.number("joint_limit_deg", minimum=0.0, maximum=90.0)
+    return Arm(n_seg, n_joint, lengths, math.radians(limit))
+
+
+def _start(path, data, arm: Arm) -> np.ndarray:
+    t = data.get("start", {"active_deg": "straight"})
+    if not isinstance(t, dict):
+        raise ProblemError(path, "[start]", f"expected a table, found {t!r}")
+    r = _Reader(path, t, "start", {"active_deg"})
+    v = r.get("active_deg", "straight")
+    if v == "straight":
+        return np.zeros((arm.segments, 2))
+    expected = f'"straight" or a list of {arm.segments} [pitch, yaw] pairs in degrees'
+    if not isinstance(v, list) or len(v) != arm.segments:
+        r.fail("active_deg", f"expected {expected}, found {v!r}")
+    pairs = np.array([r.vector("active_deg", pair, length=2) for pair in v])
+    limit = math.degrees(arm.joint_limit)
+    worst = np.abs(pairs).max()
+    if worst > limit:
+        i, k = np.unravel_index(np.abs(pairs).argmax(), pairs.shape)
+        r.fail(
+            "active_deg",
+            f"segment {i + 1} {'pitch' if k == 0 else 'yaw'} is {pairs[i, k]:g} deg, "
+            f"outside the box +/-{limit:g} deg ([arm] joint_limit_deg)",
+        )
+    return np.radians(pairs)
+
+
+def _arc(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
+    center = r.vector("center")
+    radius = r.vector("radius_vector", nonzero=True)
+    normal = _unit(r.vector("normal", nonzero=True))
+    if np.linalg.norm(np.cross(normal, _unit(radius))) < 1e-9:
+        r.fail("radius_vector", f"must not be parallel to normal {list(normal)}, found {list(radius)}")
+    ang = r.get("angle_deg")
+    if not isinstance(ang, list) or len(ang) != 2:
+        r.fail("angle_deg", f"expected [start, end] in degrees, found {ang!r}")
+    a0, a1 = (r.number("angle_deg", x) for x in ang)
+    if a0 == a1:
+        r.fail("angle_deg", f"expected two different angles, found {ang!r}")
+    nodes = r.integer("nodes", minimum=2)
+    eta = np.radians(np.linspace(a0, a1, nodes))
+    k = np.array([[0, -normal[2], normal[1]], [normal[2], 0, -normal[0]], [-normal[1], normal[0], 0]])
+    # Rodrigues, paper eq. 26:  exp(eta [n]x) = I + sin(eta) [n]x + (1 - cos(eta)) [n]x^2
+    kr, kkr = k @ radius, k @ (k @ radius)
+    pos = center + radius + np.sin(eta)[:, None] * kr + (1 - np.cos(eta))[:, None] * kkr
+    direction = _unit(r.vector("direction", nonzero=True))
+    return pos, np.tile(direction, (nodes, 1)), nodes
+
+
+def _waypoints(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
+    pts = r.get("points")
+    if not isinstance(pts, list) or not pts:
+        r.fail("points", f"expected a non-empty list of [x, y, z] points in m, found {pts!r}")
+    pos = np.array([r.vector("points", p) for p in pts])
+    nodes = len(pos)
+    has_one, has_many = "direction" in r.table, "directions" in r.table
+    if has_one == has_many:
+        r.fail("direction", "give exactly one of `direction` (for all points) or `directions` (one per point)")
+    if has_one:
+        d = np.tile(_unit(r.vector("direction", nonzero=True)), (nodes, 1))
+    else:
+        ds = r.get("directions")
+        if not isinstance(ds, list) or len(ds) != nodes:
+            r.fail("directions", f"expected a list of {nodes} directions (one per point), found {ds!r}")
+        d = np.array([_unit(r.vector("directions", x, nonzero=True)) for x in ds])
+    return pos, d, nodes
+
+
+_TASKS = {
+    "arc": ({"kind", "center", "radius_vector", "normal", "angle_deg", "nodes", "node_time", "direction"}, _arc),
+    "waypoints": ({"kind", "points", "direction", "directions", "node_time"}, _waypoints),
+}
+
+
+def _task(path, data) -> tuple[dict, Targets, float]:
+    t = data.get("task")
+    if not isinstance(t, dict):
+        raise ProblemError(path, "[task]", "missing table; it is required")
+    kind = t.get("kind")
+    if kind not in _TASKS:
+        raise ProblemError(path, "[task] kind", f"expected one of {sorted(_TASKS)}, found {kind!r}")
+    allowed, build = _TASKS[kind]
+    r = _Reader(path, t, "task", allowed)
+    pos, dirs, nodes = build(r)
+    dt = r.number("node_time", minimum=0.0)
+    return dict(t), Targets(pos, dirs, dt * np.arange(nodes)), dt
+
+
+def problem_from_dict(data: dict, path=None, name: str | None = None) -> Problem:
+    """Build a :class:`Problem` from an already parsed TOML document."""
+    unknown = sorted(set(data) - {"arm", "start", "task"})
+    if unknown:
+        raise ProblemError(path, f"[{unknown[0]}]", "unknown table; expected [arm], [start] and [task]")
+    try:
+        arm = _arm(path, data)
+    except ValueError as exc:
+        if isinstance(exc, ProblemError):
+            raise
+        raise ProblemError(path, "[arm]", str(exc)) from exc
+    start = _start(path, data, arm)
+    task, targets, dt = _task(path, data)
+    if name is None:
+        name = Path(path).stem if path is not None else "problem"
+    return Problem(name, arm, start, task, targets, None if path is None else Path(path), dt)
+
+
+def load_problem(path=None) -> Problem:
+    """Read and check a problem file (ARM.md section 4); no path: the paper's arc.
+
+    Raises :class:`ProblemError` for a missing, unreadable or invalid file.
+    """
+    path = packaged_problem() if path is None else Path(path)
+    try:
+        text = path.read_bytes()
+    except OSError as exc:
+        raise ProblemError(path, None, f"cannot read the file ({exc.strerror or exc})") from exc
+    try:
+        data = tomllib.loads(text.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ProblemError(path, None, f"not UTF-8 text ({exc})") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(path, None, f"not valid TOML ({exc})") from exc
+    return problem_from_dict(data, path)
