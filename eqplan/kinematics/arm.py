@@ -147,13 +147,8 @@ class Arm:
     def equivalent_sym(self) -> tuple[ca.SX, ca.SX]:
         """Flat symbolic paper coordinates ``(beta_1, alpha_1, ...)`` and the active vector they map to."""
         e = ca.SX.sym("e", self.dof)
-        pitch, yaw = equivalent_to_active(
-            [e[2 * i] for i in range(self.segments)],
-            [e[2 * i + 1] for i in range(self.segments)],
-            CASADI,
-        )
-        q = ca.vertcat(*[v for pair in zip(pitch, yaw) for v in pair])
-        return e, q
+        pairs = [equivalent_to_active(e[2 * i], e[2 * i + 1], CASADI) for i in range(self.segments)]
+        return e, ca.vertcat(*[v for pair in pairs for v in pair])
 
     # ----------------------------------------------------------- functions
     @cached_property

@@ -54,11 +54,14 @@ def bend_ratios(n: int, x, c, xp):
     ``n h`` where ``n^2 x`` is not small, the series of :func:`_series` where it is,
     so that values and derivatives are accurate down to and at ``h = 0``.
     """
-    s = xp.sqrt(x)
+    small = n * n * x < _SERIES_BELOW
+    # The closed form sees a harmless x where the series is used, so that no
+    # inf/NaN of sqrt'(0) leaks into reverse-mode derivatives (0 * inf = NaN).
+    xs = xp.where(small, 1.0, x)
+    s = xp.sqrt(xs)
     h = xp.atan2(s, c)
     sn, cn = xp.sin(n * h), xp.cos(n * h)
     sn1 = sn * c + cn * s  # sin((n+1) h)
-    small = n * n * x < _SERIES_BELOW
     g0 = xp.where(small, _series(n, x), sn / s)
     g1 = xp.where(small, _series(n + 1, x), sn1 / s)
     cos_nh = xp.where(small, g1 - c * g0, cn)  # cos(n h) = G_{n+1} - cos(h) G_n

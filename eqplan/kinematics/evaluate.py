@@ -50,6 +50,20 @@ def _quiet_native_stderr():
         os.close(saved)
 
 
+def compiled(f: ca.Function) -> ca.Function:
+    """``f`` compiled to machine code by the system C compiler, or ``f`` itself
+    (with a logged warning) when that fails or ``EQPLAN_NO_JIT`` is set."""
+    if os.environ.get("EQPLAN_NO_JIT"):
+        return f
+    opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
+    try:
+        return ca.Function(f.name(), f.sx_in() if f.is_a("SXFunction") else f.mx_in(),
+                           f.call(f.sx_in() if f.is_a("SXFunction") else f.mx_in()), opts)
+    except RuntimeError as exc:
+        log.warning("could not compile %s, using CasADi's VM: %s", f.name(), exc)
+        return f
+
+
 class FastFunction:
     """Call a CasADi Function of dense inputs on numpy vectors with little overhead.
 

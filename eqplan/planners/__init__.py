@@ -1,0 +1,110 @@
+"""Planners: one call shape, one trajectory type.
+
+``solve(problem, planner=NAME, **options)`` runs the planner ``NAME``
+(``rr``, ``qp`` or ``nlp``) with its options dataclass built from
+``options``, times it, and verifies the result on the 2*N*n-axis chain.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..problem import Problem
+from ..verify import measure
+from .base import Plan, Status, Trajectory
+from .qp import QPOptions, plan_qp
+from .rr import RROptions, plan_rr
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """A registered planner."""
+
+    name: str
+    plan: Callable[[Problem, object], Plan]
+    options: type
+    summary: str
+
+
+PLANNERS: dict[str, PlannerSpec] = {}
+
+
+def register(spec: PlannerSpec) -> None:
+    PLANNERS[spec.name] = spec
+
+
+register(PlannerSpec("rr", plan_rr, RROptions, "the paper's resolved-rate method (pseudo-inverse)"))
+register(PlannerSpec("qp", plan_qp, QPOptions, "QP differential IK, hardware box held exactly"))
+
+
+def planner_options(planner: str, **options):
+    """The options dataclass of ``planner`` built from keyword options (checked)."""
+    spec = _spec(planner)
+    fields = {f.name for f in dataclasses.fields(spec.options)}
+    unknown = sorted(set(options) - fields)
+    if unknown:
+        raise ValueError(
+            f"unknown option {unknown[0]!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}"
+        )
+    return spec.options(**options)
+
+
+def _spec(planner: str) -> PlannerSpec:
+    if planner not in PLANNERS:
+        raise ValueError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+    return PLANNERS[planner]
+
+
+def _tolerance(opts) -> tuple[float, float]:
+    return float(opts.pos_tol), float(opts.dir_tol_deg)
+
+
+def solve(problem: Problem, planner: str = "qp", **options) -> Trajectory:
+    """Plan ``problem`` with ``planner`` and verify the result on the 2Nn-axis chain.
+
+    options: fields of the planner's options dataclass (e.g. ``solver="osqp"``
+    for ``qp``).  The returned status is the planner's, downgraded when the
+    chain's measurement disagrees (a node outside the tolerance, or outside
+    the planner's limits).
+    """
+    spec = _spec(planner)
+    opts = planner_options(planner, **options)
+    t0 = time.perf_counter()
+    plan = spec.plan(problem, opts)
+    elapsed = time.perf_counter() - t0
+    plan = _sanitised(plan, problem)
+    measured = measure(problem.arm, plan.active, problem.targets)
+    tol = _tolerance(opts)
+    if plan.status is Status.OK:
+        bad = np.flatnonzero((measured.pos_err_m > tol[0]) | (measured.dir_err_deg > tol[1]))
+        if len(bad):
+            plan.status = Status.INACCURATE
+            plan.message = f"{len(bad)} node(s) outside the tolerance on the chain, first: {int(bad[0])}"
+    log.info("%s on %s: %s in %.4f s", planner, problem.name, plan.status.value, elapsed)
+    return Trajectory(problem, planner, plan, measured, elapsed, tol)
+
+
+def _sanitised(plan: Plan, problem: Problem) -> Plan:
+    """A plan with no NaN: a broken planner is reported as failed, never as numbers."""
+    a = np.asarray(plan.active, dtype=float)
+    expected = (problem.targets.nodes, problem.arm.segments, 2)
+    if a.shape != expected:
+        raise RuntimeError(f"planner returned shape {a.shape}, expected {expected}")
+    if not np.all(np.isfinite(a)):
+        bad = np.flatnonzero(~np.isfinite(a).all(axis=(1, 2)))
+        plan.status = Status.FAILED
+        plan.message = f"non-finite angles at node(s) {bad[:10].tolist()}; replaced by the start"
+        a = np.where(np.isfinite(a), a, problem.start[None])
+    plan.active = a
+    return plan
+
+
+__all__ = ["PLANNERS", "Plan", "Status", "Trajectory", "planner_options", "solve"]

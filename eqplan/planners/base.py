@@ -1,0 +1,184 @@
+"""What every planner shares: the call shape, the outcome and the trajectory type.
+
+A planner is a function ``plan(problem, options) -> Plan``; :func:`eqplan.solve`
+times it, verifies its active angles on the 2*N*n-axis chain and returns a
+:class:`Trajectory`.  Planners differ only in their options dataclass.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..kinematics.arm import Arm
+from ..kinematics.coordinates import active_to_equivalent
+from ..kinematics.evaluate import FastFunction, compiled
+from ..problem import Problem
+from ..verify import Measured
+
+import casadi as ca
+
+
+class Status(str, enum.Enum):
+    """Outcome of a plan."""
+
+    OK = "ok"
+    """Every node within the planner's tolerance and inside its limits."""
+    INACCURATE = "inaccurate"
+    """Every node planned, some outside the planner's tolerance (e.g. ``rr``'s fixed gain)."""
+    UNREACHABLE = "unreachable"
+    """Some node could not be reached within the limits; its residual is reported."""
+    FAILED = "failed"
+    """The planner broke down; ``message`` says why."""
+
+
+@dataclass
+class Plan:
+    """A planner's raw answer, before verification."""
+
+    active: np.ndarray
+    """(nodes, N, 2) active angles [rad]."""
+    status: Status
+    message: str = ""
+    iterations: int = 0
+    """Total solver iterations (QP solves, Euler steps or IPOPT iterations)."""
+    node_iterations: np.ndarray | None = None
+    """(nodes,) iterations spent on each node, where meaningful."""
+    unreachable_nodes: list[int] = field(default_factory=list)
+    info: dict[str, Any] = field(default_factory=dict)
+    """Planner-specific facts for the summary (options used, solver status...)."""
+
+
+@dataclass
+class Trajectory:
+    """A verified plan: what users and the result files get."""
+
+    problem: Problem
+    planner: str
+    plan: Plan
+    measured: Measured
+    solve_time_s: float
+    """Wall time of the planner in [s], verification excluded."""
+    tolerance: tuple[float, float]
+    """(position [m], direction [deg]) the status was judged against."""
+
+    @property
+    def active(self) -> np.ndarray:
+        """(nodes, N, 2) active angles [rad]: ``[..., 0]`` pitch, ``[..., 1]`` yaw."""
+        return self.plan.active
+
+    @property
+    def status(self) -> Status:
+        return self.plan.status
+
+    @property
+    def equivalent(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(beta, alpha)``, each (nodes, N) [rad], see :mod:`eqplan.kinematics.coordinates`."""
+        return active_to_equivalent(self.active)
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        """The content of ``summary.json`` (ARM.md section 5 and more)."""
+        m, p = self.measured, self.problem
+        return {
+            "planner": self.planner,
+            "status": self.status.value,
+            "message": self.plan.message,
+            "problem": str(p.path) if p.path is not None else p.name,
+            "problem_name": p.name,
+            "arm": p.arm.describe(),
+            "nodes": int(p.targets.nodes),
+            "max_pos_err_m": float(m.pos_err_m.max()),
+            "median_pos_err_m": float(np.median(m.pos_err_m)),
+            "max_dir_err_deg": float(m.dir_err_deg.max()),
+            "median_dir_err_deg": float(np.median(m.dir_err_deg)),
+            "max_limit_violation_deg": float(m.box_violation_deg.max()),
+            "max_relaxed_violation_deg": float(m.relaxed_violation_deg.max()),
+            "max_active_deg": float(np.degrees(np.abs(self.active)).max()),
+            "tolerance_pos_m": self.tolerance[0],
+            "tolerance_dir_deg": self.tolerance[1],
+            "solve_time_s": self.solve_time_s,
+            "iterations": int(self.plan.iterations),
+            "unreachable_nodes": list(self.plan.unreachable_nodes),
+            "joint_path_length_rad": float(np.linalg.norm(np.diff(self.active.reshape(len(self.active), -1), axis=0), axis=1).sum()),
+            "max_joint_step_deg": float(np.degrees(np.abs(np.diff(self.active, axis=0))).max()) if len(self.active) > 1 else 0.0,
+            "errors_measured_on": f"{p.arm.axes}-axis chain",
+            **self.plan.info,
+        }
+
+
+class TipModel:
+    """The tip task at one configuration, in one compiled call.
+
+    ``__call__(q, p_t, a_t)`` with the flat active vector ``q`` (2N) [rad] and
+    a target (position [m], unit direction) returns a :class:`TipState` of the
+    equivalent model (exact).  The residual is ``r = (p - p_t, a - a_t)``, whose
+    squared norm is the Gauss-Newton cost; ``dir_err`` is
+    ``atan2(|a x a_t|, a . a_t)`` [rad].
+    """
+
+    def __init__(self, arm: Arm):
+        q = arm.q_sym
+        pt, at = ca.SX.sym("p_t", 3), ca.SX.sym("a_t", 3)
+        t = arm.tip_sym(q)
+        p, a = t[:3, 3], t[:3, 2]
+        r = ca.vertcat(p - pt, a - at)
+        j = ca.densify(ca.jacobian(r, q))
+        outs = [
+            p,
+            a,
+            r,
+            j,
+            ca.densify(j.T @ j),
+            j.T @ r,
+            ca.vertcat(ca.norm_2(p - pt), ca.atan2(ca.norm_2(ca.cross(a, at)), ca.dot(a, at)), ca.dot(r, r)),
+        ]
+        self.function = ca.Function("tip_task", [q, pt, at], outs)
+        self._fast = FastFunction(compiled(self.function))
+        self.dof = arm.dof
+
+    def __call__(self, q: np.ndarray, p_t: np.ndarray, a_t: np.ndarray) -> "TipState":
+        p, a, r, j, jtj, jtr, err = self._fast(q, p_t, a_t)
+        n = self.dof
+        return TipState(
+            p.copy(), a.copy(), r.copy(), j.reshape(n, 6).T.copy(), jtj.reshape(n, n).copy(),
+            jtr.copy(), float(err[0]), float(err[1]), float(err[2]),
+        )
+
+
+@dataclass(frozen=True)
+class TipState:
+    """The tip task at one configuration (see :class:`TipModel`)."""
+
+    p: np.ndarray
+    """(3,) tip position [m]."""
+    a: np.ndarray
+    """(3,) tip direction (unit)."""
+    r: np.ndarray
+    """(6,) residual ``(p - p_t, a - a_t)``."""
+    jac: np.ndarray
+    """(6, 2N) ``dr/dq``: rows 0-2 in [m/rad], rows 3-5 in [1/rad]."""
+    jtj: np.ndarray
+    """(2N, 2N) ``J^T J``."""
+    jtr: np.ndarray
+    """(2N,) ``J^T r``."""
+    pos_err: float
+    """``|p - p_t|`` [m]."""
+    dir_err: float
+    """Angle between ``a`` and ``a_t`` [rad]."""
+    cost: float
+    """``|r|^2``."""
+
+
+_tip_models: dict[Arm, TipModel] = {}
+
+
+def tip_model(arm: Arm) -> TipModel:
+    """The :class:`TipModel` of ``arm``, built once per arm and process."""
+    model = _tip_models.get(arm)
+    if model is None:
+        model = _tip_models[arm] = TipModel(arm)
+    return model

@@ -1,0 +1,346 @@
+"""``qp``: differential IK that holds the robot's limits exactly, one QP per step.
+
+Coordinates: the active angles ``q = (pitch_1, yaw_1, ...)``, smooth
+everywhere (no singularity at the straight arm, unlike the paper's
+``(beta, alpha)``).  At each node the planner runs Gauss-Newton steps on the
+tip error of the equivalent model (exact), each step a QP solved through
+qpsolvers:
+
+    minimise   1/2 |J dq + r|^2 + 1/2 lambda |dq|^2
+    subject to lb - q <= dq <= ub - q            (the box, hard)
+               |dq|_inf <= max_step             (trust region)
+               [relaxed mode: cos(p_i) cos(y_i) + grad . dq >= cos(alpha_max)]
+               [rate limits: |q + dq - q_prev_node| <= max_rate * node_time]
+
+with ``r = (p - p_t, a - a_t)`` (6), ``J = (dp/dq, da/dq)``, and
+``lambda`` a Levenberg-Marquardt damping that starts at ``damping`` and grows
+when a step does not reduce the error (near-singular poses).  The iterate is
+projected back onto the limits after each step, so they hold to the last bit.
+
+Secondary objective (the redundancy: 2N angles against 5 task constraints).
+By default (``posture_weight = 0``) it is *least joint motion*: every step is
+the damped least-squares step, whose null-space component is zero, so the arm
+moves, to first order, as little as the task allows from node to node (the
+smoothness that the ``nlp`` planner optimises globally).  With
+``posture_weight = w > 0`` the first step of every node is instead the
+equality-constrained QP
+
+    minimise   1/2 |dq|^2 + w * q . dq
+    subject to J5 dq = -r5, and the limits above,
+
+which moves the arm, within the task's null space, a fraction ``w`` of the
+way towards the straight configuration (the centre of the box): it bends the
+arm least, at the price of more joint motion.  Later steps of the node are
+pure Gauss-Newton, so the task converges quadratically either way.  Each
+node starts from a second-order prediction along the trajectory.
+
+The approach to a node that plain iteration cannot reach (the first node,
+far from the straight start: a plain box-bounded Gauss-Newton from the
+straight arm stalls on the box) follows a homotopy: intermediate targets on
+the straight line (position) and great circle (direction) from the current
+tip to the target, halved where a step fails; then seeded restarts from
+random configurations in the limits.  A node that none reaches is reported
+as unreachable with the best configuration found.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import qpsolvers
+
+from ..problem import Problem
+from .base import Plan, Status, tip_model
+
+log = logging.getLogger(__name__)
+
+LIMIT_MODES = ("box", "relaxed")
+
+
+@dataclass(frozen=True)
+class QPOptions:
+    """Options of the ``qp`` planner."""
+
+    solver: str = "daqp"
+    """qpsolvers back-end; ``daqp`` is the fastest measured here (see scripts/bench_planners.py)."""
+    limits: str = "box"
+    """``box``: the robot's hardware box (default); ``relaxed``: the paper's eq. 29."""
+    pos_tol: float = 1e-12
+    """Position tolerance per node in [m]."""
+    dir_tol_deg: float = 1e-10
+    """Direction tolerance per node in [deg]."""
+    max_iter: int = 30
+    """Gauss-Newton steps per node (and per homotopy stage) before giving up."""
+    damping: float = 1e-12
+    """Initial Levenberg-Marquardt damping lambda in [m^2/rad^2]."""
+    posture_weight: float = 0.0
+    """Null-space pull towards the straight arm per node, in [0, 1]; 0: least joint motion."""
+    max_step: float = 0.2
+    """Trust region: largest change of any angle in one step in [rad]."""
+    max_rate: float | None = None
+    """Optional joint-rate limit in [rad/s] between consecutive nodes."""
+    restarts: int = 20
+    """Seeded random restarts for a node the homotopy cannot reach."""
+    seed: int = 0
+    """Seed of the restarts' generator."""
+
+    def __post_init__(self):
+        if self.limits not in LIMIT_MODES:
+            raise ValueError(f"limits must be one of {LIMIT_MODES}, got {self.limits!r}")
+        if self.solver not in qpsolvers.available_solvers:
+            raise ValueError(
+                f"QP solver {self.solver!r} is not installed; available: {qpsolvers.available_solvers}"
+                " (pip install qpsolvers[open_source_solvers] adds more)"
+            )
+        if not 0 <= self.posture_weight <= 1:
+            raise ValueError(f"posture_weight must be in [0, 1], got {self.posture_weight}")
+        for name in ("pos_tol", "dir_tol_deg", "damping", "max_step"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.max_rate is not None and not self.max_rate > 0:
+            raise ValueError(f"max_rate must be > 0 rad/s, got {self.max_rate}")
+
+
+_SOLVER_SETTINGS = {
+    # OSQP is a first-order method: ask for an accurate, polished answer.
+    "osqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "max_iter": 20000},
+}
+
+
+class _Limits:
+    """The feasible set of the active angles and its projection."""
+
+    def __init__(self, problem: Problem, mode: str):
+        arm = problem.arm
+        self.mode = mode
+        if mode == "box":
+            self.lb, self.ub = arm.box.bounds(arm.segments)
+            self.cmin = None
+        else:
+            amax = arm.relaxed.alpha_max
+            self.lb, self.ub = np.full(arm.dof, -amax), np.full(arm.dof, amax)
+            self.cmin = arm.relaxed.cos_bound()
+
+    def project(self, q: np.ndarray) -> np.ndarray:
+        q = np.clip(q, self.lb, self.ub)
+        if self.cmin is not None:
+            pairs = q.reshape(-1, 2)
+            c = np.cos(pairs[:, 0]) * np.cos(pairs[:, 1])
+            for i in np.flatnonzero(c < self.cmin):
+                lo, hi = 0.0, 1.0  # shrink radially onto cos(s p) cos(s y) = cmin
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    if math.cos(mid * pairs[i, 0]) * math.cos(mid * pairs[i, 1]) >= self.cmin:
+                        lo = mid
+                    else:
+                        hi = mid
+                pairs[i] *= lo
+            q = pairs.reshape(-1)
+        return q
+
+    def inequalities(self, q: np.ndarray):
+        """(G, h) of the linearised relaxed limit ``G dq <= h``, or (None, None) in box mode."""
+        if self.cmin is None:
+            return None, None
+        pairs = q.reshape(-1, 2)
+        cp, sp = np.cos(pairs[:, 0]), np.sin(pairs[:, 0])
+        cy, sy = np.cos(pairs[:, 1]), np.sin(pairs[:, 1])
+        n = len(pairs)
+        g = np.zeros((n, 2 * n))
+        g[np.arange(n), 2 * np.arange(n)] = sp * cy  # -d(cp cy)/dp
+        g[np.arange(n), 2 * np.arange(n) + 1] = cp * sy  # -d(cp cy)/dy
+        return g, cp * cy - self.cmin
+
+
+class _NodeSolver:
+    """Gauss-Newton with QP steps towards one target at a time."""
+
+    def __init__(self, problem: Problem, opts: QPOptions):
+        self.problem, self.opts = problem, opts
+        self.model = tip_model(problem.arm)
+        self.limits = _Limits(problem, opts.limits)
+        self.settings = _SOLVER_SETTINGS.get(opts.solver, {})
+        self.dir_tol = math.radians(opts.dir_tol_deg)
+        self.qp_solves = 0
+        self.eye = np.eye(problem.arm.dof)
+
+    def _qp(self, h, g, lb, ub, G=None, hh=None, A=None, b=None):
+        self.qp_solves += 1
+        try:
+            return qpsolvers.solve_qp(
+                h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings
+            )
+        except Exception as exc:  # a back-end's own error type: report as no step
+            log.debug("QP solver %s raised %s", self.opts.solver, exc)
+            return None
+
+    def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter):
+        """Iterate from ``q`` towards ``(p_t, a_t)``.
+
+        bounds: (lb, ub) on q for this node (box and rate limits).
+        Returns ``(q, converged, iterations, pos_err, dir_err)``.
+        """
+        lb, ub = bounds
+        lam = self.opts.damping
+        s = self.model(q, p_t, a_t)
+        it = 0
+        while it < max_iter:
+            if s.pos_err <= pos_tol and s.dir_err <= dir_tol:
+                return q, True, it, s.pos_err, s.dir_err
+            it += 1
+            dlb = np.maximum(lb - q, -self.opts.max_step)
+            dub = np.minimum(ub - q, self.opts.max_step)
+            gin, hin = self.limits.inequalities(q)
+            dq = None
+            first = posture and it == 1 and self.opts.posture_weight > 0
+            if first:
+                # tangent basis of the direction error: 5 independent task rows
+                basis = _tangent_basis(a_t)
+                a_eq = np.vstack([s.jac[:3], basis @ s.jac[3:]])
+                b_eq = -np.concatenate([s.r[:3], basis @ s.r[3:]])
+                dq = self._qp(self.eye, self.opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
+            if dq is None:
+                dq = self._qp(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
+            if dq is None:
+                return q, False, it, s.pos_err, s.dir_err
+            q_new = self.limits.project(q + dq)
+            s_new = self.model(q_new, p_t, a_t)
+            if s_new.cost <= s.cost or first:
+                step = float(np.abs(q_new - q).max())
+                q, s = q_new, s_new
+                lam = max(lam / 10, self.opts.damping)
+                if step < 1e-15 and not (s.pos_err <= pos_tol and s.dir_err <= dir_tol):
+                    return q, False, it, s.pos_err, s.dir_err  # stalled: a local minimum (on the limits)
+            else:
+                lam *= 10
+                if lam > 1e6:
+                    return q, False, it, s.pos_err, s.dir_err
+        ok = s.pos_err <= pos_tol and s.dir_err <= dir_tol
+        return q, ok, it, s.pos_err, s.dir_err
+
+
+def _tangent_basis(a_t: np.ndarray) -> np.ndarray:
+    """(2, 3) orthonormal rows perpendicular to the unit vector ``a_t``."""
+    x, y, z = (float(v) for v in a_t)
+    # cross with the coordinate axis least aligned with a_t
+    if abs(x) <= abs(y) and abs(x) <= abs(z):
+        b1 = (0.0, z, -y)
+    elif abs(y) <= abs(z):
+        b1 = (-z, 0.0, x)
+    else:
+        b1 = (y, -x, 0.0)
+    n = math.sqrt(b1[0] ** 2 + b1[1] ** 2 + b1[2] ** 2)
+    b1 = (b1[0] / n, b1[1] / n, b1[2] / n)
+    b2 = (y * b1[2] - z * b1[1], z * b1[0] - x * b1[2], x * b1[1] - y * b1[0])
+    return np.array([b1, b2])
+
+
+def _slerp(a, b, s):
+    ang = math.atan2(np.linalg.norm(np.cross(a, b)), float(a @ b))
+    if ang < 1e-12:
+        return b.copy()
+    if ang > math.pi - 1e-9:  # antipodal: any great circle; pick one
+        mid = _tangent_basis(a)[0]
+        return _slerp(a, mid, 2 * s) if s < 0.5 else _slerp(mid, b, 2 * s - 1)
+    v = (math.sin((1 - s) * ang) * a + math.sin(s * ang) * b) / math.sin(ang)
+    return v / np.linalg.norm(v)
+
+
+def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng):
+    """Reach one target from ``q`` by any strategy.  Returns (q, ok, iterations, pos_err, dir_err)."""
+    total = 0
+    tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    q1, ok, it, ep, ed = solver.converge(q, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
+    total += it
+    if ok:
+        return q1, True, total, ep, ed
+    best = (ep + ed * solver.problem.arm.length, q1, ep, ed)
+    # homotopy from the current tip pose
+    s0 = solver.model(q, p_t, a_t)
+    p0, a0 = s0.p, s0.a
+    s, ds, qh = 0.0, 0.25, q
+    loose = dict(pos_tol=1e-6, dir_tol=1e-6)
+    while s < 1.0 and ds > 1e-3:
+        s_try = min(1.0, s + ds)
+        pt = p0 + s_try * (p_t - p0)
+        at = _slerp(a0, a_t, s_try)
+        q2, ok2, it2, _, _ = solver.converge(qh, pt, at, bounds, posture=False, max_iter=opts.max_iter, **loose)
+        total += it2
+        if ok2:
+            s, qh = s_try, q2
+            ds = min(ds * 2, 0.5)
+        else:
+            ds /= 2
+    if s >= 1.0:
+        q1, ok, it, ep, ed = solver.converge(qh, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
+        total += it
+        if ok:
+            return q1, True, total, ep, ed
+        best = min(best, (ep + ed * solver.problem.arm.length, q1, ep, ed), key=lambda b: b[0])
+    # seeded restarts
+    lb, ub = bounds
+    for _ in range(opts.restarts):
+        q0 = solver.limits.project(rng.uniform(lb, ub))
+        q1, ok, it, ep, ed = solver.converge(q0, p_t, a_t, bounds, posture=False, max_iter=3 * opts.max_iter, **tol)
+        total += it
+        if ok:
+            return q1, True, total, ep, ed
+        best = min(best, (ep + ed * solver.problem.arm.length, q1, ep, ed), key=lambda b: b[0])
+    return best[1], False, total, best[2], best[3]
+
+
+def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
+    """Plan every node of ``problem`` with the QP differential IK."""
+    opts = opts or QPOptions()
+    solver = _NodeSolver(problem, opts)
+    tg = problem.targets
+    rng = np.random.default_rng(opts.seed)
+    q = solver.limits.project(problem.start.reshape(-1).astype(float))
+    out = np.zeros((tg.nodes, problem.arm.dof))
+    node_it = np.zeros(tg.nodes, dtype=int)
+    unreachable, strategies = [], {"direct": 0, "search": 0}
+    tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    for k in range(tg.nodes):
+        lb, ub = solver.limits.lb, solver.limits.ub
+        if opts.max_rate is not None and k > 0:
+            reach = opts.max_rate * problem.node_time
+            lb, ub = np.maximum(lb, q - reach), np.minimum(ub, q + reach)
+        p_t, a_t = tg.positions[k], tg.directions[k]
+        guess = q
+        if k >= 2 and not unreachable[-1:] == [k - 1]:
+            # second-order predictor along the trajectory, inside the limits
+            guess = solver.limits.project(np.clip(2 * out[k - 1] - out[k - 2], lb, ub))
+        q1, ok, it, ep, ed = solver.converge(
+            guess, p_t, a_t, (lb, ub), posture=k > 0, max_iter=opts.max_iter, **tol
+        )
+        if ok:
+            strategies["direct"] += 1
+        else:
+            q1, ok, it2, ep, ed = _reach(solver, q, p_t, a_t, (lb, ub), opts, rng)
+            it += it2
+            strategies["search"] += 1
+            if not ok:
+                unreachable.append(k)
+                log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
+        q = q1
+        out[k] = q
+        node_it[k] = it
+    status = Status.UNREACHABLE if unreachable else Status.OK
+    msg = (
+        f"{len(unreachable)} node(s) not reached within the {opts.limits} limits: {unreachable[:10]}"
+        if unreachable
+        else "every node converged"
+    )
+    return Plan(
+        active=out.reshape(tg.nodes, -1, 2),
+        status=status,
+        message=msg,
+        iterations=solver.qp_solves,
+        node_iterations=node_it,
+        unreachable_nodes=unreachable,
+        info={"options": asdict(opts), "qp_solves": solver.qp_solves, "node_strategies": strategies},
+    )

@@ -1,0 +1,153 @@
+"""``rr``: the paper's resolved-rate method (sections IV-V), implemented faithfully.
+
+Coordinates: the paper's equivalent angles ``e = (beta_1, alpha_1, ...)``
+(see :mod:`eqplan.kinematics.coordinates`), on the exact equivalent arm.  At
+every Euler step of ``dt``:
+
+    v_ed   = Kp (p_t - p_e)                                   (eqs. 13-14)
+    w_ed   = Kp (a_e x a_t) / |a_e x a_t| * phi               (eqs. 13, 15-16)
+    de/dt  = pinv(J_Eq) [v_ed; w_ed]                           (eqs. 17-18)
+    e     <- e + de/dt * dt                                    (eq. 19)
+
+with ``J_Eq`` the 6 x 2N Jacobian of the tip's linear and angular velocity
+with respect to ``e`` (eqs. 7-12) and ``phi`` the angle between ``a_e`` and
+``a_t`` (computed with ``atan2``).  Every node gets ``node_time / dt`` steps
+of control, and the first node ``approach_time / dt`` steps from the
+problem's start configuration; the angles at the end of them are the
+node's answer.
+
+Limits (``limits`` option): ``relaxed`` (the paper's, default) clips
+``alpha_i`` to ``[0, arccos(cos^2 limit)]`` (eq. 29) after each step;
+``box`` clips the active angles to the hardware box instead; ``none`` clips
+nothing.  A negative ``alpha`` is the same bend as ``(beta + pi, -alpha)``
+and is mapped so.  ``beta`` is kept in ``(-pi, pi]``.
+
+The paper's coordinates are singular at the straight arm (``beta`` has no
+effect at ``alpha = 0``); the pseudo-inverse is used as the paper does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..kinematics.arm import Arm, angular_jacobian
+from ..kinematics.coordinates import active_to_equivalent, equivalent_to_active
+from ..kinematics.evaluate import FastFunction, compiled
+from ..problem import Problem
+from .base import Plan, Status
+
+LIMIT_MODES = ("relaxed", "box", "none")
+
+
+@dataclass(frozen=True)
+class RROptions:
+    """Options of the ``rr`` planner; the defaults reproduce the paper's figures."""
+
+    kp: float = 100.0
+    """Proportional gain Kp in [1/s] (the same for position and direction)."""
+    dt: float = 1e-3
+    """Euler step in [s]."""
+    limits: str = "relaxed"
+    """``relaxed`` (paper eq. 29), ``box`` (hardware box) or ``none``."""
+    rcond: float = 1e-15
+    """Relative cut-off of small singular values in the pseudo-inverse."""
+    pos_tol: float = 1e-5
+    """Position tolerance for the status in [m] (the paper's 0.01 mm)."""
+    dir_tol_deg: float = 1e-3
+    """Direction tolerance for the status in [deg] (the paper's 0.001 deg)."""
+    approach_time: float = 1.0
+    """Control time in [s] from the start configuration to the first node.
+
+    The paper's arm starts straight, 0.41 m from its arc's first node, and
+    reports every node within 0.01 mm: its first node must have had more
+    than one node time of control.  Later nodes get ``node_time`` each."""
+
+    def __post_init__(self):
+        if self.limits not in LIMIT_MODES:
+            raise ValueError(f"limits must be one of {LIMIT_MODES}, got {self.limits!r}")
+        for name in ("kp", "dt", "pos_tol", "dir_tol_deg"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.approach_time >= 0:
+            raise ValueError(f"approach_time must be >= 0 s, got {self.approach_time}")
+
+
+_models: dict[Arm, FastFunction] = {}
+
+
+def equivalent_jacobian(arm: Arm) -> ca.Function:
+    """CasADi Function ``e (2N) -> (p (3), a (3), J_Eq (6 x 2N))``, paper eqs. 6-12.
+
+    ``e = (beta_1, alpha_1, ...)`` [rad]; rows 0-2 of ``J_Eq`` map ``de/dt`` to the
+    tip's linear velocity [m/s], rows 3-5 to its angular velocity [rad/s].
+    """
+    e, q = arm.equivalent_sym()
+    t = ca.substitute(arm.tip_sym(arm.q_sym), arm.q_sym, q)
+    p, r = t[:3, 3], t[:3, :3]
+    jac = ca.vertcat(ca.jacobian(p, e), angular_jacobian(r, e))
+    return ca.Function("equivalent_jacobian", [e], [p, r[:, 2], ca.densify(jac)])
+
+
+def _model(arm: Arm) -> FastFunction:
+    if arm not in _models:
+        _models[arm] = FastFunction(compiled(equivalent_jacobian(arm)))
+    return _models[arm]
+
+
+def plan_rr(problem: Problem, opts: RROptions | None = None) -> Plan:
+    """Track every node of ``problem`` with the paper's resolved-rate control."""
+    opts = opts or RROptions()
+    arm, tg = problem.arm, problem.targets
+    model = _model(arm)
+    n = arm.segments
+    amax = arm.relaxed.alpha_max
+    steps = max(1, round(problem.node_time / opts.dt))
+    beta, alpha = active_to_equivalent(problem.start)
+    e = np.stack([beta, alpha], axis=-1).reshape(-1)
+    out = np.zeros((tg.nodes, n, 2))
+    total = 0
+    node_steps = np.full(tg.nodes, steps)
+    node_steps[0] = max(1, round(opts.approach_time / opts.dt))
+    for k in range(tg.nodes):
+        p_t, a_t = tg.positions[k], tg.directions[k]
+        for _ in range(node_steps[k]):
+            p, a, jac = model(e)
+            j = jac.reshape(2 * n, 6).T
+            cross = np.array([a[1] * a_t[2] - a[2] * a_t[1], a[2] * a_t[0] - a[0] * a_t[2], a[0] * a_t[1] - a[1] * a_t[0]])
+            s = math.sqrt(float(cross @ cross))
+            phi = math.atan2(s, float(a @ a_t))
+            d_o = cross * (phi / s) if s > 0 else np.zeros(3)
+            twist = opts.kp * np.concatenate([p_t - p, d_o])
+            e = e + np.linalg.pinv(j, rcond=opts.rcond) @ twist * opts.dt
+            e = _normalise(e, arm, opts.limits, amax)
+            total += 1
+        pairs = e.reshape(n, 2)
+        out[k] = equivalent_to_active(pairs[:, 0], pairs[:, 1])
+    return Plan(
+        active=out,
+        status=Status.OK,
+        message=f"{steps} Euler steps of {opts.dt:g} s per node ({node_steps[0]} to the first)",
+        iterations=total,
+        node_iterations=node_steps,
+        info={"options": asdict(opts), "euler_steps": total},
+    )
+
+
+def _normalise(e: np.ndarray, arm: Arm, mode: str, amax: float) -> np.ndarray:
+    """Map ``alpha < 0`` to ``(beta + pi, -alpha)``, wrap beta, and apply the limit mode."""
+    pairs = e.reshape(-1, 2).copy()
+    neg = pairs[:, 1] < 0
+    pairs[neg, 0] += math.pi
+    pairs[neg, 1] *= -1
+    pairs[:, 0] = math.pi - np.mod(math.pi - pairs[:, 0], 2 * math.pi)  # (-pi, pi]
+    if mode == "relaxed":
+        pairs[:, 1] = np.minimum(pairs[:, 1], amax)
+    elif mode == "box":
+        act = np.clip(equivalent_to_active(pairs[:, 0], pairs[:, 1]), -arm.joint_limit, arm.joint_limit)
+        beta, alpha = active_to_equivalent(act)
+        pairs = np.stack([beta, alpha], axis=-1)
+    return pairs.reshape(-1)

@@ -1,0 +1,52 @@
+"""Verification on the original arm: every planner's output is measured here.
+
+The errors are those of the paper (eqs. 14-16), evaluated through the
+2*N*n-axis chain (:meth:`Arm.fk_chain`) from the planned active angles, never
+from a planner's own model.  The direction error is
+``atan2(|a_e x a_t|, a_e . a_t)``, the same angle as eq. 16's
+``arccos(a_e . a_t)`` but resolved down to round-off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kinematics.arm import Arm
+from .problem import Targets
+
+
+def direction_angle(a, b) -> np.ndarray:
+    """Angle in [rad] between unit vectors ``a`` and ``b`` (..., 3), accurate near 0 and pi."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+
+
+@dataclass(frozen=True)
+class Measured:
+    """Per-node errors of a trajectory, measured on the 2Nn-axis chain."""
+
+    positions: np.ndarray
+    """(nodes, 3) tip positions reached [m]."""
+    directions: np.ndarray
+    """(nodes, 3) tip directions reached (unit)."""
+    pos_err_m: np.ndarray
+    """(nodes,) ``|p_t - p_e|`` [m]."""
+    dir_err_deg: np.ndarray
+    """(nodes,) angle between ``a_e`` and ``a_t`` [deg]."""
+    box_violation_deg: np.ndarray
+    """(nodes,) largest excess of any active angle over the box [deg], 0 inside."""
+    relaxed_violation_deg: np.ndarray
+    """(nodes,) largest excess of any ``alpha_i`` over the paper's eq. 29 [deg], 0 inside."""
+
+
+def measure(arm: Arm, active: np.ndarray, targets: Targets) -> Measured:
+    """Errors of the active angles (nodes, N, 2) [rad] against the targets, on the chain."""
+    frames = arm.fk_chain(active)
+    pos, dirs = frames[:, :3, 3], frames[:, :3, 2]
+    pos_err = np.linalg.norm(pos - targets.positions, axis=1)
+    dir_err = np.degrees(direction_angle(dirs, targets.directions))
+    box = np.degrees(arm.box.violation(active)).reshape(len(active), -1).max(axis=1)
+    relaxed = np.degrees(arm.relaxed.violation(active)).max(axis=1)
+    return Measured(pos, dirs, pos_err, dir_err, box, relaxed)
