@@ -209,7 +209,7 @@ class Arm:
     def _eval_frames(self, one: FastFunction, many: BatchFunction, active) -> np.ndarray:
         flat, lead = self._flat(active)
         if flat.shape[0] == 1:
-            out = one(flat[0])[0].reshape(1, 4, 4, order="F")
+            out = one(flat[0])[0].reshape(1, 4, 4, order="F").copy()
         else:
             out = many(flat).reshape(-1, 4, 4, order="F")
         return out.reshape(*lead, 4, 4)
@@ -227,7 +227,7 @@ class Arm:
         flat, lead = self._flat(active)
         if lead != ():
             raise ValueError("tip_jacobian takes one configuration of shape (N, 2)")
-        p, r, jp, jw = self._fast_jacobian(flat[0])
+        p, r, jp, jw = (v.copy() for v in self._fast_jacobian(flat[0]))
         return p, r.reshape(3, 3, order="F"), jp.reshape(3, -1, order="F"), jw.reshape(3, -1, order="F")
 
     def chain_frames(self, active) -> list[tuple[str, int, int, np.ndarray]]:

@@ -12,6 +12,8 @@ and through CasADi's virtual machine, with a logged warning, when not.  Set
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import logging
 import os
 import sys
@@ -89,6 +91,24 @@ class FastFunction:
         return self._res
 
 
+#: Compiled batch functions are never unloaded: unloading a JIT library while
+#: the OpenMP runtime it pulled in still has worker threads crashes the process.
+_KEEP_LOADED: list[ca.Function] = []
+_openmp_pinned = False
+
+
+def _pin_openmp() -> None:
+    """Load the OpenMP runtime once for the whole process, so no dlclose can unload it."""
+    global _openmp_pinned
+    if not _openmp_pinned:
+        name = ctypes.util.find_library("gomp") or "libgomp.so.1"
+        try:
+            ctypes.CDLL(name, mode=ctypes.RTLD_GLOBAL)
+        except OSError as exc:
+            log.debug("could not pre-load %s: %s", name, exc)
+        _openmp_pinned = True
+
+
 class BatchFunction:
     """Evaluate a one-input, one-output Function on many rows at once.
 
@@ -116,9 +136,11 @@ class BatchFunction:
                         "jit_options": {"flags": JIT_FLAGS, "linker_flags": ["-fopenmp"]},
                     }
                     try:  # the generated C code parallelises the map with OpenMP
+                        _pin_openmp()
                         with _quiet_native_stderr():
                             mapped = f.map(CHUNK, "openmp")
                         g = ca.Function(name, [x], [mapped(x)], opts)
+                        _KEEP_LOADED.append(g)
                     except RuntimeError as exc:  # no working C compiler here
                         log.warning("could not compile %s, batches use CasADi's VM: %s", name, exc)
                 if g is None:

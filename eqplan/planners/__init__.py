@@ -18,8 +18,9 @@ import numpy as np
 from ..problem import Problem
 from ..verify import measure
 from .base import Plan, Status, Trajectory
-from .qp import QPOptions, plan_qp
-from .rr import RROptions, plan_rr
+from .nlp import NLPOptions, plan_nlp, prepare_nlp
+from .qp import QPOptions, plan_qp, prepare_qp
+from .rr import RROptions, plan_rr, prepare_rr
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +33,8 @@ class PlannerSpec:
     plan: Callable[[Problem, object], Plan]
     options: type
     summary: str
+    prepare: Callable[[Problem, object], None] | None = None
+    """Builds (and compiles) the planner's models before the clock starts."""
 
 
 PLANNERS: dict[str, PlannerSpec] = {}
@@ -41,8 +44,9 @@ def register(spec: PlannerSpec) -> None:
     PLANNERS[spec.name] = spec
 
 
-register(PlannerSpec("rr", plan_rr, RROptions, "the paper's resolved-rate method (pseudo-inverse)"))
-register(PlannerSpec("qp", plan_qp, QPOptions, "QP differential IK, hardware box held exactly"))
+register(PlannerSpec("rr", plan_rr, RROptions, "the paper's resolved-rate method (pseudo-inverse)", prepare_rr))
+register(PlannerSpec("qp", plan_qp, QPOptions, "QP differential IK, hardware box held exactly", prepare_qp))
+register(PlannerSpec("nlp", plan_nlp, NLPOptions, "whole-trajectory NLP (IPOPT), smoothest motion", prepare_nlp))
 
 
 def planner_options(planner: str, **options):
@@ -71,15 +75,21 @@ def solve(problem: Problem, planner: str = "qp", **options) -> Trajectory:
     """Plan ``problem`` with ``planner`` and verify the result on the 2Nn-axis chain.
 
     options: fields of the planner's options dataclass (e.g. ``solver="osqp"``
-    for ``qp``).  The returned status is the planner's, downgraded when the
+    for ``qp``).  Building and compiling the models (once per arm and
+    process) is timed apart: ``summary["setup_time_s"]``; ``solve_time_s`` is
+    the planning alone.  The returned status is the planner's, downgraded when the
     chain's measurement disagrees (a node outside the tolerance, or outside
     the planner's limits).
     """
     spec = _spec(planner)
     opts = planner_options(planner, **options)
     t0 = time.perf_counter()
+    if spec.prepare is not None:
+        spec.prepare(problem, opts)
+    t1 = time.perf_counter()
     plan = spec.plan(problem, opts)
-    elapsed = time.perf_counter() - t0
+    elapsed = time.perf_counter() - t1
+    plan.info.setdefault("setup_time_s", t1 - t0)
     plan = _sanitised(plan, problem)
     measured = measure(problem.arm, plan.active, problem.targets)
     tol = _tolerance(opts)

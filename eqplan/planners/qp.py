@@ -344,3 +344,8 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
         unreachable_nodes=unreachable,
         info={"options": asdict(opts), "qp_solves": solver.qp_solves, "node_strategies": strategies},
     )
+
+
+def prepare_qp(problem: Problem, opts: QPOptions) -> None:
+    """Build the tip model of ``problem.arm`` (compiled once per arm and process)."""
+    tip_model(problem.arm)

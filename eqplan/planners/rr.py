@@ -151,3 +151,8 @@ def _normalise(e: np.ndarray, arm: Arm, mode: str, amax: float) -> np.ndarray:
         beta, alpha = active_to_equivalent(act)
         pairs = np.stack([beta, alpha], axis=-1)
     return pairs.reshape(-1)
+
+
+def prepare_rr(problem: Problem, opts: RROptions) -> None:
+    """Build the equivalent Jacobian of ``problem.arm`` (once per arm and process)."""
+    _model(problem.arm)

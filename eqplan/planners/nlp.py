@@ -1,0 +1,194 @@
+"""``nlp``: the whole trajectory as one nonlinear program (CasADi + IPOPT).
+
+Sections, in the order of the code:
+
+* decision variables: the active angles of every node, ``Q`` (2N x nodes) [rad];
+* objective: joint motion, ``|q_0 - q_start|^2 + sum_k |q_k - q_{k-1}|^2``
+  (smoothness; the first term keeps the first node near the start);
+* constraints, at every node ``k``: the tip position equals the target,
+  ``p(q_k) = p_t`` (3), and the tip direction equals the target's, written as
+  ``B_k^T a(q_k) = 0`` with ``B_k`` an orthonormal basis of the plane
+  perpendicular to ``a_t`` (2 independent equations) and ``a(q_k) . a_t >= 0``
+  (excludes the opposite direction);
+* limits: the hardware box as bounds on ``Q`` (``limits="box"``, default), or
+  the paper's relaxed limit ``cos(p_i) cos(y_i) >= cos(alpha_max)``
+  (``limits="relaxed"``);
+* initial guess: the ``qp`` planner's result (``init="qp"``, default) or the
+  start configuration at every node (``init="start"``, from scratch);
+* solve: IPOPT with exact Hessians from CasADi; its status and iteration
+  count go into the summary.
+
+The solver is built once per arm, node count and limit mode, and reused with
+the targets as parameters.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import asdict, dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..problem import Problem
+from .base import Plan, Status
+from .qp import QPOptions, _tangent_basis, plan_qp, prepare_qp
+
+log = logging.getLogger(__name__)
+
+LIMIT_MODES = ("box", "relaxed")
+INITS = ("qp", "start")
+
+
+@dataclass(frozen=True)
+class NLPOptions:
+    """Options of the ``nlp`` planner."""
+
+    init: str = "qp"
+    """Initial guess: ``qp`` (the qp planner's result) or ``start`` (from scratch)."""
+    limits: str = "box"
+    """``box`` (hardware, default) or ``relaxed`` (paper eq. 29)."""
+    pos_tol: float = 1e-12
+    """Position tolerance per node in [m]."""
+    dir_tol_deg: float = 1e-10
+    """Direction tolerance per node in [deg]."""
+    max_iter: int = 500
+    """IPOPT iterations at most."""
+    ipopt_tol: float = 1e-10
+    """IPOPT's overall (scaled) optimality tolerance."""
+
+    def __post_init__(self):
+        if self.init not in INITS:
+            raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
+        if self.limits not in LIMIT_MODES:
+            raise ValueError(f"limits must be one of {LIMIT_MODES}, got {self.limits!r}")
+        for name in ("pos_tol", "dir_tol_deg", "ipopt_tol"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
+
+
+_solvers: dict[tuple, tuple[ca.Function, dict]] = {}
+
+
+def _build(problem: Problem, opts: NLPOptions):
+    arm = problem.arm
+    nodes, dof = problem.targets.nodes, arm.dof
+    key = (arm, nodes, opts.limits, opts.max_iter, opts.ipopt_tol, opts.pos_tol)
+    if key in _solvers:
+        return _solvers[key]
+
+    # --- one node's constraints, mapped over all nodes
+    q = arm.q_sym
+    t = arm.tip_sym(q)
+    p_t, a_t, basis = ca.SX.sym("p_t", 3), ca.SX.sym("a_t", 3), ca.SX.sym("B", 2, 3)
+    rows = [t[:3, 3] - p_t, basis @ t[:3, 2], ca.dot(t[:3, 2], a_t)]
+    if opts.limits == "relaxed":
+        rows += [ca.cos(q[2 * i]) * ca.cos(q[2 * i + 1]) for i in range(arm.segments)]
+    node = ca.Function("node", [q, p_t, a_t, ca.vec(basis)], [ca.vertcat(*rows)])
+    all_nodes = node.map(nodes, "serial")
+
+    # --- decision variables and parameters
+    x = ca.MX.sym("Q", dof, nodes)
+    par = ca.MX.sym("par", 3 + 3 + 6 + dof, nodes)  # p_t, a_t, vec(B), q_start (col 0)
+    # --- objective: joint motion from the start and between nodes
+    q_start = par[12:, 0]
+    diffs = ca.horzcat(x[:, 0] - q_start, x[:, 1:] - x[:, :-1])
+    f = ca.sumsqr(diffs)
+    # --- constraints
+    g = ca.vec(all_nodes(x, par[0:3, :], par[3:6, :], par[6:12, :]))
+    nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
+    ipopt = {
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "print_time": False,
+        "ipopt.tol": opts.ipopt_tol,
+        "ipopt.constr_viol_tol": opts.pos_tol * 0.1,
+        "ipopt.max_iter": opts.max_iter,
+        "ipopt.mu_strategy": "adaptive",
+        "ipopt.bound_relax_factor": 0.0,  # bounds are hard: IPOPT must not relax them
+        "ipopt.honor_original_bounds": "yes",
+    }
+    solver = ca.nlpsol("trajectory", "ipopt", nlp, ipopt)
+    # --- constraint bounds per node: 5 equalities, a . a_t >= 0, relaxed limits
+    lo = [0.0] * 5 + [0.0]
+    hi = [0.0] * 5 + [ca.inf]
+    if opts.limits == "relaxed":
+        cmin = arm.relaxed.cos_bound()
+        lo += [cmin] * arm.segments
+        hi += [ca.inf] * arm.segments
+    bounds = {"lbg": np.tile(lo, nodes), "ubg": np.tile(hi, nodes)}
+    if opts.limits == "box":
+        lb, ub = arm.box.bounds(arm.segments)
+    else:
+        amax = arm.relaxed.alpha_max
+        lb, ub = np.full(dof, -amax), np.full(dof, amax)
+    bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
+    _solvers[key] = (solver, bounds)
+    return solver, bounds
+
+
+def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
+    """Plan all nodes of ``problem`` at once with IPOPT."""
+    opts = opts or NLPOptions()
+    arm, tg = problem.arm, problem.targets
+    nodes, dof = tg.nodes, arm.dof
+    solver, bounds = _build(problem, opts)
+
+    # --- parameters: the targets and the start
+    par = np.zeros((12 + dof, nodes))
+    par[0:3] = tg.positions.T
+    par[3:6] = tg.directions.T
+    for k in range(nodes):
+        par[6:12, k] = _tangent_basis(tg.directions[k]).reshape(-1, order="F")
+    par[12:, 0] = problem.start.reshape(-1)
+
+    # --- initial guess
+    info: dict = {"options": asdict(opts)}
+    if opts.init == "qp":
+        seed = plan_qp(problem, QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg))
+        x0 = seed.active.reshape(nodes, dof).T
+        info["init_status"] = seed.status.value
+    else:
+        x0 = np.tile(problem.start.reshape(-1, 1), (1, nodes))
+    x0 = np.clip(x0, bounds["lbx"].reshape(nodes, dof).T, bounds["ubx"].reshape(nodes, dof).T)
+
+    # --- solve
+    try:
+        sol = solver(x0=x0.reshape(-1, order="F"), p=par.reshape(-1, order="F"), **bounds)
+    except RuntimeError as exc:
+        return Plan(np.tile(problem.start, (nodes, 1, 1)), Status.FAILED, f"IPOPT failed: {exc}", info=info)
+    stats = solver.stats()
+    x = np.asarray(sol["x"]).reshape(nodes, dof)
+    # IPOPT returns bounds to the last bit already (bound_relax_factor = 0); clip guards round-off.
+    x = np.clip(x, bounds["lbx"].reshape(nodes, dof), bounds["ubx"].reshape(nodes, dof))
+    status_text = stats.get("return_status", "unknown")
+    iters = int(stats.get("iter_count", 0))
+    info.update({"ipopt_status": status_text, "ipopt_iterations": iters, "objective": float(sol["f"])})
+    g = np.asarray(sol["g"]).reshape(nodes, -1)
+    pos_res = np.linalg.norm(g[:, :3], axis=1)
+    dir_res = np.arcsin(np.clip(np.linalg.norm(g[:, 3:5], axis=1), 0, 1))
+    bad = np.flatnonzero((pos_res > opts.pos_tol) | (dir_res > math.radians(opts.dir_tol_deg)))
+    if stats.get("success"):
+        status, msg = Status.OK, f"IPOPT: {status_text} in {iters} iterations"
+    elif status_text in ("Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility"):
+        status, msg = Status.UNREACHABLE, f"IPOPT: {status_text}; {len(bad)} node(s) off target"
+    else:
+        status, msg = Status.FAILED, f"IPOPT: {status_text} after {iters} iterations"
+    return Plan(
+        active=x.reshape(nodes, -1, 2),
+        status=status,
+        message=msg,
+        iterations=iters,
+        unreachable_nodes=bad.tolist() if status is not Status.OK else [],
+        info=info,
+    )
+
+
+def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
+    """Build the NLP (once per arm, node count and options) and the qp seed's model."""
+    _build(problem, opts)
+    if opts.init == "qp":
+        prepare_qp(problem, QPOptions(limits=opts.limits))

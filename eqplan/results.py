@@ -1,0 +1,113 @@
+"""Result files (ARM.md section 5): ``trajectory.csv`` and ``summary.json``.
+
+Files are written to temporary names in the target folder and renamed into
+place only when all of them are complete, so a failed or interrupted run
+never leaves a half-written result.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .planners.base import Trajectory
+
+
+def csv_header(segments: int) -> list[str]:
+    """The column names of ``trajectory.csv`` for an arm of ``segments`` segments."""
+    idx = range(1, segments + 1)
+    return (
+        ["node", "t", "px", "py", "pz", "ax", "ay", "az"]
+        + [f"pitch_{i}" for i in idx]
+        + [f"yaw_{i}" for i in idx]
+        + [f"beta_{i}" for i in idx]
+        + [f"alpha_{i}" for i in idx]
+        + ["pos_err_m", "dir_err_deg"]
+    )
+
+
+def trajectory_csv(traj: Trajectory) -> str:
+    """The text of ``trajectory.csv``: one row per node, angles in [rad], full precision."""
+    tg, n = traj.problem.targets, traj.problem.arm.segments
+    beta, alpha = traj.equivalent
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(csv_header(n))
+    for k in range(tg.nodes):
+        row = [tg.times[k], *tg.positions[k], *tg.directions[k]]
+        row += [*traj.active[k, :, 0], *traj.active[k, :, 1], *beta[k], *alpha[k]]
+        row += [traj.measured.pos_err_m[k], traj.measured.dir_err_deg[k]]
+        w.writerow([k] + [repr(float(v)) for v in row])
+    return buf.getvalue()
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _finite(obj):
+    """JSON has no NaN/inf: map them to None (never expected, but never invalid JSON)."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def to_json(data) -> str:
+    """Pretty, strict JSON text of ``data`` (numpy values converted)."""
+    return json.dumps(_finite(json.loads(json.dumps(data, default=_json_default))), indent=2, allow_nan=False) + "\n"
+
+
+def write_atomically(files: dict[Path, str]) -> None:
+    """Write every ``path: text`` to a temporary file beside it, then rename all into place."""
+    temps = []
+    try:
+        for path, text in files.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            temps.append((tmp, path))
+            with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+                fh.write(text)
+        for tmp, path in temps:
+            os.replace(tmp, path)
+    finally:
+        for tmp, _ in temps:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+
+
+def write_results(traj: Trajectory, out_dir) -> dict[str, Path]:
+    """Write ``trajectory.csv`` and ``summary.json`` of ``traj`` into ``out_dir``."""
+    out = Path(out_dir)
+    files = {out / "trajectory.csv": trajectory_csv(traj), out / "summary.json": to_json(traj.summary)}
+    write_atomically(files)
+    return {p.name: p for p in files}
+
+
+def read_trajectory_csv(path) -> dict[str, np.ndarray]:
+    """Columns of a ``trajectory.csv`` as float arrays, by header name."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], np.array(rows[1:], dtype=float)
+    return {name: body[:, i] for i, name in enumerate(header)}
+
+
+def default_out_dir(problem_name: str, planner: str, root="results") -> Path:
+    """``results/<problem>/<planner>/``."""
+    return Path(root) / problem_name / planner

@@ -1,0 +1,39 @@
+"""Shared fixtures and helpers of the test suite."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import eqplan
+from eqplan.problem import problem_from_dict
+
+PAPER = "problems/paper_arc.toml"
+
+
+@pytest.fixture(scope="session")
+def paper():
+    return eqplan.load_problem(PAPER)
+
+
+def random_active(rng: np.random.Generator, arm, count: int, limit: float | None = None) -> np.ndarray:
+    """(count, N, 2) active angles uniform in the box (or in +/- limit) [rad]."""
+    lim = arm.joint_limit if limit is None else limit
+    return rng.uniform(-lim, lim, size=(count, arm.segments, 2))
+
+
+def make_problem(segments=2, joints=3, lengths=0.1, limit_deg=15.0, task=None, start="straight"):
+    """A Problem from keyword values, through the same checks as a file."""
+    if task is None:
+        task = {
+            "kind": "waypoints",
+            "points": [[0.05, 0.02, segments * joints * 0.1 - 0.03]],
+            "direction": [0.3, 0.1, 1.0],
+            "node_time": 0.1,
+        }
+    data = {
+        "arm": {"segments": segments, "joints_per_segment": joints, "link_length": lengths, "joint_limit_deg": limit_deg},
+        "start": {"active_deg": start},
+        "task": task,
+    }
+    return problem_from_dict(data, name=f"test_{segments}x{joints}")
