@@ -40,7 +40,9 @@ def _parse_options(planner: str, pairs: list[str]) -> dict:
         if not sep:
             raise UsageError(f"option {pair!r}: expected KEY=VALUE")
         if key not in fields:
-            raise UsageError(f"unknown option {key!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}")
+            raise UsageError(
+                f"unknown option {key!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}"
+            )
         hint = hints[key]
         try:
             if value.lower() == "none" and type(None) in typing.get_args(hint):
@@ -64,7 +66,15 @@ def _fmt(x: float) -> str:
 
 def summary_table(trajs: list[Trajectory]) -> str:
     """A plain-text table of the main figures, one row per trajectory."""
-    head = ["planner", "status", "max pos err [m]", "max dir err [deg]", "box excess [deg]", "time [s]", "iters"]
+    head = [
+        "planner",
+        "status",
+        "max pos err [m]",
+        "max dir err [deg]",
+        "box excess [deg]",
+        "time [s]",
+        "iters",
+    ]
     rows = [
         [
             t.planner,
@@ -78,7 +88,7 @@ def summary_table(trajs: list[Trajectory]) -> str:
         for t in trajs
     ]
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
-    line = lambda r: "  ".join(c.ljust(w) for c, w in zip(r, widths))  # noqa: E731
+    line = lambda r: "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True))  # noqa: E731
     return "\n".join([line(head), line(["-" * w for w in widths]), *map(line, rows)])
 
 
@@ -90,7 +100,10 @@ def cmd_info(args) -> int:
     print(f"relaxed  alpha <= {np.degrees(arm.relaxed.alpha_max):.4g} deg (paper eq. 29)")
     tg = problem.targets
     reach = np.linalg.norm(tg.positions, axis=1).max()
-    print(f"task     {problem.task['kind']}, {tg.nodes} nodes over {tg.times[-1]:g} s, farthest target {reach:.4g} m from the base")
+    print(
+        f"task     {problem.task['kind']}, {tg.nodes} nodes over {tg.times[-1]:g} s, "
+        f"farthest target {reach:.4g} m from the base"
+    )
     return EXIT_OK
 
 
@@ -127,7 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("problem", nargs="?", help=problem_help)
     p.add_argument("--planner", choices=sorted(PLANNERS), default="qp", help="default: qp")
     p.add_argument("--out", help="output folder; default results/<problem>/<planner>/")
-    p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE", help="planner option, repeatable (e.g. -o solver=osqp)")
+    p.add_argument(
+        "-o",
+        "--option",
+        action="append",
+        metavar="KEY=VALUE",
+        help="planner option, repeatable (e.g. -o solver=osqp)",
+    )
     p.set_defaults(func=cmd_solve)
     return ap
 

@@ -163,12 +163,15 @@ def _arm(path, data) -> Arm:
     ll = r.get("link_length")
     if isinstance(ll, list):
         if len(ll) != n_seg:
-            r.fail("link_length", f"expected a list of exactly {n_seg} lengths (one per segment), found {len(ll)}")
+            r.fail(
+                "link_length",
+                f"expected a list of exactly {n_seg} lengths (one per segment), found {len(ll)}",
+            )
         lengths = tuple(r.number("link_length", x, minimum=0.0) for x in ll)
     else:
         lengths = (r.number("link_length", ll, minimum=0.0),) * n_seg
     limit = r.number("joint_limit_deg", minimum=0.0, maximum=90.0)
-    return Arm(n_seg, n_joint, lengths, math.radians(limit))
+    return Arm(n_seg, n_joint, lengths, float(np.radians(limit)))
 
 
 def _start(path, data, arm: Arm) -> np.ndarray:
@@ -183,16 +186,15 @@ def _start(path, data, arm: Arm) -> np.ndarray:
     if not isinstance(v, list) or len(v) != arm.segments:
         r.fail("active_deg", f"expected {expected}, found {v!r}")
     pairs = np.array([r.vector("active_deg", pair, length=2) for pair in v])
-    limit = math.degrees(arm.joint_limit)
-    worst = np.abs(pairs).max()
-    if worst > limit:
-        i, k = np.unravel_index(np.abs(pairs).argmax(), pairs.shape)
+    rad = np.radians(pairs)
+    if np.abs(rad).max() > arm.joint_limit:  # the same conversion as the limit's: a corner is inside
+        i, k = np.unravel_index(np.abs(rad).argmax(), rad.shape)
         r.fail(
             "active_deg",
             f"segment {i + 1} {'pitch' if k == 0 else 'yaw'} is {pairs[i, k]:g} deg, "
-            f"outside the box +/-{limit:g} deg ([arm] joint_limit_deg)",
+            f"outside the box +/-{math.degrees(arm.joint_limit):g} deg ([arm] joint_limit_deg)",
         )
-    return np.radians(pairs)
+    return rad
 
 
 def _arc(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
@@ -225,7 +227,9 @@ def _waypoints(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
     nodes = len(pos)
     has_one, has_many = "direction" in r.table, "directions" in r.table
     if has_one == has_many:
-        r.fail("direction", "give exactly one of `direction` (for all points) or `directions` (one per point)")
+        r.fail(
+            "direction", "give exactly one of `direction` (for all points) or `directions` (one per point)"
+        )
     if has_one:
         d = np.tile(_unit(r.vector("direction", nonzero=True)), (nodes, 1))
     else:
@@ -237,7 +241,10 @@ def _waypoints(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
 
 
 _TASKS = {
-    "arc": ({"kind", "center", "radius_vector", "normal", "angle_deg", "nodes", "node_time", "direction"}, _arc),
+    "arc": (
+        {"kind", "center", "radius_vector", "normal", "angle_deg", "nodes", "node_time", "direction"},
+        _arc,
+    ),
     "waypoints": ({"kind", "points", "direction", "directions", "node_time"}, _waypoints),
 }
 

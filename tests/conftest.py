@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
+from hypothesis import settings
 
 import eqplan
 from eqplan.problem import problem_from_dict
@@ -32,8 +35,20 @@ def make_problem(segments=2, joints=3, lengths=0.1, limit_deg=15.0, task=None, s
             "node_time": 0.1,
         }
     data = {
-        "arm": {"segments": segments, "joints_per_segment": joints, "link_length": lengths, "joint_limit_deg": limit_deg},
+        "arm": {
+            "segments": segments,
+            "joints_per_segment": joints,
+            "link_length": lengths,
+            "joint_limit_deg": limit_deg,
+        },
         "start": {"active_deg": start},
         "task": task,
     }
     return problem_from_dict(data, name=f"test_{segments}x{joints}")
+
+
+# Property tests draw the same examples on every run (CI must not flake); a
+# developer can explore further with HYPOTHESIS_PROFILE=explore.
+settings.register_profile("ci", derandomize=True)
+settings.register_profile("explore", max_examples=1000)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -69,9 +69,7 @@ class Arm:
         if int(self.segments) != self.segments or self.segments < 1:
             raise ValueError(f"segments must be an integer >= 1, got {self.segments!r}")
         if int(self.joints_per_segment) != self.joints_per_segment or self.joints_per_segment < 1:
-            raise ValueError(
-                f"joints_per_segment must be an integer >= 1, got {self.joints_per_segment!r}"
-            )
+            raise ValueError(f"joints_per_segment must be an integer >= 1, got {self.joints_per_segment!r}")
         lengths = tuple(float(x) for x in self.link_lengths)
         if len(lengths) != self.segments or not all(np.isfinite(x) and x > 0 for x in lengths):
             raise ValueError(f"link_lengths must be {self.segments} positive lengths, got {lengths}")
@@ -201,9 +199,7 @@ class Arm:
     def _flat(self, active) -> tuple[np.ndarray, tuple[int, ...]]:
         a = np.asarray(active, dtype=float)
         if a.shape[-2:] != (self.segments, 2):
-            raise ValueError(
-                f"active angles must have shape (..., {self.segments}, 2), got {a.shape}"
-            )
+            raise ValueError(f"active angles must have shape (..., {self.segments}, 2), got {a.shape}")
         return a.reshape(-1, self.dof), a.shape[:-2]
 
     def _eval_frames(self, one: FastFunction, many: BatchFunction, active) -> np.ndarray:
@@ -241,8 +237,7 @@ class Arm:
             raise ValueError("chain_frames takes one configuration of shape (N, 2)")
         frames = self._chain_frames_function(flat[0])
         return [
-            (kind, i, j, np.asarray(frames[k]))
-            for k, (kind, i, j) in enumerate(self._chain_frame_labels)
+            (kind, i, j, np.asarray(frames[k])) for k, (kind, i, j) in enumerate(self._chain_frame_labels)
         ]
 
     @cached_property

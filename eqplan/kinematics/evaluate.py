@@ -59,8 +59,12 @@ def compiled(f: ca.Function) -> ca.Function:
         return f
     opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
     try:
-        return ca.Function(f.name(), f.sx_in() if f.is_a("SXFunction") else f.mx_in(),
-                           f.call(f.sx_in() if f.is_a("SXFunction") else f.mx_in()), opts)
+        return ca.Function(
+            f.name(),
+            f.sx_in() if f.is_a("SXFunction") else f.mx_in(),
+            f.call(f.sx_in() if f.is_a("SXFunction") else f.mx_in()),
+            opts,
+        )
     except RuntimeError as exc:
         log.warning("could not compile %s, using CasADi's VM: %s", f.name(), exc)
         return f
@@ -85,7 +89,9 @@ class FastFunction:
             self._buf.set_res(i, memoryview(r))
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
-        for dst, src in zip(self._args, args):
+        if len(args) != len(self._args):
+            raise TypeError(f"{self.function.name()} takes {len(self._args)} arguments, got {len(args)}")
+        for dst, src in zip(self._args, args, strict=True):
             dst[:] = src
         self._trigger()
         return self._res

@@ -16,9 +16,7 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 
-NUMPY = SimpleNamespace(
-    sin=np.sin, cos=np.cos, sqrt=np.sqrt, atan2=np.arctan2, where=np.where, name="numpy"
-)
+NUMPY = SimpleNamespace(sin=np.sin, cos=np.cos, sqrt=np.sqrt, atan2=np.arctan2, where=np.where, name="numpy")
 """Numeric back-end (``where`` evaluates both branches; callers silence warnings)."""
 
 CASADI = SimpleNamespace(

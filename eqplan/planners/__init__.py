@@ -44,9 +44,13 @@ def register(spec: PlannerSpec) -> None:
     PLANNERS[spec.name] = spec
 
 
-register(PlannerSpec("rr", plan_rr, RROptions, "the paper's resolved-rate method (pseudo-inverse)", prepare_rr))
+register(
+    PlannerSpec("rr", plan_rr, RROptions, "the paper's resolved-rate method (pseudo-inverse)", prepare_rr)
+)
 register(PlannerSpec("qp", plan_qp, QPOptions, "QP differential IK, hardware box held exactly", prepare_qp))
-register(PlannerSpec("nlp", plan_nlp, NLPOptions, "whole-trajectory NLP (IPOPT), smoothest motion", prepare_nlp))
+register(
+    PlannerSpec("nlp", plan_nlp, NLPOptions, "whole-trajectory NLP (IPOPT), smoothest motion", prepare_nlp)
+)
 
 
 def planner_options(planner: str, **options):

@@ -11,6 +11,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from ..kinematics.arm import Arm
@@ -19,10 +20,8 @@ from ..kinematics.evaluate import FastFunction, compiled
 from ..problem import Problem
 from ..verify import Measured
 
-import casadi as ca
 
-
-class Status(str, enum.Enum):
+class Status(enum.StrEnum):
     """Outcome of a plan."""
 
     OK = "ok"
@@ -103,8 +102,12 @@ class Trajectory:
             "solve_time_s": self.solve_time_s,
             "iterations": int(self.plan.iterations),
             "unreachable_nodes": list(self.plan.unreachable_nodes),
-            "joint_path_length_rad": float(np.linalg.norm(np.diff(self.active.reshape(len(self.active), -1), axis=0), axis=1).sum()),
-            "max_joint_step_deg": float(np.degrees(np.abs(np.diff(self.active, axis=0))).max()) if len(self.active) > 1 else 0.0,
+            "joint_path_length_rad": float(
+                np.linalg.norm(np.diff(self.active.reshape(len(self.active), -1), axis=0), axis=1).sum()
+            ),
+            "max_joint_step_deg": float(np.degrees(np.abs(np.diff(self.active, axis=0))).max())
+            if len(self.active) > 1
+            else 0.0,
             "errors_measured_on": f"{p.arm.axes}-axis chain",
             **self.plan.info,
         }
@@ -140,12 +143,19 @@ class TipModel:
         self._fast = FastFunction(compiled(self.function))
         self.dof = arm.dof
 
-    def __call__(self, q: np.ndarray, p_t: np.ndarray, a_t: np.ndarray) -> "TipState":
+    def __call__(self, q: np.ndarray, p_t: np.ndarray, a_t: np.ndarray) -> TipState:
         p, a, r, j, jtj, jtr, err = self._fast(q, p_t, a_t)
         n = self.dof
         return TipState(
-            p.copy(), a.copy(), r.copy(), j.reshape(n, 6).T.copy(), jtj.reshape(n, n).copy(),
-            jtr.copy(), float(err[0]), float(err[1]), float(err[2]),
+            p.copy(),
+            a.copy(),
+            r.copy(),
+            j.reshape(n, 6).T.copy(),
+            jtj.reshape(n, n).copy(),
+            jtr.copy(),
+            float(err[0]),
+            float(err[1]),
+            float(err[2]),
         )
 
 

@@ -5,11 +5,15 @@ Sections, in the order of the code:
 * decision variables: the active angles of every node, ``Q`` (2N x nodes) [rad];
 * objective: joint motion, ``|q_0 - q_start|^2 + sum_k |q_k - q_{k-1}|^2``
   (smoothness; the first term keeps the first node near the start);
-* constraints, at every node ``k``: the tip position equals the target,
+* constraints, at every node ``k`` (when the arm has at least 5 angles): the tip position equals the target,
   ``p(q_k) = p_t`` (3), and the tip direction equals the target's, written as
   ``B_k^T a(q_k) = 0`` with ``B_k`` an orthonormal basis of the plane
   perpendicular to ``a_t`` (2 independent equations) and ``a(q_k) . a_t >= 0``
   (excludes the opposite direction);
+* an arm of fewer than 5 angles (N <= 2) cannot meet 5 equations per node in
+  general: there the objective is the task's least squares instead,
+  ``sum_k |p(q_k) - p_t|^2 + |a(q_k) - a_t|^2``, and each node's answer is
+  polished by Gauss-Newton to the tolerance;
 * limits: the hardware box as bounds on ``Q`` (``limits="box"``, default), or
   the paper's relaxed limit ``cos(p_i) cos(y_i) >= cos(alpha_max)``
   (``limits="relaxed"``);
@@ -32,12 +36,14 @@ import casadi as ca
 import numpy as np
 
 from ..problem import Problem
-from .base import Plan, Status
-from .qp import QPOptions, _tangent_basis, plan_qp, prepare_qp
+from .base import Plan, Status, tip_model
+from .qp import QPOptions, _NodeSolver, _tangent_basis, plan_qp, prepare_qp
 
 log = logging.getLogger(__name__)
 
 LIMIT_MODES = ("box", "relaxed")
+#: Task equations per node: 3 for the position, 2 for the direction.
+TASK_ROWS = 5
 INITS = ("qp", "start")
 
 
@@ -81,13 +87,16 @@ def _build(problem: Problem, opts: NLPOptions):
         return _solvers[key]
 
     # --- one node's constraints, mapped over all nodes
+    least_squares = dof < TASK_ROWS
     q = arm.q_sym
     t = arm.tip_sym(q)
     p_t, a_t, basis = ca.SX.sym("p_t", 3), ca.SX.sym("a_t", 3), ca.SX.sym("B", 2, 3)
-    rows = [t[:3, 3] - p_t, basis @ t[:3, 2], ca.dot(t[:3, 2], a_t)]
+    rows = [] if least_squares else [t[:3, 3] - p_t, basis @ t[:3, 2]]
+    rows.append(ca.dot(t[:3, 2], a_t))
     if opts.limits == "relaxed":
         rows += [ca.cos(q[2 * i]) * ca.cos(q[2 * i + 1]) for i in range(arm.segments)]
-    node = ca.Function("node", [q, p_t, a_t, ca.vec(basis)], [ca.vertcat(*rows)])
+    residual = ca.sumsqr(ca.vertcat(t[:3, 3] - p_t, t[:3, 2] - a_t))
+    node = ca.Function("node", [q, p_t, a_t, ca.vec(basis)], [ca.vertcat(*rows), residual])
     all_nodes = node.map(nodes, "serial")
 
     # --- decision variables and parameters
@@ -96,9 +105,11 @@ def _build(problem: Problem, opts: NLPOptions):
     # --- objective: joint motion from the start and between nodes
     q_start = par[12:, 0]
     diffs = ca.horzcat(x[:, 0] - q_start, x[:, 1:] - x[:, :-1])
-    f = ca.sumsqr(diffs)
+    g_all, res_all = all_nodes(x, par[0:3, :], par[3:6, :], par[6:12, :])
+    # fewer angles than task rows: the task is the objective (least squares), not a constraint
+    f = ca.sum2(res_all) if least_squares else ca.sumsqr(diffs)
     # --- constraints
-    g = ca.vec(all_nodes(x, par[0:3, :], par[3:6, :], par[6:12, :]))
+    g = ca.vec(g_all)
     nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
     ipopt = {
         "ipopt.print_level": 0,
@@ -113,8 +124,9 @@ def _build(problem: Problem, opts: NLPOptions):
     }
     solver = ca.nlpsol("trajectory", "ipopt", nlp, ipopt)
     # --- constraint bounds per node: 5 equalities, a . a_t >= 0, relaxed limits
-    lo = [0.0] * 5 + [0.0]
-    hi = [0.0] * 5 + [ca.inf]
+    eq = 0 if least_squares else TASK_ROWS
+    lo = [0.0] * eq + [0.0]
+    hi = [0.0] * eq + [ca.inf]
     if opts.limits == "relaxed":
         cmin = arm.relaxed.cos_bound()
         lo += [cmin] * arm.segments
@@ -126,8 +138,35 @@ def _build(problem: Problem, opts: NLPOptions):
         amax = arm.relaxed.alpha_max
         lb, ub = np.full(dof, -amax), np.full(dof, amax)
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
-    _solvers[key] = (solver, bounds)
-    return solver, bounds
+    bounds_info = {"least_squares": least_squares}
+    _solvers[key] = (solver, bounds, bounds_info)
+    return solver, bounds, bounds_info
+
+
+def _polish(problem: Problem, opts: NLPOptions, x: np.ndarray, bounds) -> np.ndarray:
+    """Gauss-Newton steps per node from IPOPT's least-squares answer down to the tolerance.
+
+    IPOPT stops on the gradient of ``sum |r|^2``, which is ``~|J| |r|``: it
+    cannot tell 1e-8 m from 1e-12 m.  The answer is unique for 2N < 5, so
+    polishing it does not change the plan, only its last digits.
+    """
+    solver = _NodeSolver(problem, QPOptions(limits=opts.limits))
+    lb = bounds["lbx"][: problem.arm.dof]
+    ub = bounds["ubx"][: problem.arm.dof]
+    tg = problem.targets
+    out = x.copy()
+    for k in range(len(x)):
+        out[k] = solver.converge(
+            x[k],
+            tg.positions[k],
+            tg.directions[k],
+            (lb, ub),
+            pos_tol=opts.pos_tol * 0.5,
+            dir_tol=math.radians(opts.dir_tol_deg) * 0.5,
+            posture=False,
+            max_iter=10,
+        )[0]
+    return out
 
 
 def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
@@ -135,7 +174,7 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
     opts = opts or NLPOptions()
     arm, tg = problem.arm, problem.targets
     nodes, dof = tg.nodes, arm.dof
-    solver, bounds = _build(problem, opts)
+    solver, bounds, form = _build(problem, opts)
 
     # --- parameters: the targets and the start
     par = np.zeros((12 + dof, nodes))
@@ -148,7 +187,9 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
     # --- initial guess
     info: dict = {"options": asdict(opts)}
     if opts.init == "qp":
-        seed = plan_qp(problem, QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg))
+        seed = plan_qp(
+            problem, QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg)
+        )
         x0 = seed.active.reshape(nodes, dof).T
         info["init_status"] = seed.status.value
     else:
@@ -167,12 +208,21 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
     status_text = stats.get("return_status", "unknown")
     iters = int(stats.get("iter_count", 0))
     info.update({"ipopt_status": status_text, "ipopt_iterations": iters, "objective": float(sol["f"])})
-    g = np.asarray(sol["g"]).reshape(nodes, -1)
-    pos_res = np.linalg.norm(g[:, :3], axis=1)
-    dir_res = np.arcsin(np.clip(np.linalg.norm(g[:, 3:5], axis=1), 0, 1))
-    bad = np.flatnonzero((pos_res > opts.pos_tol) | (dir_res > math.radians(opts.dir_tol_deg)))
-    if stats.get("success"):
+    info["formulation"] = "least squares (2N < 5)" if form["least_squares"] else "task as constraints"
+    if form["least_squares"]:
+        x = _polish(problem, opts, x, bounds)
+    model = tip_model(arm)
+    errs = np.array(
+        [
+            (s.pos_err, s.dir_err)
+            for s in (model(x[k], tg.positions[k], tg.directions[k]) for k in range(nodes))
+        ]
+    )
+    bad = np.flatnonzero((errs[:, 0] > opts.pos_tol) | (errs[:, 1] > math.radians(opts.dir_tol_deg)))
+    if stats.get("success") and len(bad) == 0:
         status, msg = Status.OK, f"IPOPT: {status_text} in {iters} iterations"
+    elif stats.get("success"):
+        status, msg = Status.UNREACHABLE, f"IPOPT: {status_text}, but {len(bad)} node(s) off target"
     elif status_text in ("Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility"):
         status, msg = Status.UNREACHABLE, f"IPOPT: {status_text}; {len(bad)} node(s) off target"
     else:
@@ -190,5 +240,6 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
 def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
     """Build the NLP (once per arm, node count and options) and the qp seed's model."""
     _build(problem, opts)
+    tip_model(problem.arm)
     if opts.init == "qp":
         prepare_qp(problem, QPOptions(limits=opts.limits))

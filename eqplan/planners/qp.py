@@ -47,11 +47,11 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import qpsolvers
+from scipy import sparse
 
 from ..problem import Problem
 from .base import Plan, Status, tip_model
@@ -107,7 +107,7 @@ class QPOptions:
 
 _SOLVER_SETTINGS = {
     # OSQP is a first-order method: ask for an accurate, polished answer.
-    "osqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "max_iter": 20000},
+    "osqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "max_iter": 20000, "raise_error": False},
 }
 
 
@@ -164,12 +164,17 @@ class _NodeSolver:
         self.model = tip_model(problem.arm)
         self.limits = _Limits(problem, opts.limits)
         self.settings = _SOLVER_SETTINGS.get(opts.solver, {})
+        self.sparse = opts.solver in qpsolvers.sparse_solvers and opts.solver not in qpsolvers.dense_solvers
         self.dir_tol = math.radians(opts.dir_tol_deg)
         self.qp_solves = 0
         self.eye = np.eye(problem.arm.dof)
 
     def _qp(self, h, g, lb, ub, G=None, hh=None, A=None, b=None):
         self.qp_solves += 1
+        if self.sparse:
+            h = sparse.csc_matrix(h)
+            G = None if G is None else sparse.csc_matrix(G)
+            A = None if A is None else sparse.csc_matrix(A)
         try:
             return qpsolvers.solve_qp(
                 h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings
@@ -268,7 +273,9 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng):
         s_try = min(1.0, s + ds)
         pt = p0 + s_try * (p_t - p0)
         at = _slerp(a0, a_t, s_try)
-        q2, ok2, it2, _, _ = solver.converge(qh, pt, at, bounds, posture=False, max_iter=opts.max_iter, **loose)
+        q2, ok2, it2, _, _ = solver.converge(
+            qh, pt, at, bounds, posture=False, max_iter=opts.max_iter, **loose
+        )
         total += it2
         if ok2:
             s, qh = s_try, q2
@@ -276,7 +283,9 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng):
         else:
             ds /= 2
     if s >= 1.0:
-        q1, ok, it, ep, ed = solver.converge(qh, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
+        q1, ok, it, ep, ed = solver.converge(
+            qh, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol
+        )
         total += it
         if ok:
             return q1, True, total, ep, ed
@@ -285,7 +294,9 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng):
     lb, ub = bounds
     for _ in range(opts.restarts):
         q0 = solver.limits.project(rng.uniform(lb, ub))
-        q1, ok, it, ep, ed = solver.converge(q0, p_t, a_t, bounds, posture=False, max_iter=3 * opts.max_iter, **tol)
+        q1, ok, it, ep, ed = solver.converge(
+            q0, p_t, a_t, bounds, posture=False, max_iter=3 * opts.max_iter, **tol
+        )
         total += it
         if ok:
             return q1, True, total, ep, ed

@@ -117,7 +117,9 @@ def plan_rr(problem: Problem, opts: RROptions | None = None) -> Plan:
         for _ in range(node_steps[k]):
             p, a, jac = model(e)
             j = jac.reshape(2 * n, 6).T
-            cross = np.array([a[1] * a_t[2] - a[2] * a_t[1], a[2] * a_t[0] - a[0] * a_t[2], a[0] * a_t[1] - a[1] * a_t[0]])
+            cross = np.array(
+                [a[1] * a_t[2] - a[2] * a_t[1], a[2] * a_t[0] - a[0] * a_t[2], a[0] * a_t[1] - a[1] * a_t[0]]
+            )
             s = math.sqrt(float(cross @ cross))
             phi = math.atan2(s, float(a @ a_t))
             d_o = cross * (phi / s) if s > 0 else np.zeros(3)

@@ -1,0 +1,97 @@
+"""Automatic Jacobians against central finite differences.
+
+Central differences with step h = 1e-6 rad have truncation error ~h^2 |f'''|
+(~1e-12 for an arm of a few metres) and round-off ~1e-16 |f| / h (~1e-10), so
+an agreement to 1e-6 relative to the Jacobian's norm (the issue's bound) can
+only fail when a derivative is wrong.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eqplan import Arm
+from eqplan.planners.base import tip_model
+from eqplan.planners.rr import equivalent_jacobian
+
+from .conftest import random_active
+
+H = 1e-6
+REL = 1e-6
+
+
+def central_difference(f, x):
+    cols = []
+    for k in range(len(x)):
+        dx = np.zeros_like(x)
+        dx[k] = H
+        cols.append((f(x + dx) - f(x - dx)) / (2 * H))
+    return np.stack(cols, axis=-1)
+
+
+def vee_of(rot_f, x):
+    """Angular-velocity Jacobian by differences: column k is vee(dR/dq_k R^T)."""
+    r = rot_f(x)
+    d = central_difference(lambda y: rot_f(y).reshape(-1), x).reshape(3, 3, -1)
+    w = np.einsum("ijk,lj->ilk", d, r)  # dR/dq_k R^T
+    return np.stack([w[2, 1], w[0, 2], w[1, 0]])
+
+
+def assert_close(auto, fd, what):
+    err = np.abs(auto - fd).max() / max(np.abs(fd).max(), 1e-300)
+    assert err <= REL, f"{what}: relative error {err:.3g}"
+
+
+@pytest.mark.parametrize(("segments", "joints"), [(1, 1), (2, 3), (3, 4), (5, 6), (4, 7)])
+def test_tip_jacobian_active(segments, joints):
+    rng = np.random.default_rng(segments * 10 + joints)
+    arm = Arm(segments, joints, tuple(rng.uniform(0.05, 0.15, segments)), np.radians(15))
+    configs = list(random_active(rng, arm, 4))
+    configs.append(np.zeros((segments, 2)))  # the straight arm, where (beta, alpha) is singular
+    for active in configs:
+        p, r, jp, jw = arm.tip_jacobian(active)
+        x = active.reshape(-1)
+        pos = lambda y: arm.fk_chain(y.reshape(-1, 2))[:3, 3]  # noqa: E731  (differences on the chain)
+        rot = lambda y: arm.fk_chain(y.reshape(-1, 2))[:3, :3]  # noqa: E731
+        assert_close(jp, central_difference(pos, x), "dp/dq")
+        assert_close(jw, vee_of(rot, x), "angular Jacobian")
+
+
+def test_planner_task_jacobian():
+    """The QP planner's residual Jacobian (6 x 2N) and its J^T J, J^T r."""
+    rng = np.random.default_rng(5)
+    arm = Arm(3, 5, (0.1, 0.1, 0.08), np.radians(15))
+    model = tip_model(arm)
+    p_t, a_t = np.array([0.1, 0.0, 1.2]), np.array([0.0, 0.6, 0.8])
+    for active in random_active(rng, arm, 4):
+        x = active.reshape(-1)
+        s = model(x, p_t, a_t)
+        fd = central_difference(lambda y: model(y, p_t, a_t).r, x)
+        assert_close(s.jac, fd, "task Jacobian")
+        np.testing.assert_allclose(s.jtj, s.jac.T @ s.jac, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(s.jtr, s.jac.T @ s.r, rtol=0, atol=1e-13)
+
+
+def test_equivalent_jacobian_paper_coordinates():
+    """J_Eq with respect to the paper's (beta, alpha), eqs. 7-12, away from alpha = 0."""
+    rng = np.random.default_rng(6)
+    arm = Arm(4, 6, (0.1,) * 4, np.radians(15))
+    f = equivalent_jacobian(arm)
+    for _ in range(4):
+        e = np.stack([rng.uniform(-np.pi, np.pi, 4), rng.uniform(0.05, 0.35, 4)], axis=-1).reshape(-1)
+        p, a, jac = (np.asarray(v) for v in f(e))
+        pos = lambda y: np.asarray(f(y)[0]).ravel()  # noqa: E731
+        assert_close(jac[:3], central_difference(pos, e), "J_v wrt (beta, alpha)")
+        # the angular rows: a's derivative is (angular velocity) x a
+        da = central_difference(lambda y: np.asarray(f(y)[1]).ravel(), e)
+        assert_close(np.cross(jac[3:].T, a.ravel()).T, da, "J_w wrt (beta, alpha)")
+
+
+def test_jacobians_finite_at_straight_arm():
+    """Reverse-mode derivatives through the straight segment's series stay finite."""
+    for segments, joints in [(5, 6), (5, 2), (8, 1)]:
+        arm = Arm(segments, joints, (0.1,) * segments, np.radians(15))
+        f = equivalent_jacobian(arm)
+        assert np.all(np.isfinite(np.asarray(f(np.zeros(2 * segments))[2])))
+        assert np.all(np.isfinite(arm.tip_jacobian(np.zeros((segments, 2)))[2]))

@@ -1,0 +1,234 @@
+"""Every planner on the paper's arc and on small arms, verified on the chain.
+
+Tolerances are the contract's: qp and nlp must put every node within 1e-12 m
+and 1e-10 deg of its target (measured on the 2Nn-axis chain, whose own
+round-off is ~1e-14 m for a 3 m arm), with no active angle beyond the box by
+even 1e-12 rad; rr must meet the paper's figures (1e-5 m, 1e-3 deg).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import eqplan
+from eqplan.cli import main
+from eqplan.results import csv_header, read_trajectory_csv, write_results
+
+from .conftest import make_problem
+from .test_kinematics import reference_chain
+
+POS, DIR = 1e-12, 1e-10
+BOX = 1e-12  # rad
+
+
+def assert_within(traj, pos=POS, direction=DIR, box=True):
+    s = traj.summary
+    assert s["max_pos_err_m"] <= pos, s
+    assert s["max_dir_err_deg"] <= direction, s
+    assert np.all(np.isfinite(traj.active))
+    if box:
+        assert np.abs(traj.active).max() <= traj.problem.arm.joint_limit + BOX
+        assert s["max_limit_violation_deg"] == 0.0
+
+
+@pytest.mark.parametrize("planner", ["qp", "nlp"])
+def test_paper_arc_exact_planners(paper, planner):
+    traj = eqplan.solve(paper, planner)
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert_within(traj)
+
+
+def test_paper_arc_qp_with_osqp(paper):
+    traj = eqplan.solve(paper, "qp", solver="osqp")
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert_within(traj)
+
+
+def test_paper_arc_rr_reproduces_the_paper_and_reports_its_box_excess(paper):
+    traj = eqplan.solve(paper, "rr")
+    s = traj.summary
+    assert traj.status is eqplan.Status.OK
+    assert s["max_pos_err_m"] < 1e-5 and s["max_dir_err_deg"] < 1e-3  # the paper's figures
+    # the relaxed limit (eq. 29) is held, the robot's box is not
+    assert s["max_relaxed_violation_deg"] <= 1e-9
+    assert s["max_limit_violation_deg"] > 1.0
+    assert s["max_limit_violation_deg"] == pytest.approx(np.degrees(np.abs(traj.active).max()) - 15.0)
+
+
+def test_qp_relaxed_mode_holds_the_papers_limit_exactly(paper):
+    traj = eqplan.solve(paper, "qp", limits="relaxed")
+    assert traj.status is eqplan.Status.OK
+    assert_within(traj, box=False)
+    _, alpha = traj.equivalent
+    assert alpha.max() <= paper.arm.relaxed.alpha_max + 1e-12
+
+
+def smooth_targets(arm, rng, nodes=12):
+    """Waypoints that the arm can reach: tip poses along a smooth path inside the box."""
+    a0, a1 = (rng.uniform(-0.8, 0.8, (arm.segments, 2)) * arm.joint_limit for _ in range(2))
+    s = np.linspace(0, 1, nodes)[:, None, None]
+    path = a0 + (a1 - a0) * (3 * s**2 - 2 * s**3)
+    frames = arm.fk_chain(path)
+    return frames[:, :3, 3], frames[:, :3, 2]
+
+
+@pytest.mark.parametrize(("segments", "joints"), [(1, 3), (2, 1), (2, 5), (3, 3), (3, 7)])
+@pytest.mark.parametrize("planner", ["qp", "nlp"])
+def test_small_arms_reach_reachable_waypoints(segments, joints, planner):
+    rng = np.random.default_rng(100 * segments + joints)
+    base = make_problem(segments, joints, lengths=0.1)
+    pos, dirs = smooth_targets(base.arm, rng)
+    problem = make_problem(
+        segments,
+        joints,
+        lengths=0.1,
+        task={"kind": "waypoints", "points": pos.tolist(), "directions": dirs.tolist(), "node_time": 0.1},
+    )
+    traj = eqplan.solve(problem, planner)
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert_within(traj)
+
+
+@pytest.mark.parametrize(("segments", "joints"), [(1, 3), (3, 3)])
+def test_small_arms_rr_runs_and_reports(segments, joints):
+    rng = np.random.default_rng(7 * segments + joints)
+    base = make_problem(segments, joints)
+    pos, dirs = smooth_targets(base.arm, rng)
+    problem = make_problem(
+        segments,
+        joints,
+        task={"kind": "waypoints", "points": pos.tolist(), "directions": dirs.tolist(), "node_time": 0.1},
+    )
+    traj = eqplan.solve(problem, "rr")
+    assert traj.status in (eqplan.Status.OK, eqplan.Status.INACCURATE)
+    assert np.all(np.isfinite(traj.active))
+    assert len(traj.measured.pos_err_m) == len(pos)
+
+
+def test_start_on_a_corner_of_the_box(paper):
+    lim = 15.0
+    corner = [[lim, -lim], [lim, lim], [-lim, lim], [-lim, -lim], [lim, lim]]
+    problem = make_problem(5, 6, task=paper.task, start=corner)
+    for planner in ["qp", "nlp"]:
+        traj = eqplan.solve(problem, planner)
+        assert traj.status is eqplan.Status.OK, (planner, traj.plan.message)
+        assert_within(traj)
+
+
+def test_unreachable_target_is_an_answer(tmp_path):
+    arm = make_problem(2, 3).arm
+    reachable = arm.fk_chain(np.radians([[5.0, -3.0], [2.0, 4.0]]))
+    p, a = reachable[:3, 3].tolist(), reachable[:3, 2].tolist()
+    problem = make_problem(
+        2,
+        3,
+        task={
+            "kind": "waypoints",
+            "points": [p, [0.0, 0.0, 3.0], p],
+            "directions": [a, a, a],
+            "node_time": 0.1,
+        },
+    )
+    for planner in ["qp", "nlp", "rr"]:
+        traj = eqplan.solve(problem, planner)
+        assert traj.status is not eqplan.Status.OK, planner
+        assert np.all(np.isfinite(traj.active)) and np.all(np.isfinite(traj.measured.pos_err_m))
+        # the files are still written, whole, with the residual of each node
+        files = write_results(traj, tmp_path / planner)
+        cols = read_trajectory_csv(files["trajectory.csv"])
+        assert len(cols["node"]) == 3 and cols["pos_err_m"][1] > 2.0
+    qp = eqplan.solve(problem, "qp")
+    assert qp.status is eqplan.Status.UNREACHABLE and qp.plan.unreachable_nodes == [1]
+    assert np.abs(qp.active).max() <= problem.arm.joint_limit + BOX
+
+
+def test_cli_unreachable_exit_code(tmp_path):
+    path = tmp_path / "far.toml"
+    path.write_text(
+        "[arm]\nsegments = 2\njoints_per_segment = 3\nlink_length = 0.1\njoint_limit_deg = 15.0\n"
+        '[task]\nkind = "waypoints"\npoints = [[0.0, 0.0, 2.0]]\n'
+        "direction = [0.0, 0.0, 1.0]\nnode_time = 0.1\n"
+    )
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "eqplan", "solve", str(path), "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 1, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "unreachable"
+    assert summary["max_pos_err_m"] > 1.0
+    assert not list(out.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("planner", ["rr", "qp", "nlp"])
+def test_reported_errors_equal_an_independent_recomputation(paper, planner, tmp_path):
+    traj = eqplan.solve(paper, planner)
+    files = write_results(traj, tmp_path)
+    cols = read_trajectory_csv(files["trajectory.csv"])
+    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0].split(",")
+    assert header == csv_header(5)
+    summary = json.loads(files["summary.json"].read_text())
+    n = paper.arm.segments
+    pos_err, dir_err = [], []
+    for k in range(len(cols["node"])):
+        active = np.array([[cols[f"pitch_{i}"][k], cols[f"yaw_{i}"][k]] for i in range(1, n + 1)])
+        t = reference_chain(paper.arm, active)  # an independent numpy product of 60 axes
+        target_p = np.array([cols["px"][k], cols["py"][k], cols["pz"][k]])
+        target_a = np.array([cols["ax"][k], cols["ay"][k], cols["az"][k]])
+        pos_err.append(np.linalg.norm(t[:3, 3] - target_p))
+        dir_err.append(
+            np.degrees(np.arctan2(np.linalg.norm(np.cross(t[:3, 2], target_a)), t[:3, 2] @ target_a))
+        )
+    # agreement to round-off of two different 60-axis products (~1e-14 m on a 3 m arm)
+    np.testing.assert_allclose(cols["pos_err_m"], pos_err, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(cols["dir_err_deg"], dir_err, rtol=0, atol=1e-11)
+    assert summary["max_pos_err_m"] == pytest.approx(max(cols["pos_err_m"]), rel=0, abs=0)
+    assert summary["planner"] == planner
+    lim = np.degrees(paper.arm.joint_limit)
+    angles = np.degrees(np.array([cols[f"{k}_{i}"] for k in ("pitch", "yaw") for i in range(1, n + 1)]))
+    assert summary["max_limit_violation_deg"] == pytest.approx(max(0.0, np.abs(angles).max() - lim), abs=1e-9)
+    # the equivalent angles in the file convert back to the active angles
+    beta = np.array([cols[f"beta_{i}"] for i in range(1, n + 1)]).T
+    alpha = np.array([cols[f"alpha_{i}"] for i in range(1, n + 1)]).T
+    back = eqplan.equivalent_to_active(beta, alpha)
+    act = np.stack(
+        [
+            np.array([cols[f"pitch_{i}"] for i in range(1, n + 1)]).T,
+            np.array([cols[f"yaw_{i}"] for i in range(1, n + 1)]).T,
+        ],
+        axis=-1,
+    )
+    np.testing.assert_allclose(back, act, atol=1e-12)
+
+
+def test_cli_solve_writes_the_contracts_files(tmp_path):
+    out = tmp_path / "res"
+    assert main(["solve", "--planner", "qp", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    for key in [
+        "planner",
+        "status",
+        "max_pos_err_m",
+        "max_dir_err_deg",
+        "max_limit_violation_deg",
+        "solve_time_s",
+        "problem",
+    ]:
+        assert key in summary
+    assert summary["status"] == "ok"
+
+
+def test_planner_option_errors(paper):
+    with pytest.raises(ValueError, match="unknown option 'kq'"):
+        eqplan.solve(paper, "rr", kq=3)
+    with pytest.raises(ValueError, match="unknown planner"):
+        eqplan.solve(paper, "magic")
+    with pytest.raises(ValueError, match="limits must be one of"):
+        eqplan.solve(paper, "qp", limits="soft")
