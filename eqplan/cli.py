@@ -40,9 +40,7 @@ def _parse_options(planner: str, pairs: list[str]) -> dict:
         if not sep:
             raise UsageError(f"option {pair!r}: expected KEY=VALUE")
         if key not in fields:
-            raise UsageError(
-                f"unknown option {key!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}"
-            )
+            raise UsageError(f"unknown option {key!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}")
         hint = hints[key]
         try:
             if value.lower() == "none" and type(None) in typing.get_args(hint):

@@ -227,9 +227,7 @@ def _waypoints(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
     nodes = len(pos)
     has_one, has_many = "direction" in r.table, "directions" in r.table
     if has_one == has_many:
-        r.fail(
-            "direction", "give exactly one of `direction` (for all points) or `directions` (one per point)"
-        )
+        r.fail("direction", "give exactly one of `direction` (for all points) or `directions` (one per point)")
     if has_one:
         d = np.tile(_unit(r.vector("direction", nonzero=True)), (nodes, 1))
     else:

@@ -71,10 +71,7 @@ def _finite(obj):
 
 def to_json(data) -> str:
     """Pretty, strict JSON text of ``data`` (numpy values converted)."""
-    return (
-        json.dumps(_finite(json.loads(json.dumps(data, default=_json_default))), indent=2, allow_nan=False)
-        + "\n"
-    )
+    return json.dumps(_finite(json.loads(json.dumps(data, default=_json_default))), indent=2, allow_nan=False) + "\n"
 
 
 def write_atomically(files: dict[Path, str]) -> None:

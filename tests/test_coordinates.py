@@ -47,9 +47,7 @@ def test_cos_alpha_is_cos_pitch_cos_yaw():
     rng = np.random.default_rng(13)
     active = rng.uniform(-0.5, 0.5, (1000, 1, 2))
     _, alpha = active_to_equivalent(active)
-    np.testing.assert_allclose(
-        np.cos(alpha[:, 0]), np.cos(active[:, 0, 0]) * np.cos(active[:, 0, 1]), atol=1e-15
-    )
+    np.testing.assert_allclose(np.cos(alpha[:, 0]), np.cos(active[:, 0, 0]) * np.cos(active[:, 0, 1]), atol=1e-15)
 
 
 def test_relaxed_limit_is_looser_than_the_box():

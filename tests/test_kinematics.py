@@ -86,9 +86,7 @@ def test_batch_equals_single_and_reference():
 def test_straight_arm_tip():
     arm = Arm(4, 3, (0.1, 0.2, 0.05, 0.3), np.radians(15))
     t = arm.fk(np.zeros((4, 2)))
-    np.testing.assert_allclose(
-        t, np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1.95], [0, 0, 0, 1]]), atol=1e-15
-    )
+    np.testing.assert_allclose(t, np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1.95], [0, 0, 0, 1]]), atol=1e-15)
 
 
 def test_single_pitch_bends_in_yz_plane():

@@ -183,9 +183,7 @@ def test_reported_errors_equal_an_independent_recomputation(paper, planner, tmp_
         target_p = np.array([cols["px"][k], cols["py"][k], cols["pz"][k]])
         target_a = np.array([cols["ax"][k], cols["ay"][k], cols["az"][k]])
         pos_err.append(np.linalg.norm(t[:3, 3] - target_p))
-        dir_err.append(
-            np.degrees(np.arctan2(np.linalg.norm(np.cross(t[:3, 2], target_a)), t[:3, 2] @ target_a))
-        )
+        dir_err.append(np.degrees(np.arctan2(np.linalg.norm(np.cross(t[:3, 2], target_a)), t[:3, 2] @ target_a)))
     # agreement to round-off of two different 60-axis products (~1e-14 m on a 3 m arm)
     np.testing.assert_allclose(cols["pos_err_m"], pos_err, rtol=0, atol=1e-13)
     np.testing.assert_allclose(cols["dir_err_deg"], dir_err, rtol=0, atol=1e-11)

@@ -28,9 +28,7 @@ def test_paper_arc_targets(paper):
     assert tg.nodes == 101
     np.testing.assert_allclose(tg.positions[0], [0.35, 0.25, 1.45], atol=1e-15)
     # after 100 deg about +z the radius vector (0, 0.3, 0) becomes 0.3 (-sin 100, cos 100, 0)
-    end = np.array([0.35, -0.05, 1.45]) + 0.3 * np.array(
-        [-np.sin(np.radians(100)), np.cos(np.radians(100)), 0]
-    )
+    end = np.array([0.35, -0.05, 1.45]) + 0.3 * np.array([-np.sin(np.radians(100)), np.cos(np.radians(100)), 0])
     np.testing.assert_allclose(tg.positions[-1], end, atol=1e-15)
     np.testing.assert_allclose(np.linalg.norm(tg.positions - [0.35, -0.05, 1.45], axis=1), 0.3, atol=1e-15)
     np.testing.assert_allclose(tg.directions, np.tile([1.0, 0, 0], (101, 1)))

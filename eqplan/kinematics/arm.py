@@ -25,7 +25,7 @@ import numpy as np
 from .chain import chain_frames
 from .coordinates import equivalent_to_active, relaxed_alpha_max
 from .equivalent import arm_frames
-from .evaluate import BatchFunction, FastFunction
+from .evaluate import BatchFunction, FastFunction, compiled
 from .limits import BoxLimit, RelaxedLimit
 from .rotations import CASADI, qmatrix
 
@@ -171,9 +171,7 @@ class Arm:
         p, r = t[:3, 3], t[:3, :3]
         jp = ca.jacobian(p, q)
         jw = angular_jacobian(r, q)
-        return ca.Function(
-            "tip_jacobian", [q], [p, r, ca.densify(jp), ca.densify(jw)], ["q"], ["p", "R", "Jp", "Jw"]
-        )
+        return ca.Function("tip_jacobian", [q], [p, r, ca.densify(jp), ca.densify(jw)], ["q"], ["p", "R", "Jp", "Jw"])
 
     @cached_property
     def _fast_fk(self) -> FastFunction:
@@ -193,7 +191,7 @@ class Arm:
 
     @cached_property
     def _fast_jacobian(self) -> FastFunction:
-        return FastFunction(self.jacobian_function)
+        return FastFunction(compiled(self.jacobian_function))
 
     # ------------------------------------------------------------ numerics
     def _flat(self, active) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -236,9 +234,7 @@ class Arm:
         if lead != ():
             raise ValueError("chain_frames takes one configuration of shape (N, 2)")
         frames = self._chain_frames_function(flat[0])
-        return [
-            (kind, i, j, np.asarray(frames[k])) for k, (kind, i, j) in enumerate(self._chain_frame_labels)
-        ]
+        return [(kind, i, j, np.asarray(frames[k])) for k, (kind, i, j) in enumerate(self._chain_frame_labels)]
 
     @cached_property
     def _chain_frame_labels(self) -> list[tuple[str, int, int]]:

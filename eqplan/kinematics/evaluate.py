@@ -11,12 +11,15 @@ and through CasADi's virtual machine, with a logged warning, when not.  Set
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import ctypes.util
 import logging
 import os
+import shutil
 import sys
+import tempfile
 import threading
 
 import casadi as ca
@@ -30,6 +33,26 @@ CHUNK = 16384
 SMALL_BATCH = 64
 #: Compiler flags of the JIT.  No -ffast-math: the model relies on IEEE NaN semantics.
 JIT_FLAGS = ["-O3", "-march=native", "-fopenmp"]
+
+
+_jit_dir: str | None = None
+
+
+def jit_options(flags: list[str], linker_flags: list[str] | None = None) -> dict:
+    """CasADi Function options that compile it with the system C compiler.
+
+    Generated sources and libraries go to one temporary folder per process
+    (removed at exit), never to the current directory.
+    """
+    global _jit_dir
+    if _jit_dir is None:
+        _jit_dir = tempfile.mkdtemp(prefix="eqplan-jit-")
+        atexit.register(shutil.rmtree, _jit_dir, ignore_errors=True)
+    # the folder is removed as a whole at exit, so CasADi need not clean up file by file
+    opts = {"flags": flags, "directory": _jit_dir, "cleanup": False}
+    if linker_flags:
+        opts["linker_flags"] = linker_flags
+    return {"jit": True, "compiler": "shell", "jit_temp_suffix": True, "jit_cleanup": False, "jit_options": opts}
 
 
 @contextlib.contextmanager
@@ -57,14 +80,9 @@ def compiled(f: ca.Function) -> ca.Function:
     (with a logged warning) when that fails or ``EQPLAN_NO_JIT`` is set."""
     if os.environ.get("EQPLAN_NO_JIT"):
         return f
-    opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
+    args = f.sx_in() if f.is_a("SXFunction") else f.mx_in()
     try:
-        return ca.Function(
-            f.name(),
-            f.sx_in() if f.is_a("SXFunction") else f.mx_in(),
-            f.call(f.sx_in() if f.is_a("SXFunction") else f.mx_in()),
-            opts,
-        )
+        return ca.Function(f.name(), args, f.call(args), jit_options(["-O2"]))
     except RuntimeError as exc:
         log.warning("could not compile %s, using CasADi's VM: %s", f.name(), exc)
         return f
@@ -136,11 +154,7 @@ class BatchFunction:
                 name = f.name() + "_batch"
                 g = None
                 if not os.environ.get("EQPLAN_NO_JIT"):
-                    opts = {
-                        "jit": True,
-                        "compiler": "shell",
-                        "jit_options": {"flags": JIT_FLAGS, "linker_flags": ["-fopenmp"]},
-                    }
+                    opts = jit_options(JIT_FLAGS, ["-fopenmp"])
                     try:  # the generated C code parallelises the map with OpenMP
                         _pin_openmp()
                         with _quiet_native_stderr():

@@ -19,9 +19,7 @@ import numpy as np
 NUMPY = SimpleNamespace(sin=np.sin, cos=np.cos, sqrt=np.sqrt, atan2=np.arctan2, where=np.where, name="numpy")
 """Numeric back-end (``where`` evaluates both branches; callers silence warnings)."""
 
-CASADI = SimpleNamespace(
-    sin=ca.sin, cos=ca.cos, sqrt=ca.sqrt, atan2=ca.atan2, where=ca.if_else, name="casadi"
-)
+CASADI = SimpleNamespace(sin=ca.sin, cos=ca.cos, sqrt=ca.sqrt, atan2=ca.atan2, where=ca.if_else, name="casadi")
 """Symbolic back-end.  ``if_else`` on SX masks the branch not taken, NaN included."""
 
 

@@ -44,13 +44,9 @@ def register(spec: PlannerSpec) -> None:
     PLANNERS[spec.name] = spec
 
 
-register(
-    PlannerSpec("rr", plan_rr, RROptions, "the paper's resolved-rate method (pseudo-inverse)", prepare_rr)
-)
+register(PlannerSpec("rr", plan_rr, RROptions, "the paper's resolved-rate method (pseudo-inverse)", prepare_rr))
 register(PlannerSpec("qp", plan_qp, QPOptions, "QP differential IK, hardware box held exactly", prepare_qp))
-register(
-    PlannerSpec("nlp", plan_nlp, NLPOptions, "whole-trajectory NLP (IPOPT), smoothest motion", prepare_nlp)
-)
+register(PlannerSpec("nlp", plan_nlp, NLPOptions, "whole-trajectory NLP (IPOPT), smoothest motion", prepare_nlp))
 
 
 def planner_options(planner: str, **options):
@@ -59,9 +55,7 @@ def planner_options(planner: str, **options):
     fields = {f.name for f in dataclasses.fields(spec.options)}
     unknown = sorted(set(options) - fields)
     if unknown:
-        raise ValueError(
-            f"unknown option {unknown[0]!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}"
-        )
+        raise ValueError(f"unknown option {unknown[0]!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}")
     return spec.options(**options)
 
 

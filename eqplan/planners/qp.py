@@ -176,9 +176,7 @@ class _NodeSolver:
             G = None if G is None else sparse.csc_matrix(G)
             A = None if A is None else sparse.csc_matrix(A)
         try:
-            return qpsolvers.solve_qp(
-                h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings
-            )
+            return qpsolvers.solve_qp(h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings)
         except Exception as exc:  # a back-end's own error type: report as no step
             log.debug("QP solver %s raised %s", self.opts.solver, exc)
             return None
@@ -273,9 +271,7 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng):
         s_try = min(1.0, s + ds)
         pt = p0 + s_try * (p_t - p0)
         at = _slerp(a0, a_t, s_try)
-        q2, ok2, it2, _, _ = solver.converge(
-            qh, pt, at, bounds, posture=False, max_iter=opts.max_iter, **loose
-        )
+        q2, ok2, it2, _, _ = solver.converge(qh, pt, at, bounds, posture=False, max_iter=opts.max_iter, **loose)
         total += it2
         if ok2:
             s, qh = s_try, q2
@@ -283,9 +279,7 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng):
         else:
             ds /= 2
     if s >= 1.0:
-        q1, ok, it, ep, ed = solver.converge(
-            qh, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol
-        )
+        q1, ok, it, ep, ed = solver.converge(qh, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
         total += it
         if ok:
             return q1, True, total, ep, ed
@@ -294,9 +288,7 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng):
     lb, ub = bounds
     for _ in range(opts.restarts):
         q0 = solver.limits.project(rng.uniform(lb, ub))
-        q1, ok, it, ep, ed = solver.converge(
-            q0, p_t, a_t, bounds, posture=False, max_iter=3 * opts.max_iter, **tol
-        )
+        q1, ok, it, ep, ed = solver.converge(q0, p_t, a_t, bounds, posture=False, max_iter=3 * opts.max_iter, **tol)
         total += it
         if ok:
             return q1, True, total, ep, ed
@@ -325,9 +317,7 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
         if k >= 2 and not unreachable[-1:] == [k - 1]:
             # second-order predictor along the trajectory, inside the limits
             guess = solver.limits.project(np.clip(2 * out[k - 1] - out[k - 2], lb, ub))
-        q1, ok, it, ep, ed = solver.converge(
-            guess, p_t, a_t, (lb, ub), posture=k > 0, max_iter=opts.max_iter, **tol
-        )
+        q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=k > 0, max_iter=opts.max_iter, **tol)
         if ok:
             strategies["direct"] += 1
         else:
