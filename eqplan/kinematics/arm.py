@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -30,6 +29,33 @@ from .limits import BoxLimit, RelaxedLimit
 from .rotations import CASADI, qmatrix
 
 log = logging.getLogger(__name__)
+
+
+_SHARED: dict[tuple, object] = {}
+
+
+class shared_property:
+    """Like ``functools.cached_property``, but one value for all *equal* arms.
+
+    Models are built from an arm's parameters alone, and problem files create
+    a new :class:`Arm` each time: keying the cache on the parameters means that
+    the CasADi functions (and their compiled code) are built once per process.
+    """
+
+    def __init__(self, build):
+        self.build = build
+        self.name = build.__name__
+        self.__doc__ = build.__doc__
+
+    def __get__(self, arm, owner=None):
+        if arm is None:
+            return self
+        key = (arm, self.name)
+        try:
+            return _SHARED[key]
+        except KeyError:
+            value = _SHARED[key] = self.build(arm)
+            return value
 
 
 def _frame(rot, pos) -> ca.SX:
@@ -114,7 +140,7 @@ class Arm:
         )
 
     # ---------------------------------------------------------- symbolics
-    @cached_property
+    @shared_property
     def q_sym(self) -> ca.SX:
         """Flat symbolic active vector ``(pitch_1, yaw_1, ...)``, 2N x 1."""
         return ca.SX.sym("q", self.dof)
@@ -149,17 +175,17 @@ class Arm:
         return e, ca.vertcat(*[v for pair in pairs for v in pair])
 
     # ----------------------------------------------------------- functions
-    @cached_property
+    @shared_property
     def fk_function(self) -> ca.Function:
         """CasADi Function ``q (2N) -> tip frame (4x4)``, equivalent model."""
         return ca.Function("fk_eq", [self.q_sym], [self.tip_sym(self.q_sym)], ["q"], ["T"])
 
-    @cached_property
+    @shared_property
     def chain_function(self) -> ca.Function:
         """CasADi Function ``q (2N) -> tip frame (4x4)``, 2Nn-axis chain."""
         return ca.Function("fk_chain", [self.q_sym], [self.chain_tip_sym(self.q_sym)], ["q"], ["T"])
 
-    @cached_property
+    @shared_property
     def jacobian_function(self) -> ca.Function:
         """CasADi Function ``q -> (p (3), R (3x3), Jp (3 x 2N), Jw (3 x 2N))`` of the equivalent model.
 
@@ -173,23 +199,23 @@ class Arm:
         jw = angular_jacobian(r, q)
         return ca.Function("tip_jacobian", [q], [p, r, ca.densify(jp), ca.densify(jw)], ["q"], ["p", "R", "Jp", "Jw"])
 
-    @cached_property
+    @shared_property
     def _fast_fk(self) -> FastFunction:
         return FastFunction(self.fk_function)
 
-    @cached_property
+    @shared_property
     def _fast_chain(self) -> FastFunction:
         return FastFunction(self.chain_function)
 
-    @cached_property
+    @shared_property
     def _batch_fk(self) -> BatchFunction:
         return BatchFunction(self.fk_function)
 
-    @cached_property
+    @shared_property
     def _batch_chain(self) -> BatchFunction:
         return BatchFunction(self.chain_function)
 
-    @cached_property
+    @shared_property
     def _fast_jacobian(self) -> FastFunction:
         return FastFunction(compiled(self.jacobian_function))
 
@@ -236,11 +262,11 @@ class Arm:
         frames = self._chain_frames_function(flat[0])
         return [(kind, i, j, np.asarray(frames[k])) for k, (kind, i, j) in enumerate(self._chain_frame_labels)]
 
-    @cached_property
+    @shared_property
     def _chain_frame_labels(self) -> list[tuple[str, int, int]]:
         return [(kind, i, j) for kind, i, j, _ in self.chain_frames_sym(self.q_sym)]
 
-    @cached_property
+    @shared_property
     def _chain_frames_function(self) -> ca.Function:
         frames = [t for *_, t in self.chain_frames_sym(self.q_sym)]
         return ca.Function("chain_frames", [self.q_sym], frames)

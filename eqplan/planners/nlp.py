@@ -17,8 +17,12 @@ Sections, in the order of the code:
 * limits: the hardware box as bounds on ``Q`` (``limits="box"``, default), or
   the paper's relaxed limit ``cos(p_i) cos(y_i) >= cos(alpha_max)``
   (``limits="relaxed"``);
-* initial guess: the ``qp`` planner's result (``init="qp"``, default) or the
-  start configuration at every node (``init="start"``, from scratch);
+* initial guess: the ``qp`` planner's result (``init="qp"``, default), the
+  same with a posture pull towards the straight arm (``init="qp-posture"``),
+  or the start configuration at every node (``init="start"``, from scratch);
+  when IPOPT fails from it (IPOPT is a local method: from a poor guess it can
+  end in the restoration phase), the other guesses are tried in turn
+  (``retry``), and the summary lists every attempt;
 * solve: IPOPT with exact Hessians from CasADi; its status and iteration
   count go into the summary.
 
@@ -44,7 +48,10 @@ log = logging.getLogger(__name__)
 LIMIT_MODES = ("box", "relaxed")
 #: Task equations per node: 3 for the position, 2 for the direction.
 TASK_ROWS = 5
-INITS = ("qp", "start")
+#: Initial guesses: the qp planner's result, the same with its posture pull
+#: towards the straight arm (closer to the NLP's optimum when the start is
+#: straight and the nodes are few), and the start configuration at every node.
+GUESSES = ("qp", "qp-posture", "start")
 
 
 @dataclass(frozen=True)
@@ -52,7 +59,9 @@ class NLPOptions:
     """Options of the ``nlp`` planner."""
 
     init: str = "qp"
-    """Initial guess: ``qp`` (the qp planner's result) or ``start`` (from scratch)."""
+    """Initial guess: ``qp`` (the qp planner's result), ``qp-posture`` or ``start`` (from scratch)."""
+    retry: bool = True
+    """When IPOPT fails from ``init``, try the other guesses of :data:`GUESSES` in turn."""
     limits: str = "box"
     """``box`` (hardware, default) or ``relaxed`` (paper eq. 29)."""
     pos_tol: float = 1e-12
@@ -65,8 +74,8 @@ class NLPOptions:
     """IPOPT's overall (scaled) optimality tolerance."""
 
     def __post_init__(self):
-        if self.init not in INITS:
-            raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
+        if self.init not in GUESSES:
+            raise ValueError(f"init must be one of {GUESSES}, got {self.init!r}")
         if self.limits not in LIMIT_MODES:
             raise ValueError(f"limits must be one of {LIMIT_MODES}, got {self.limits!r}")
         for name in ("pos_tol", "dir_tol_deg", "ipopt_tol"):
@@ -185,57 +194,75 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
         par[6:12, k] = _tangent_basis(tg.directions[k]).reshape(-1, order="F")
     par[12:, 0] = problem.start.reshape(-1)
 
-    # --- initial guess
-    info: dict = {"options": asdict(opts)}
-    if opts.init == "qp":
-        seed = plan_qp(problem, QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg))
-        x0 = seed.active.reshape(nodes, dof).T
-        info["init_status"] = seed.status.value
-    else:
-        x0 = np.tile(problem.start.reshape(-1, 1), (1, nodes))
-    x0 = np.clip(x0, bounds["lbx"].reshape(nodes, dof).T, bounds["ubx"].reshape(nodes, dof).T)
-
-    # --- solve
-    try:
-        sol = solver(x0=x0.reshape(-1, order="F"), p=par.reshape(-1, order="F"), **bounds)
-    except RuntimeError as exc:
-        return Plan(np.tile(problem.start, (nodes, 1, 1)), Status.FAILED, f"IPOPT failed: {exc}", info=info)
-    stats = solver.stats()
-    x = np.asarray(sol["x"]).reshape(nodes, dof)
-    # IPOPT returns bounds to the last bit already (bound_relax_factor = 0); clip guards round-off.
-    x = np.clip(x, bounds["lbx"].reshape(nodes, dof), bounds["ubx"].reshape(nodes, dof))
-    status_text = stats.get("return_status", "unknown")
-    iters = int(stats.get("iter_count", 0))
-    info.update({"ipopt_status": status_text, "ipopt_iterations": iters, "objective": float(sol["f"])})
-    info["formulation"] = "least squares (2N < 5)" if form["least_squares"] else "task as constraints"
-    if form["least_squares"]:
-        x = _polish(problem, opts, x, bounds)
+    # --- initial guess, then solve; on failure, the other guesses in turn
+    info: dict = {
+        "options": asdict(opts),
+        "formulation": "least squares (2N < 5)" if form["least_squares"] else "task as constraints",
+        "attempts": [],
+    }
+    seeds = [opts.init] + ([g for g in GUESSES if g != opts.init] if opts.retry else [])
+    lbx, ubx = bounds["lbx"].reshape(nodes, dof), bounds["ubx"].reshape(nodes, dof)
     model = tip_model(arm)
-    errs = np.array(
-        [(s.pos_err, s.dir_err) for s in (model(x[k], tg.positions[k], tg.directions[k]) for k in range(nodes))]
-    )
-    bad = np.flatnonzero((errs[:, 0] > opts.pos_tol) | (errs[:, 1] > math.radians(opts.dir_tol_deg)))
-    if stats.get("success") and len(bad) == 0:
-        status, msg = Status.OK, f"IPOPT: {status_text} in {iters} iterations"
-    elif stats.get("success"):
+    total_iters, last = 0, None
+    for guess in seeds:
+        x0 = np.clip(_initial_guess(problem, opts, guess), lbx, ubx)
+        try:
+            sol = solver(x0=x0.reshape(-1), p=par.reshape(-1, order="F"), **bounds)
+        except RuntimeError as exc:
+            info["attempts"].append({"init": guess, "ipopt_status": f"error: {exc}", "iterations": 0})
+            continue
+        stats = solver.stats()
+        # IPOPT returns bounds to the last bit (bound_relax_factor = 0); clip guards round-off.
+        x = np.clip(np.asarray(sol["x"]).reshape(nodes, dof), lbx, ubx)
+        if form["least_squares"]:
+            x = _polish(problem, opts, x, bounds)
+        errs = np.array(
+            [(e.pos_err, e.dir_err) for e in (model(x[k], tg.positions[k], tg.directions[k]) for k in range(nodes))]
+        )
+        bad = np.flatnonzero((errs[:, 0] > opts.pos_tol) | (errs[:, 1] > math.radians(opts.dir_tol_deg)))
+        status_text, iters = stats.get("return_status", "unknown"), int(stats.get("iter_count", 0))
+        total_iters += iters
+        info["attempts"].append({"init": guess, "ipopt_status": status_text, "iterations": iters})
+        last = (guess, x, bool(stats.get("success")), bad, status_text, iters, float(sol["f"]))
+        if last[2] and len(bad) == 0:
+            break
+    if last is None:
+        return Plan(np.tile(problem.start, (nodes, 1, 1)), Status.FAILED, "IPOPT failed on every guess", info=info)
+    guess, x, success, bad, status_text, iters, objective = last
+    info.update({"ipopt_status": status_text, "ipopt_iterations": total_iters, "objective": objective})
+    if success and len(bad) == 0:
+        status, msg = Status.OK, f"IPOPT: {status_text} in {iters} iterations from the {guess!r} guess"
+    elif success:
         status, msg = Status.UNREACHABLE, f"IPOPT: {status_text}, but {len(bad)} node(s) off target"
     elif status_text in ("Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility"):
-        status, msg = Status.UNREACHABLE, f"IPOPT: {status_text}; {len(bad)} node(s) off target"
+        status, msg = Status.UNREACHABLE, f"IPOPT: {status_text} from every guess; {len(bad)} node(s) off target"
     else:
         status, msg = Status.FAILED, f"IPOPT: {status_text} after {iters} iterations"
     return Plan(
         active=x.reshape(nodes, -1, 2),
         status=status,
         message=msg,
-        iterations=iters,
+        iterations=total_iters,
         unreachable_nodes=bad.tolist() if status is not Status.OK else [],
         info=info,
     )
+
+
+def _initial_guess(problem: Problem, opts: NLPOptions, guess: str) -> np.ndarray:
+    """(nodes, 2N) starting point of IPOPT for the guess named ``guess`` (see :data:`GUESSES`)."""
+    nodes = problem.targets.nodes
+    if guess == "start":
+        return np.tile(problem.start.reshape(1, -1), (nodes, 1))
+    posture = 0.5 if guess == "qp-posture" else 0.0
+    seed = plan_qp(
+        problem,
+        QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg, posture_weight=posture),
+    )
+    return seed.active.reshape(nodes, -1)
 
 
 def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
     """Build the NLP (once per arm, node count and options) and the qp seed's model."""
     _build(problem, opts)
     tip_model(problem.arm)
-    if opts.init == "qp":
-        prepare_qp(problem, QPOptions(limits=opts.limits))
+    prepare_qp(problem, QPOptions(limits=opts.limits))
