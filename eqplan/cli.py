@@ -123,6 +123,73 @@ def cmd_solve(args) -> int:
     return EXIT_OK if traj.status is Status.OK else EXIT_PLAN
 
 
+class Progress:
+    """A one-line progress bar on stderr, shown only when stderr is a terminal."""
+
+    def __init__(self, total: int, label: str, stream=None):
+        self.total, self.label, self.done = total, label, 0
+        self.stream = stream or sys.stderr
+        self.enabled = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._draw("")
+
+    def _draw(self, note: str) -> None:
+        if self.enabled:
+            width = 24
+            fill = int(width * self.done / max(1, self.total))
+            bar = "#" * fill + "." * (width - fill)
+            self.stream.write(f"\r{self.label} [{bar}] {self.done}/{self.total} {note:<24}")
+            self.stream.flush()
+
+    def step(self, note: str = "") -> None:
+        self.done += 1
+        self._draw(note)
+        if self.enabled and self.done >= self.total:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def cmd_compare(args) -> int:
+    from .compare import DEFAULT_PLANNERS, comparison_rows, markdown_table, run_all
+    from .results import result_files, to_json, write_atomically
+
+    problem = load_problem(args.problem)
+    planners = args.planners.split(",") if args.planners else list(DEFAULT_PLANNERS)
+    for name in planners:
+        if name not in PLANNERS:
+            raise UsageError(f"unknown planner {name!r}; choose from {', '.join(PLANNERS)}")
+    out = Path(args.out) if args.out else Path("results") / problem.name
+    steps = len(planners) + (0 if args.no_plots else 3)
+    bar = Progress(steps, f"compare {problem.name}")
+    trajs = run_all(problem, planners, on_done=lambda name, t: bar.step(f"{name}: {t.status.value}"))
+    rows = comparison_rows(trajs)
+    table_md = markdown_table(rows)
+    files: dict[Path, str | bytes] = {}
+    for t in trajs:
+        files.update(result_files(t, out / t.planner))
+    files[out / "comparison.json"] = to_json(
+        {"problem": str(problem.path), "arm": problem.arm.describe(), "planners": rows}
+    )
+    files[out / "comparison.md"] = f"# {problem.name}: {problem.arm.describe()}\n\n" + table_md
+    if not args.no_plots:
+        from . import plots
+
+        files[out / "errors.png"] = plots.png_bytes(plots.errors_figure(trajs))
+        bar.step("errors.png")
+        shown = next((t for t in trajs if t.planner == "qp"), trajs[-1])
+        files[out / "configurations.png"] = plots.png_bytes(plots.configurations_figure(shown))
+        bar.step("configurations.png")
+        files[out / "joints.png"] = plots.png_bytes(plots.joints_figure(trajs))
+        bar.step("joints.png")
+    write_atomically(files)
+    print(f"{problem.name}: {problem.arm.describe()}")
+    print(summary_table(trajs))
+    for t in trajs:
+        if t.plan.message:
+            print(f"{t.planner}: {t.plan.message}")
+    print(f"wrote {len(files)} files under {out}/")
+    return EXIT_OK if all(t.status is Status.OK for t in trajs) else EXIT_PLAN
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="eqplan", description=__doc__.splitlines()[0])
     ap.add_argument("--version", action="version", version=f"eqplan {__version__}")
@@ -146,6 +213,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="planner option, repeatable (e.g. -o solver=osqp)",
     )
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("compare", help="run every planner on a problem: table, figures and files")
+    p.add_argument("problem", nargs="?", help=problem_help)
+    p.add_argument("--out", help="output folder; default results/<problem>/")
+    p.add_argument("--planners", help="comma-separated planners (default: rr,qp,nlp)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.set_defaults(func=cmd_compare)
     return ap
 
 

@@ -74,16 +74,17 @@ def to_json(data) -> str:
     return json.dumps(_finite(json.loads(json.dumps(data, default=_json_default))), indent=2, allow_nan=False) + "\n"
 
 
-def write_atomically(files: dict[Path, str]) -> None:
-    """Write every ``path: text`` to a temporary file beside it, then rename all into place."""
+def write_atomically(files: dict[Path, str | bytes]) -> None:
+    """Write every ``path: text or bytes`` to a temporary file beside it, then rename all into place."""
     temps = []
     try:
-        for path, text in files.items():
+        for path, content in files.items():
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
             temps.append((tmp, path))
-            with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-                fh.write(text)
+            data = content.encode("utf-8") if isinstance(content, str) else content
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
         for tmp, path in temps:
             os.replace(tmp, path)
     finally:
@@ -92,10 +93,15 @@ def write_atomically(files: dict[Path, str]) -> None:
                 os.unlink(tmp)
 
 
+def result_files(traj: Trajectory, out_dir) -> dict[Path, str]:
+    """``{path: text}`` of ``trajectory.csv`` and ``summary.json`` of ``traj`` in ``out_dir``."""
+    out = Path(out_dir)
+    return {out / "trajectory.csv": trajectory_csv(traj), out / "summary.json": to_json(traj.summary)}
+
+
 def write_results(traj: Trajectory, out_dir) -> dict[str, Path]:
     """Write ``trajectory.csv`` and ``summary.json`` of ``traj`` into ``out_dir``."""
-    out = Path(out_dir)
-    files = {out / "trajectory.csv": trajectory_csv(traj), out / "summary.json": to_json(traj.summary)}
+    files = result_files(traj, out_dir)
     write_atomically(files)
     return {p.name: p for p in files}
 

@@ -7,9 +7,11 @@ Sections, in the order of the code:
   (smoothness; the first term keeps the first node near the start);
 * constraints, at every node ``k`` (when the arm has at least 5 angles): the tip position equals the target,
   ``p(q_k) = p_t`` (3), and the tip direction equals the target's, written as
-  ``B_k^T a(q_k) = 0`` with ``B_k`` an orthonormal basis of the plane
-  perpendicular to ``a_t`` (2 independent equations) and ``a(q_k) . a_t >= 0``
-  (excludes the opposite direction);
+  ``B_k^T a(q_k) / (1 + a(q_k) . a_t) = 0`` with ``B_k`` an orthonormal basis
+  of the plane perpendicular to ``a_t``: 2 independent equations, the error
+  direction scaled by ``tan(phi/2)``, zero only at ``a = a_t`` and unbounded
+  towards ``-a_t`` (plain ``B_k^T a = 0`` also holds at the opposite
+  direction, where IPOPT was seen to end); ``a(q_k) . a_t >= 0`` as well;
 * an arm of fewer than 5 angles (N <= 2) cannot meet 5 equations per node in
   general: there the objective is the task's least squares instead,
   ``sum_k |p(q_k) - p_t|^2 + |a(q_k) - a_t|^2``, and each node's answer is
@@ -100,7 +102,8 @@ def _build(problem: Problem, opts: NLPOptions):
     q = arm.q_sym
     t = arm.tip_sym(q)
     p_t, a_t, basis = ca.SX.sym("p_t", 3), ca.SX.sym("a_t", 3), ca.SX.sym("B", 2, 3)
-    rows = [] if least_squares else [t[:3, 3] - p_t, basis @ t[:3, 2]]
+    # direction: tan(phi/2) times the error direction (2 rows); 0 only at a = a_t, unbounded near -a_t
+    rows = [] if least_squares else [t[:3, 3] - p_t, (basis @ t[:3, 2]) / (1 + ca.dot(t[:3, 2], a_t))]
     rows.append(ca.dot(t[:3, 2], a_t))
     if opts.limits == "relaxed":
         rows += [ca.cos(q[2 * i]) * ca.cos(q[2 * i + 1]) for i in range(arm.segments)]
@@ -122,6 +125,8 @@ def _build(problem: Problem, opts: NLPOptions):
     nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
     ipopt = {
         "expand": True,  # evaluate as SX: about 1.7x faster than MX here
+        "calc_lam_p": False,  # multipliers are not used: skip their extra derivative pass
+        "calc_lam_x": False,
         "ipopt.print_level": 0,
         "ipopt.sb": "yes",
         "print_time": False,

@@ -1,0 +1,136 @@
+"""Figures of trajectories (matplotlib; imported only when a plot is asked for).
+
+* :func:`errors_figure`: position and direction error per node, log scale,
+  with the paper's reported bounds (the paper's Fig. 6);
+* :func:`configurations_figure`: the arm in 3D at several nodes, the targets
+  and their directions (the paper's Fig. 7), equal axis scales;
+* :func:`joints_figure`: every active angle over time, with the box.
+
+Each returns a matplotlib Figure; :func:`png_bytes` renders one.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .planners.base import Trajectory  # noqa: E402
+
+PAPER_POS_BOUND_M = 1e-5  # the paper: position error under 0.01 mm at every node
+PAPER_DIR_BOUND_DEG = 1e-3  # and direction error under 0.001 deg
+FLOOR = 1e-17  # exact zeros drawn here on the log scale
+COLORS = {"rr": "tab:red", "qp": "tab:blue", "nlp": "tab:green"}
+
+
+def _color(name: str, k: int):
+    return COLORS.get(name, f"C{k + 3}")
+
+
+def errors_figure(trajs: Sequence[Trajectory]):
+    fig, (ax_p, ax_d) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, constrained_layout=True)
+    for k, t in enumerate(trajs):
+        time = t.problem.targets.times
+        ax_p.semilogy(
+            time, np.maximum(t.measured.pos_err_m, FLOOR), ".-", ms=3, lw=1, color=_color(t.planner, k), label=t.planner
+        )
+        ax_d.semilogy(
+            time,
+            np.maximum(t.measured.dir_err_deg, FLOOR),
+            ".-",
+            ms=3,
+            lw=1,
+            color=_color(t.planner, k),
+            label=t.planner,
+        )
+    ax_p.axhline(PAPER_POS_BOUND_M, color="k", ls="--", lw=1, label="paper's bound (0.01 mm)")
+    ax_d.axhline(PAPER_DIR_BOUND_DEG, color="k", ls="--", lw=1, label="paper's bound (0.001 deg)")
+    ax_p.set_ylabel("position error |p_t - p_e| [m]")
+    ax_d.set_ylabel("direction error phi [deg]")
+    ax_d.set_xlabel("time [s]")
+    name = trajs[0].problem.name if trajs else ""
+    ax_p.set_title(f"{name}: tracking errors per node, measured on the {trajs[0].problem.arm.axes}-axis chain")
+    for ax in (ax_p, ax_d):
+        ax.grid(True, which="major", alpha=0.4)
+        ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def _chain_points(t: Trajectory, node: int) -> np.ndarray:
+    """(2Nn + 1, 3) joint centres and tip of the real chain at one node."""
+    frames = t.problem.arm.chain_frames(t.active[node])
+    pts = [np.zeros(3)] + [f[:3, 3] for kind, _, _, f in frames if kind == "link"]
+    return np.array(pts)
+
+
+def configurations_figure(traj: Trajectory, count: int = 6):
+    tg = traj.problem.targets
+    nodes = np.unique(np.linspace(0, tg.nodes - 1, min(count, tg.nodes)).round().astype(int))
+    fig = plt.figure(figsize=(8, 8), constrained_layout=True)
+    ax = fig.add_subplot(projection="3d")
+    cmap = plt.get_cmap("viridis")
+    every = []
+    for i, k in enumerate(nodes):
+        pts = _chain_points(traj, k)
+        every.append(pts)
+        c = cmap(i / max(1, len(nodes) - 1))
+        ax.plot(*pts.T, "-", color=c, lw=2, label=f"node {k} (t = {tg.times[k]:g} s)")
+        seg_ends = pts[:: traj.problem.arm.joints_per_segment]
+        ax.plot(*seg_ends.T, "o", color=c, ms=3)
+    ax.plot(*tg.positions.T, "k-", lw=1.5, label="target path")
+    scale = 0.15 * traj.problem.arm.length
+    sel = tg.positions[nodes]
+    ax.quiver(*sel.T, *(tg.directions[nodes] * scale).T, color="tab:red", lw=1.5, label="target direction a_t")
+    ax.plot([0], [0], [0], "ks", ms=6, label="base")
+    allp = np.vstack(every + [tg.positions])
+    centre = 0.5 * (allp.max(axis=0) + allp.min(axis=0))
+    half = 0.5 * (allp.max(axis=0) - allp.min(axis=0)).max() * 1.05
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(f"{traj.problem.name}: configurations along the path ({traj.planner})")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.view_init(elev=20, azim=-60)
+    return fig
+
+
+def joints_figure(trajs: Sequence[Trajectory]):
+    n = trajs[0].problem.arm.segments
+    fig, axes = plt.subplots(
+        len(trajs), 1, figsize=(8, 2.6 * len(trajs) + 0.6), sharex=True, squeeze=False, constrained_layout=True
+    )
+    lim = np.degrees(trajs[0].problem.arm.joint_limit)
+    for ax, t in zip(axes[:, 0], trajs, strict=True):
+        time = t.problem.targets.times
+        deg = np.degrees(t.active)
+        for i in range(n):
+            c = plt.get_cmap("tab20")(2 * (i % 10) / 20) if n > 1 else "C0"
+            ax.plot(time, deg[:, i, 0], "-", color=c, lw=1.2, label=f"pitch_{i + 1}")
+            ax.plot(time, deg[:, i, 1], "--", color=c, lw=1.2, label=f"yaw_{i + 1}")
+        ax.axhspan(lim, max(lim, deg.max()) + 1, color="0.5", alpha=0.2)
+        ax.axhspan(min(-lim, deg.min()) - 1, -lim, color="0.5", alpha=0.2, label="outside the box")
+        ax.axhline(lim, color="k", lw=1.2, label=f"box +/-{lim:g} deg")
+        ax.axhline(-lim, color="k", lw=1.2)
+        ax.set_ylabel("angle [deg]")
+        ax.set_title(f"{t.planner}: active angles (largest {np.abs(deg).max():.2f} deg)", fontsize=10)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7)
+    axes[-1, 0].set_xlabel("time [s]")
+    return fig
+
+
+def png_bytes(fig, dpi: int = 110) -> bytes:
+    """The figure as PNG bytes (and the figure closed)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    return buf.getvalue()

@@ -1,0 +1,89 @@
+"""The comparison: its numbers are each planner's own, and the committed ones are current."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eqplan.cli import main
+from eqplan.compare import COLUMNS, comparison_rows, format_cell, markdown_table, run_all, timing_columns
+
+from .conftest import make_problem
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def small_problem():
+    arm = make_problem(3, 3).arm
+    frames = arm.fk_chain(np.radians([[[4.0, -2.0], [3.0, 5.0], [-6.0, 2.0]], [[5.0, -1.0], [2.0, 6.0], [-5.0, 3.0]]]))
+    task = {
+        "kind": "waypoints",
+        "points": frames[:, :3, 3].tolist(),
+        "directions": frames[:, :3, 2].tolist(),
+        "node_time": 0.1,
+    }
+    return make_problem(3, 3, task=task)
+
+
+def test_comparison_numbers_are_each_planners_summary():
+    trajs = run_all(small_problem())
+    rows = comparison_rows(trajs)
+    assert [r["planner"] for r in rows] == ["rr", "qp", "nlp"]
+    for t, r in zip(trajs, rows, strict=True):
+        for key, _, _ in COLUMNS:
+            assert r[key] == t.summary[key], key
+        # and the summary's figures are those of the measured errors
+        assert r["max_pos_err_m"] == t.measured.pos_err_m.max()
+        assert r["median_dir_err_deg"] == np.median(t.measured.dir_err_deg)
+        steps = np.degrees(np.abs(np.diff(t.active, axis=0))).max()
+        assert r["max_joint_step_deg"] == pytest.approx(steps, rel=1e-15)
+
+
+def test_cli_compare_writes_everything(tmp_path):
+    path = tmp_path / "small.toml"
+    p = small_problem()
+    pts = ", ".join(f"[{x:.17g}, {y:.17g}, {z:.17g}]" for x, y, z in p.targets.positions)
+    dirs = ", ".join(f"[{x:.17g}, {y:.17g}, {z:.17g}]" for x, y, z in p.targets.directions)
+    path.write_text(
+        "[arm]\nsegments = 3\njoints_per_segment = 3\nlink_length = 0.1\njoint_limit_deg = 15.0\n"
+        f'[task]\nkind = "waypoints"\npoints = [{pts}]\ndirections = [{dirs}]\nnode_time = 0.1\n'
+    )
+    out = tmp_path / "cmp"
+    code = main(["compare", str(path), "--out", str(out)])
+    assert code in (0, 1)  # 1 when rr misses its tolerance on this problem
+    names = {f.name for f in out.iterdir()}
+    assert {"comparison.json", "comparison.md", "errors.png", "configurations.png", "joints.png"} <= names
+    for planner in ("rr", "qp", "nlp"):
+        summary = json.loads((out / planner / "summary.json").read_text())
+        row = next(r for r in json.loads((out / "comparison.json").read_text())["planners"] if r["planner"] == planner)
+        assert row["max_pos_err_m"] == summary["max_pos_err_m"]
+        assert row["status"] == summary["status"]
+    for png in out.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_format_cell():
+    assert format_cell(6.1e-14, "error", 1e-12) == "< 1e-13"
+    assert format_cell(1.34e-6, "error", 1e-5) == "1.34e-06"
+    assert format_cell(0.0, "violation") == "0"
+    assert format_cell(3e-15, "violation") == "< 1e-09"
+    assert format_cell(6.0826, "violation") == "6.08"
+
+
+def _cells(markdown: str) -> list[list[str]]:
+    rows = [line for line in markdown.splitlines() if line.startswith("|")][2:]
+    skip = set(timing_columns())
+    return [[c.strip() for i, c in enumerate(r.strip("|").split("|")) if i not in skip] for r in rows]
+
+
+def test_committed_paper_table_is_current(paper):
+    """results/paper_arc/comparison.md and the README's table come from the current code (timings aside)."""
+    fresh = markdown_table(comparison_rows(run_all(paper)))
+    committed = (ROOT / "results" / "paper_arc" / "comparison.md").read_text()
+    assert _cells(committed) == _cells(fresh)
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("<!-- comparison:start -->", 1)[1].split("<!-- comparison:end -->", 1)[0]
+    assert _cells(block) == _cells(fresh)
