@@ -190,6 +190,71 @@ def cmd_compare(args) -> int:
     return EXIT_OK if all(t.status is Status.OK for t in trajs) else EXIT_PLAN
 
 
+def cmd_export_urdf(args) -> int:
+    from .urdf import arm_urdf
+
+    problem = load_problem(args.problem)
+    text = arm_urdf(problem.arm, name=problem.name)
+    if args.output in (None, "-"):
+        sys.stdout.write(text)
+    else:
+        from .results import write_atomically
+
+        write_atomically({Path(args.output): text})
+        print(f"wrote {args.output}: {problem.arm.describe()}")
+    return EXIT_OK
+
+
+def _load_result_dir(folder: Path):
+    """The problem and active angles (nodes, N, 2) [rad] of a result folder written by ``solve``."""
+    import json
+
+    from .results import read_trajectory_csv
+
+    summary_path, csv_path = folder / "summary.json", folder / "trajectory.csv"
+    for path in (summary_path, csv_path):
+        if not path.is_file():
+            raise UsageError(f"{path}: not found; expected a folder written by 'eqplan solve' or 'eqplan compare'")
+    try:
+        summary = json.loads(summary_path.read_text())
+        problem = load_problem(summary["problem"])
+    except (ValueError, KeyError) as exc:
+        raise UsageError(f"{summary_path}: unreadable or without a 'problem' key ({exc})") from None
+    cols = read_trajectory_csv(csv_path)
+    n = problem.arm.segments
+    try:
+        active = np.stack([np.stack([cols[f"pitch_{i}"], cols[f"yaw_{i}"]], axis=-1) for i in range(1, n + 1)], axis=1)
+    except KeyError as exc:
+        raise UsageError(f"{csv_path}: column {exc} missing for a {n}-segment arm") from None
+    if len(active) != problem.targets.nodes:
+        raise UsageError(f"{csv_path}: {len(active)} rows, the problem has {problem.targets.nodes} nodes")
+    return problem, active, summary
+
+
+def cmd_animate(args) -> int:
+    import os
+    import tempfile
+
+    from . import plots
+    from .results import _default_mode
+
+    folder = Path(args.folder)
+    problem, active, summary = _load_result_dir(folder)
+    out = Path(args.output) if args.output else folder / "animation.gif"
+    bar = Progress(len(active), f"animate {summary.get('planner', '')}")
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".gif", dir=out.parent)
+    os.close(fd)
+    try:
+        plots.animation_gif(problem, active, tmp, fps=args.fps, on_frame=lambda i, n: bar.step())
+        os.chmod(tmp, _default_mode())
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    print(f"wrote {out}: {len(active)} frames")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="eqplan", description=__doc__.splitlines()[0])
     ap.add_argument("--version", action="version", version=f"eqplan {__version__}")
@@ -220,6 +285,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planners", help="comma-separated planners (default: rr,qp,nlp)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("export-urdf", help="write the arm (all 2Nn axes, mimic joints, limits) as URDF")
+    p.add_argument("problem", nargs="?", help=problem_help)
+    p.add_argument("-o", "--output", help="URDF file to write (default: standard output)")
+    p.set_defaults(func=cmd_export_urdf)
+
+    p = sub.add_parser("animate", help="GIF of the arm following a solved trajectory")
+    p.add_argument("folder", help="a result folder (trajectory.csv and summary.json)")
+    p.add_argument("-o", "--output", help="GIF to write (default: FOLDER/animation.gif)")
+    p.add_argument("--fps", type=float, help="frames per second (default: real time)")
+    p.set_defaults(func=cmd_animate)
     return ap
 
 

@@ -134,3 +134,56 @@ def png_bytes(fig, dpi: int = 110) -> bytes:
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     return buf.getvalue()
+
+
+def animation_gif(problem, active: np.ndarray, path, fps: float | None = None, on_frame=None, dpi: int = 80) -> None:
+    """Write a GIF of the arm following ``active`` (nodes, N, 2) [rad] to ``path``.
+
+    fps: frames per second (default: real time, ``1 / node_time``);
+    on_frame(k, total): called after each rendered frame (progress).
+    """
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    arm, tg = problem.arm, problem.targets
+    pts = np.array(
+        [[np.zeros(3)] + [f[:3, 3] for kind, _, _, f in arm.chain_frames(a) if kind == "link"] for a in active]
+    )
+    tips = pts[:, -1]
+    fig = plt.figure(figsize=(6, 6))
+    ax = fig.add_subplot(projection="3d")
+    allp = np.vstack([pts.reshape(-1, 3), tg.positions])
+    centre = 0.5 * (allp.max(axis=0) + allp.min(axis=0))
+    half = 0.5 * (allp.max(axis=0) - allp.min(axis=0)).max() * 1.05
+    ax.plot(*tg.positions.T, "k-", lw=1, label="target path")
+    (arm_line,) = ax.plot([], [], [], "-", color="tab:blue", lw=2.5, label="arm (2Nn-axis chain)")
+    (seg_pts,) = ax.plot([], [], [], "o", color="tab:blue", ms=3)
+    (tip_line,) = ax.plot([], [], [], "-", color="tab:orange", lw=1.5, label="tip path")
+    ax.plot([0], [0], [0], "ks", ms=5)
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.view_init(elev=20, azim=-60)
+    title = ax.set_title("")
+
+    def draw(k):
+        arm_line.set_data_3d(*pts[k].T)
+        seg = pts[k][:: arm.joints_per_segment]
+        seg_pts.set_data_3d(*seg.T)
+        tip_line.set_data_3d(*tips[: k + 1].T)
+        title.set_text(f"{problem.name}: node {k} / {len(active) - 1}, t = {tg.times[k]:.2f} s")
+        return arm_line, seg_pts, tip_line, title
+
+    rate = fps if fps is not None else 1.0 / problem.node_time
+    anim = FuncAnimation(fig, draw, frames=len(active), blit=False)
+    anim.save(
+        str(path),
+        writer=PillowWriter(fps=rate),
+        dpi=dpi,
+        progress_callback=(lambda i, n: on_frame(i + 1, n)) if on_frame else None,
+    )
+    plt.close(fig)

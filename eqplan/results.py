@@ -74,6 +74,13 @@ def to_json(data) -> str:
     return json.dumps(_finite(json.loads(json.dumps(data, default=_json_default))), indent=2, allow_nan=False) + "\n"
 
 
+def _default_mode() -> int:
+    """The mode a plain ``open(..., "w")`` would give (0o666 less the umask)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def write_atomically(files: dict[Path, str | bytes]) -> None:
     """Write every ``path: text or bytes`` to a temporary file beside it, then rename all into place."""
     temps = []
@@ -85,6 +92,7 @@ def write_atomically(files: dict[Path, str | bytes]) -> None:
             data = content.encode("utf-8") if isinstance(content, str) else content
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
+            os.chmod(tmp, _default_mode())  # mkstemp makes files private
         for tmp, path in temps:
             os.replace(tmp, path)
     finally:
