@@ -61,11 +61,23 @@ def errors_figure(trajs: Sequence[Trajectory]):
     return fig
 
 
-def _chain_points(t: Trajectory, node: int) -> np.ndarray:
-    """(2Nn + 1, 3) joint centres and tip of the real chain at one node."""
-    frames = t.problem.arm.chain_frames(t.active[node])
-    pts = [np.zeros(3)] + [f[:3, 3] for kind, _, _, f in frames if kind == "link"]
-    return np.array(pts)
+def _chain_points(arm, active) -> np.ndarray:
+    """(Nn + 1, 3): the base, then every link's end on the real chain, for active angles (N, 2) [rad]."""
+    frames = arm.chain_frames(active)
+    return np.array([np.zeros(3)] + [f[:3, 3] for kind, _, _, f in frames if kind == "link"])
+
+
+def _equal_axes_3d(ax, points: np.ndarray) -> None:
+    """Cube limits around ``points`` (k, 3) so that the three axes share one scale [m]; labels."""
+    centre = 0.5 * (points.max(axis=0) + points.min(axis=0))
+    half = 0.5 * (points.max(axis=0) - points.min(axis=0)).max() * 1.05
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
 
 
 def configurations_figure(traj: Trajectory, count: int = 6):
@@ -76,7 +88,7 @@ def configurations_figure(traj: Trajectory, count: int = 6):
     cmap = plt.get_cmap("viridis")
     every = []
     for i, k in enumerate(nodes):
-        pts = _chain_points(traj, k)
+        pts = _chain_points(traj.problem.arm, traj.active[k])
         every.append(pts)
         c = cmap(i / max(1, len(nodes) - 1))
         ax.plot(*pts.T, "-", color=c, lw=2, label=f"node {k} (t = {tg.times[k]:g} s)")
@@ -87,16 +99,7 @@ def configurations_figure(traj: Trajectory, count: int = 6):
     sel = tg.positions[nodes]
     ax.quiver(*sel.T, *(tg.directions[nodes] * scale).T, color="tab:red", lw=1.5, label="target direction a_t")
     ax.plot([0], [0], [0], "ks", ms=6, label="base")
-    allp = np.vstack(every + [tg.positions])
-    centre = 0.5 * (allp.max(axis=0) + allp.min(axis=0))
-    half = 0.5 * (allp.max(axis=0) - allp.min(axis=0)).max() * 1.05
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
+    _equal_axes_3d(ax, np.vstack(every + [tg.positions]))
     ax.set_title(f"{traj.problem.name}: configurations along the path ({traj.planner})")
     ax.legend(loc="upper left", fontsize=8)
     ax.view_init(elev=20, azim=-60)
@@ -145,27 +148,16 @@ def animation_gif(problem, active: np.ndarray, path, fps: float | None = None, o
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     arm, tg = problem.arm, problem.targets
-    pts = np.array(
-        [[np.zeros(3)] + [f[:3, 3] for kind, _, _, f in arm.chain_frames(a) if kind == "link"] for a in active]
-    )
+    pts = np.array([_chain_points(arm, a) for a in active])
     tips = pts[:, -1]
     fig = plt.figure(figsize=(6, 6))
     ax = fig.add_subplot(projection="3d")
-    allp = np.vstack([pts.reshape(-1, 3), tg.positions])
-    centre = 0.5 * (allp.max(axis=0) + allp.min(axis=0))
-    half = 0.5 * (allp.max(axis=0) - allp.min(axis=0)).max() * 1.05
     ax.plot(*tg.positions.T, "k-", lw=1, label="target path")
     (arm_line,) = ax.plot([], [], [], "-", color="tab:blue", lw=2.5, label="arm (2Nn-axis chain)")
     (seg_pts,) = ax.plot([], [], [], "o", color="tab:blue", ms=3)
     (tip_line,) = ax.plot([], [], [], "-", color="tab:orange", lw=1.5, label="tip path")
     ax.plot([0], [0], [0], "ks", ms=5)
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
+    _equal_axes_3d(ax, np.vstack([pts.reshape(-1, 3), tg.positions]))
     ax.legend(loc="upper left", fontsize=8)
     ax.view_init(elev=20, azim=-60)
     title = ax.set_title("")

@@ -125,6 +125,8 @@ def _pin_openmp() -> None:
     """Load the OpenMP runtime once for the whole process, so no dlclose can unload it."""
     global _openmp_pinned
     if not _openmp_pinned:
+        # idle workers sleep instead of spinning on the other core between batches
+        os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         name = ctypes.util.find_library("gomp") or "libgomp.so.1"
         try:
             ctypes.CDLL(name, mode=ctypes.RTLD_GLOBAL)
