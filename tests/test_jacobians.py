@@ -13,7 +13,6 @@ import pytest
 
 from eqplan import Arm
 from eqplan.planners.base import tip_model
-from eqplan.planners.rr import equivalent_jacobian
 
 from .conftest import random_active
 
@@ -77,7 +76,7 @@ def test_equivalent_jacobian_paper_coordinates():
     """J_Eq with respect to the paper's (beta, alpha), eqs. 7-12, away from alpha = 0."""
     rng = np.random.default_rng(6)
     arm = Arm(4, 6, (0.1,) * 4, np.radians(15))
-    f = equivalent_jacobian(arm)
+    f = arm.paper_jacobian_function
     for _ in range(4):
         e = np.stack([rng.uniform(-np.pi, np.pi, 4), rng.uniform(0.05, 0.35, 4)], axis=-1).reshape(-1)
         p, a, jac = (np.asarray(v) for v in f(e))
@@ -92,6 +91,6 @@ def test_jacobians_finite_at_straight_arm():
     """Reverse-mode derivatives through the straight segment's series stay finite."""
     for segments, joints in [(5, 6), (5, 2), (8, 1)]:
         arm = Arm(segments, joints, (0.1,) * segments, np.radians(15))
-        f = equivalent_jacobian(arm)
+        f = arm.paper_jacobian_function
         assert np.all(np.isfinite(np.asarray(f(np.zeros(2 * segments))[2])))
         assert np.all(np.isfinite(arm.tip_jacobian(np.zeros((segments, 2)))[2]))

@@ -230,3 +230,19 @@ def test_planner_option_errors(paper):
         eqplan.solve(paper, "magic")
     with pytest.raises(ValueError, match="limits must be one of"):
         eqplan.solve(paper, "qp", limits="soft")
+
+
+def test_qp_rate_limit_holds_between_nodes(paper):
+    """With max_rate, no angle moves more than max_rate * node_time between consecutive nodes."""
+    rate = 0.005  # rad/s: 5e-4 rad per node, below the 6.5e-4 rad that the unconstrained plan moves at most
+    free = eqplan.solve(paper, "qp")
+    assert np.abs(np.diff(free.active, axis=0)).max() > rate * paper.node_time  # the limit binds
+    limited = eqplan.solve(paper, "qp", max_rate=rate)
+    assert limited.status is eqplan.Status.OK, limited.plan.message
+    assert_within(limited)
+    steps = np.abs(np.diff(limited.active, axis=0))
+    assert steps.max() <= rate * paper.node_time + 1e-15
+    # a rate limit below what the arc needs makes nodes unreachable, reported as such
+    slow = eqplan.solve(paper, "qp", max_rate=1e-4)
+    assert slow.status is eqplan.Status.UNREACHABLE
+    assert np.abs(np.diff(slow.active, axis=0)).max() <= 1e-4 * paper.node_time + 1e-15

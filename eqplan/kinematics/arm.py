@@ -200,6 +200,21 @@ class Arm:
         return ca.Function("tip_jacobian", [q], [p, r, ca.densify(jp), ca.densify(jw)], ["q"], ["p", "R", "Jp", "Jw"])
 
     @shared_property
+    def paper_jacobian_function(self) -> ca.Function:
+        """CasADi Function ``e (2N) -> (p (3), a (3), J_Eq (6 x 2N))``, paper eqs. 6-12.
+
+        ``e = (beta_1, alpha_1, ...)`` [rad], the paper's equivalent angles; rows
+        0-2 of ``J_Eq`` map ``de/dt`` to the tip's linear velocity [m/s], rows 3-5
+        to its angular velocity [rad/s].  Singular at ``alpha_i = 0``, where
+        ``beta_i`` has no effect (the paper's coordinates, used by ``rr``).
+        """
+        e, q = self.equivalent_sym()
+        t = ca.substitute(self.tip_sym(self.q_sym), self.q_sym, q)
+        p, r = t[:3, 3], t[:3, :3]
+        jac = ca.vertcat(ca.jacobian(p, e), angular_jacobian(r, e))
+        return ca.Function("paper_jacobian", [e], [p, r[:, 2], ca.densify(jac)])
+
+    @shared_property
     def _fast_fk(self) -> FastFunction:
         return FastFunction(self.fk_function)
 

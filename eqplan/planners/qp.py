@@ -210,7 +210,9 @@ class _NodeSolver:
                 dq = self._qp(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
             if dq is None:
                 return q, False, it, s.pos_err, s.dir_err
-            q_new = self.limits.project(q + dq)
+            # back inside the node's bounds (box and rate limits) to the last bit: QP solvers meet
+            # their bounds only to their own tolerance (DAQP: 1e-6)
+            q_new = self.limits.project(np.clip(q + dq, lb, ub))
             s_new = self.model(q_new, p_t, a_t)
             if s_new.cost <= s.cost or first:
                 step = float(np.abs(q_new - q).max())

@@ -31,10 +31,9 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-import casadi as ca
 import numpy as np
 
-from ..kinematics.arm import Arm, angular_jacobian
+from ..kinematics.arm import Arm
 from ..kinematics.coordinates import active_to_equivalent, equivalent_to_active
 from ..kinematics.evaluate import FastFunction, compiled
 from ..problem import Problem
@@ -79,22 +78,9 @@ class RROptions:
 _models: dict[Arm, FastFunction] = {}
 
 
-def equivalent_jacobian(arm: Arm) -> ca.Function:
-    """CasADi Function ``e (2N) -> (p (3), a (3), J_Eq (6 x 2N))``, paper eqs. 6-12.
-
-    ``e = (beta_1, alpha_1, ...)`` [rad]; rows 0-2 of ``J_Eq`` map ``de/dt`` to the
-    tip's linear velocity [m/s], rows 3-5 to its angular velocity [rad/s].
-    """
-    e, q = arm.equivalent_sym()
-    t = ca.substitute(arm.tip_sym(arm.q_sym), arm.q_sym, q)
-    p, r = t[:3, 3], t[:3, :3]
-    jac = ca.vertcat(ca.jacobian(p, e), angular_jacobian(r, e))
-    return ca.Function("equivalent_jacobian", [e], [p, r[:, 2], ca.densify(jac)])
-
-
 def _model(arm: Arm) -> FastFunction:
     if arm not in _models:
-        _models[arm] = FastFunction(compiled(equivalent_jacobian(arm)))
+        _models[arm] = FastFunction(compiled(arm.paper_jacobian_function))
     return _models[arm]
 
 
