@@ -19,7 +19,7 @@ import numpy as np
 from . import __version__
 from .planners import PLANNERS, planner_options, solve
 from .planners.base import Status, Trajectory
-from .problem import ProblemError, load_problem
+from .problem import ProblemError, load_problem, packaged_problem
 from .results import default_out_dir, write_results
 
 EXIT_OK, EXIT_PLAN, EXIT_INPUT = 0, 1, 2
@@ -217,9 +217,13 @@ def _load_result_dir(folder: Path):
             raise UsageError(f"{path}: not found; expected a folder written by 'eqplan solve' or 'eqplan compare'")
     try:
         summary = json.loads(summary_path.read_text())
-        problem = load_problem(summary["problem"])
+        problem_path = Path(summary["problem"])
     except (ValueError, KeyError) as exc:
         raise UsageError(f"{summary_path}: unreadable or without a 'problem' key ({exc})") from None
+    if not problem_path.is_file():  # results moved to another machine: the packaged copy, if it is one
+        packaged = packaged_problem(summary.get("problem_name", ""))
+        problem_path = packaged if packaged.is_file() else problem_path
+    problem = load_problem(problem_path)
     cols = read_trajectory_csv(csv_path)
     n = problem.arm.segments
     try:

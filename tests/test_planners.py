@@ -246,3 +246,10 @@ def test_qp_rate_limit_holds_between_nodes(paper):
     slow = eqplan.solve(paper, "qp", max_rate=1e-4)
     assert slow.status is eqplan.Status.UNREACHABLE
     assert np.abs(np.diff(slow.active, axis=0)).max() <= 1e-4 * paper.node_time + 1e-15
+
+
+def test_rr_box_mode_clips_to_the_box(paper):
+    traj = eqplan.solve(paper, "rr", limits="box")
+    assert np.abs(traj.active).max() <= paper.arm.joint_limit + BOX
+    assert traj.summary["max_limit_violation_deg"] == 0.0
+    assert np.all(np.isfinite(traj.measured.pos_err_m))

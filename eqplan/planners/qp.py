@@ -106,7 +106,7 @@ class QPOptions:
 
 
 _SOLVER_SETTINGS = {
-    # OSQP is a first-order method: ask for an accurate, polished answer.
+    # OSQP is a first-order method: ask for an accurate answer (Gauss-Newton needs exact steps).
     "osqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "max_iter": 20000, "raise_error": False},
 }
 

@@ -115,6 +115,8 @@ def plan_rr(problem: Problem, opts: RROptions | None = None) -> Plan:
             total += 1
         pairs = e.reshape(n, 2)
         out[k] = equivalent_to_active(pairs[:, 0], pairs[:, 1])
+        if opts.limits == "box":  # the round trip through (beta, alpha) may leave 1e-16 rad of excess
+            out[k] = np.clip(out[k], -arm.joint_limit, arm.joint_limit)
     return Plan(
         active=out,
         status=Status.OK,
