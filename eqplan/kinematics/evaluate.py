@@ -2,11 +2,12 @@
 
 A plain ``f(x)`` call costs tens of microseconds of argument conversion;
 :class:`FastFunction` binds numpy buffers once (``Function.buffer``) so that a
-call costs about two microseconds plus the arithmetic.  :func:`batch_evaluate`
-evaluates many configurations through ``Function.map``, compiled to machine
-code with the system C compiler (CasADi's ``shell`` JIT) when one is available,
-and through CasADi's virtual machine, with a logged warning, when not.  Set
-``EQPLAN_NO_JIT=1`` to skip the compiler.
+call costs about two microseconds plus the arithmetic.  :func:`compiled`
+turns a Function into machine code with the system C compiler (CasADi's
+``shell`` JIT), and :class:`BatchFunction` evaluates many configurations
+through a compiled ``Function.map`` parallelised with OpenMP.  Without a
+working compiler both fall back to CasADi's virtual machine, with a logged
+warning.  Set ``EQPLAN_NO_JIT=1`` to skip the compiler.
 """
 
 from __future__ import annotations
