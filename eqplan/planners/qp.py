@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -75,8 +76,13 @@ class QPOptions:
     """Direction tolerance per node in [deg]."""
     max_iter: int = 30
     """Gauss-Newton steps per node (and per homotopy stage) before giving up."""
-    damping: float = 1e-12
-    """Initial Levenberg-Marquardt damping lambda in [m^2/rad^2]."""
+    damping: float = 1e-9
+    """Smallest Levenberg-Marquardt damping lambda in [m^2/rad^2].
+
+    ``J^T J`` has rank 5 of 10: with ``lambda = 1e-12`` DAQP's steps were
+    measured 1e-8 m off their own linear model, with 1e-9 they are exact to
+    1e-13 m, while the bias on the step, ``lambda / sigma_min^2 ~ 1e-7``
+    relative, only slows the quadratic convergence imperceptibly."""
     posture_weight: float = 0.0
     """Null-space pull towards the straight arm per node, in [0, 1]; 0: least joint motion."""
     max_step: float = 0.2
@@ -104,6 +110,9 @@ class QPOptions:
         if self.max_rate is not None and not self.max_rate > 0:
             raise ValueError(f"max_rate must be > 0 rad/s, got {self.max_rate}")
 
+
+#: Levenberg-Marquardt damping beyond which a node is given up from this start [m^2/rad^2].
+_MAX_DAMPING = 1e6
 
 _SOLVER_SETTINGS = {
     # OSQP is a first-order method: ask for an accurate answer (Gauss-Newton needs exact steps).
@@ -176,7 +185,18 @@ class _NodeSolver:
             G = None if G is None else sparse.csc_matrix(G)
             A = None if A is None else sparse.csc_matrix(A)
         try:
-            return qpsolvers.solve_qp(h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings)
+            if not self.sparse:
+                return qpsolvers.solve_qp(
+                    h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings
+                )
+            with warnings.catch_warnings(record=True) as caught:  # OSQP's "inaccurate": handled by the caller
+                warnings.simplefilter("always")
+                x = qpsolvers.solve_qp(
+                    h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings
+                )
+            for w in caught:
+                log.debug("QP solver %s: %s", self.opts.solver, w.message)
+            return x
         except Exception as exc:  # a back-end's own error type: report as no step
             log.debug("QP solver %s raised %s", self.opts.solver, exc)
             return None
@@ -206,8 +226,10 @@ class _NodeSolver:
                 a_eq = np.vstack([s.jac[:3], basis @ s.jac[3:]])
                 b_eq = -np.concatenate([s.r[:3], basis @ s.r[3:]])
                 dq = self._qp(self.eye, self.opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
-            if dq is None:
+            while dq is None and lam <= _MAX_DAMPING:
                 dq = self._qp(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
+                if dq is None:  # the back-end gave up (OSQP near singular poses): better conditioned
+                    lam *= 10
             if dq is None:
                 return q, False, it, s.pos_err, s.dir_err
             # back inside the node's bounds (box and rate limits) to the last bit: QP solvers meet
@@ -222,7 +244,7 @@ class _NodeSolver:
                     return q, False, it, s.pos_err, s.dir_err  # stalled: a local minimum (on the limits)
             else:
                 lam *= 10
-                if lam > 1e6:
+                if lam > _MAX_DAMPING:
                     return q, False, it, s.pos_err, s.dir_err
         ok = s.pos_err <= pos_tol and s.dir_err <= dir_tol
         return q, ok, it, s.pos_err, s.dir_err
