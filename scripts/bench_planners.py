@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Planner benchmark on one problem (default: the paper's arc): every planner, one process.
 
-Each configuration is run once to warm up (building and compiling models),
-then ``--repeats`` times; the table gives the median planning time, the
+Each configuration is run three times to warm up (building and compiling
+models), then ``--repeats`` times (3 for the slow ones); the table gives the median planning time, the
 ratio to the default ``qp``, and the worst errors measured on the 2Nn-axis
 chain.  Writes ``results/bench_planners.json``.
 Usage: ``python scripts/bench_planners.py [PROBLEM] [--repeats 7]``.
@@ -29,12 +29,13 @@ CONFIGS = [
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("problem", nargs="?", help="problem file (default: the paper's arc)")
-    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--repeats", type=int, default=11)
     args = ap.parse_args()
     problem = eqplan.load_problem(args.problem)
     runs = []
     for planner, opts in CONFIGS:
-        eqplan.solve(problem, planner, **opts)  # warm-up: build and compile
+        for _ in range(3):  # warm-up: build and compile, fill caches
+            eqplan.solve(problem, planner, **opts)
         reps = 3 if planner == "rr" or opts.get("solver") == "osqp" else args.repeats
         trajs = [eqplan.solve(problem, planner, **opts) for _ in range(reps)]
         s = trajs[-1].summary
@@ -44,6 +45,7 @@ def main() -> int:
                 "options": opts,
                 "status": s["status"],
                 "median_solve_time_s": statistics.median(t.solve_time_s for t in trajs),
+                "min_solve_time_s": min(t.solve_time_s for t in trajs),
                 "repeats": reps,
                 "iterations": s["iterations"],
                 "max_pos_err_m": s["max_pos_err_m"],
