@@ -260,7 +260,13 @@ def cmd_animate(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="eqplan", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog="eqplan",
+        description="Plan joint trajectories for cable-driven segmented hyper-redundant arms "
+        "(paper's resolved-rate method, limit-exact QP, whole-trajectory NLP), verified on the 2Nn-axis chain.",
+        epilog="exit codes: 0 success; 1 a plan misses its tolerance or a target is unreachable "
+        "(files still written); 2 bad input (nothing written)",
+    )
     ap.add_argument("--version", action="version", version=f"eqplan {__version__}")
     ap.add_argument("-v", "--verbose", action="count", default=0, help="log more (-v info, -vv debug)")
     sub = ap.add_subparsers(dest="command", required=True)
