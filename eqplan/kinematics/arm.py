@@ -15,7 +15,6 @@ is ``yaw_{i+1}``, in [rad].  The flat vector used by the solvers is
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import casadi as ca
@@ -28,10 +27,17 @@ from .evaluate import BatchFunction, FastFunction, compiled
 from .limits import BoxLimit, RelaxedLimit
 from .rotations import CASADI, qmatrix
 
-log = logging.getLogger(__name__)
-
-
 _SHARED: dict[tuple, object] = {}
+
+
+def shared(arm: Arm, name: str, build):
+    """``build(arm)``, built once per process for all arms equal to ``arm``, cached under ``name``."""
+    key = (arm, name)
+    try:
+        return _SHARED[key]
+    except KeyError:
+        value = _SHARED[key] = build(arm)
+        return value
 
 
 class shared_property:
@@ -50,12 +56,7 @@ class shared_property:
     def __get__(self, arm, owner=None):
         if arm is None:
             return self
-        key = (arm, self.name)
-        try:
-            return _SHARED[key]
-        except KeyError:
-            value = _SHARED[key] = self.build(arm)
-            return value
+        return shared(arm, self.name, self.build)
 
 
 def _frame(rot, pos) -> ca.SX:

@@ -14,7 +14,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from ..kinematics.arm import Arm
+from ..kinematics.arm import Arm, shared
 from ..kinematics.coordinates import active_to_equivalent
 from ..kinematics.evaluate import FastFunction, compiled
 from ..problem import Problem
@@ -183,12 +183,6 @@ class TipState:
     """``|r|^2``."""
 
 
-_tip_models: dict[Arm, TipModel] = {}
-
-
 def tip_model(arm: Arm) -> TipModel:
     """The :class:`TipModel` of ``arm``, built once per arm and process."""
-    model = _tip_models.get(arm)
-    if model is None:
-        model = _tip_models[arm] = TipModel(arm)
-    return model
+    return shared(arm, "planner_tip_model", TipModel)

@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..kinematics.arm import Arm
+from ..kinematics.arm import Arm, shared
 from ..kinematics.coordinates import active_to_equivalent, equivalent_to_active
 from ..kinematics.evaluate import FastFunction, compiled
 from ..problem import Problem
@@ -75,13 +75,9 @@ class RROptions:
             raise ValueError(f"approach_time must be >= 0 s, got {self.approach_time}")
 
 
-_models: dict[Arm, FastFunction] = {}
-
-
 def _model(arm: Arm) -> FastFunction:
-    if arm not in _models:
-        _models[arm] = FastFunction(compiled(arm.paper_jacobian_function))
-    return _models[arm]
+    """The compiled paper Jacobian of ``arm``, built once per arm and process."""
+    return shared(arm, "rr_paper_jacobian", lambda a: FastFunction(compiled(a.paper_jacobian_function)))
 
 
 def plan_rr(problem: Problem, opts: RROptions | None = None) -> Plan:
