@@ -45,6 +45,7 @@ as unreachable with the best configuration found.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import warnings
@@ -184,13 +185,12 @@ class _NodeSolver:
             h = sparse.csc_matrix(h)
             G = None if G is None else sparse.csc_matrix(G)
             A = None if A is None else sparse.csc_matrix(A)
+        # OSQP warns when it ends inaccurate: the caller handles that; log, do not warn the user
+        quiet = warnings.catch_warnings(record=True) if self.sparse else contextlib.nullcontext([])
         try:
-            if not self.sparse:
-                return qpsolvers.solve_qp(
-                    h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings
-                )
-            with warnings.catch_warnings(record=True) as caught:  # OSQP's "inaccurate": handled by the caller
-                warnings.simplefilter("always")
+            with quiet as caught:
+                if self.sparse:
+                    warnings.simplefilter("always")
                 x = qpsolvers.solve_qp(
                     h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings
                 )
@@ -277,14 +277,21 @@ def _slerp(a, b, s):
     return v / np.linalg.norm(v)
 
 
-def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng):
-    """Reach one target from ``q`` by any strategy.  Returns (q, ok, iterations, pos_err, dir_err)."""
+def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng, direct=None):
+    """Reach one target from ``q`` by any strategy.  Returns (q, ok, iterations, pos_err, dir_err).
+
+    direct: the failed ``(q, pos_err, dir_err)`` of a plain iteration from ``q``
+    that the caller already ran, so that it is not run again.
+    """
     total = 0
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
-    q1, ok, it, ep, ed = solver.converge(q, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
-    total += it
-    if ok:
-        return q1, True, total, ep, ed
+    if direct is None:
+        q1, ok, it, ep, ed = solver.converge(q, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
+        total += it
+        if ok:
+            return q1, True, total, ep, ed
+    else:
+        q1, ep, ed = direct
     best = (ep + ed * solver.problem.arm.length, q1, ep, ed)
     # homotopy from the current tip pose
     s0 = solver.model(q, p_t, a_t)
@@ -341,11 +348,13 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
         if k >= 2 and not unreachable[-1:] == [k - 1]:
             # second-order predictor along the trajectory, inside the limits
             guess = solver.limits.project(np.clip(2 * out[k - 1] - out[k - 2], lb, ub))
-        q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=k > 0, max_iter=opts.max_iter, **tol)
+        posture = k > 0 and opts.posture_weight > 0
+        q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=posture, max_iter=opts.max_iter, **tol)
         if ok:
             strategies["direct"] += 1
         else:
-            q1, ok, it2, ep, ed = _reach(solver, q, p_t, a_t, (lb, ub), opts, rng)
+            plain = guess is q and not posture  # that was already the plain iteration from q
+            q1, ok, it2, ep, ed = _reach(solver, q, p_t, a_t, (lb, ub), opts, rng, (q1, ep, ed) if plain else None)
             it += it2
             strategies["search"] += 1
             if not ok:
