@@ -49,6 +49,14 @@ class RelaxedLimit:
         _, alpha = active_to_equivalent(active)
         return np.maximum(alpha - self.alpha_max, 0.0)
 
+    def bounds(self, segments: int) -> tuple[np.ndarray, np.ndarray]:
+        """The box ``|pitch_i|, |yaw_i| <= alpha_max`` that contains the relaxed set, flat [rad].
+
+        ``alpha >= |pitch|`` and ``>= |yaw|``, so no relaxed pose leaves it.
+        """
+        ub = np.full(2 * segments, self.alpha_max)
+        return -ub, ub
+
     def cos_bound(self) -> float:
         """The bound in active angles: ``cos(pitch) cos(yaw) >= cos_bound()``."""
         return float(np.cos(self.alpha_max))

@@ -147,15 +147,11 @@ def _build(problem: Problem, opts: NLPOptions):
         lo += [cmin] * arm.segments
         hi += [ca.inf] * arm.segments
     bounds = {"lbg": np.tile(lo, nodes), "ubg": np.tile(hi, nodes)}
-    if opts.limits == "box":
-        lb, ub = arm.box.bounds(arm.segments)
-    else:
-        amax = arm.relaxed.alpha_max
-        lb, ub = np.full(dof, -amax), np.full(dof, amax)
+    lb, ub = (arm.box if opts.limits == "box" else arm.relaxed).bounds(arm.segments)
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
-    bounds_info = {"least_squares": least_squares}
-    _solvers[key] = (solver, bounds, bounds_info)
-    return solver, bounds, bounds_info
+    form = {"least_squares": least_squares}
+    _solvers[key] = (solver, bounds, form)
+    return solver, bounds, form
 
 
 def _polish(problem: Problem, opts: NLPOptions, x: np.ndarray, bounds) -> np.ndarray:

@@ -127,13 +127,9 @@ class _Limits:
     def __init__(self, problem: Problem, mode: str):
         arm = problem.arm
         self.mode = mode
-        if mode == "box":
-            self.lb, self.ub = arm.box.bounds(arm.segments)
-            self.cmin = None
-        else:
-            amax = arm.relaxed.alpha_max
-            self.lb, self.ub = np.full(arm.dof, -amax), np.full(arm.dof, amax)
-            self.cmin = arm.relaxed.cos_bound()
+        limit = arm.box if mode == "box" else arm.relaxed
+        self.lb, self.ub = limit.bounds(arm.segments)
+        self.cmin = None if mode == "box" else arm.relaxed.cos_bound()
 
     def project(self, q: np.ndarray) -> np.ndarray:
         q = np.clip(q, self.lb, self.ub)
