@@ -73,18 +73,20 @@ def summary_table(trajs: list[Trajectory]) -> str:
         "time [s]",
         "iters",
     ]
-    rows = [
-        [
-            t.planner,
-            t.status.value,
-            _fmt(t.summary["max_pos_err_m"]),
-            _fmt(t.summary["max_dir_err_deg"]),
-            _fmt(t.summary["max_limit_violation_deg"]),
-            _fmt(t.solve_time_s),
-            str(t.summary["iterations"]),
-        ]
-        for t in trajs
-    ]
+    rows = []
+    for t in trajs:
+        s = t.summary  # computed on each access: once per row
+        rows.append(
+            [
+                t.planner,
+                t.status.value,
+                _fmt(s["max_pos_err_m"]),
+                _fmt(s["max_dir_err_deg"]),
+                _fmt(s["max_limit_violation_deg"]),
+                _fmt(t.solve_time_s),
+                str(s["iterations"]),
+            ]
+        )
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
     line = lambda r: "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True))  # noqa: E731
     return "\n".join([line(head), line(["-" * w for w in widths]), *map(line, rows)])
