@@ -47,6 +47,21 @@ def make_problem(segments=2, joints=3, lengths=0.1, limit_deg=15.0, task=None, s
     return problem_from_dict(data, name=f"test_{segments}x{joints}")
 
 
+def write_waypoints(path, segments, joints, points, directions, link=0.1, limit_deg=15.0):
+    """Write a waypoints problem file with every coordinate to full precision; returns ``path``."""
+
+    def vectors(rows):
+        return ", ".join("[" + ", ".join(f"{float(v):.17g}" for v in row) + "]" for row in rows)
+
+    path.write_text(
+        f"[arm]\nsegments = {segments}\njoints_per_segment = {joints}\nlink_length = {link}\n"
+        f"joint_limit_deg = {limit_deg}\n"
+        f'[task]\nkind = "waypoints"\npoints = [{vectors(points)}]\ndirections = [{vectors(directions)}]\n'
+        "node_time = 0.1\n"
+    )
+    return path
+
+
 # Property tests draw the same examples on every run (CI must not flake); a
 # developer can explore further with HYPOTHESIS_PROFILE=explore.
 settings.register_profile("ci", derandomize=True)

@@ -11,7 +11,7 @@ import pytest
 from eqplan.cli import main
 from eqplan.compare import COLUMNS, comparison_rows, format_cell, markdown_table, run_all, timing_columns
 
-from .conftest import make_problem
+from .conftest import make_problem, write_waypoints
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -43,14 +43,8 @@ def test_comparison_numbers_are_each_planners_summary():
 
 
 def test_cli_compare_writes_everything(tmp_path):
-    path = tmp_path / "small.toml"
     p = small_problem()
-    pts = ", ".join(f"[{x:.17g}, {y:.17g}, {z:.17g}]" for x, y, z in p.targets.positions)
-    dirs = ", ".join(f"[{x:.17g}, {y:.17g}, {z:.17g}]" for x, y, z in p.targets.directions)
-    path.write_text(
-        "[arm]\nsegments = 3\njoints_per_segment = 3\nlink_length = 0.1\njoint_limit_deg = 15.0\n"
-        f'[task]\nkind = "waypoints"\npoints = [{pts}]\ndirections = [{dirs}]\nnode_time = 0.1\n'
-    )
+    path = write_waypoints(tmp_path / "small.toml", 3, 3, p.targets.positions, p.targets.directions)
     out = tmp_path / "cmp"
     code = main(["compare", str(path), "--out", str(out)])
     assert code in (0, 1)  # 1 when rr misses its tolerance on this problem

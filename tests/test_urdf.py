@@ -17,7 +17,7 @@ from eqplan.cli import main
 from eqplan.results import read_trajectory_csv, write_results
 from eqplan.urdf import active_joint_names, arm_urdf
 
-from .conftest import random_active
+from .conftest import random_active, write_waypoints
 
 TOL = 1e-12
 
@@ -106,13 +106,7 @@ def test_cli_export_urdf(tmp_path):
 def test_cli_animate(tmp_path):
     arm = eqplan.Arm(2, 2, (0.1, 0.1), np.radians(15))
     frames = arm.fk_chain(np.radians([[[3.0, 1.0], [2.0, -2.0]], [[4.0, 1.0], [2.0, -1.0]], [[5.0, 2.0], [1.0, 0.0]]]))
-    pts = ", ".join("[" + ", ".join(f"{v:.17g}" for v in p) + "]" for p in frames[:, :3, 3])
-    dirs = ", ".join("[" + ", ".join(f"{v:.17g}" for v in p) + "]" for p in frames[:, :3, 2])
-    problem = tmp_path / "small.toml"
-    problem.write_text(
-        "[arm]\nsegments = 2\njoints_per_segment = 2\nlink_length = 0.1\njoint_limit_deg = 15.0\n"
-        f'[task]\nkind = "waypoints"\npoints = [{pts}]\ndirections = [{dirs}]\nnode_time = 0.1\n'
-    )
+    problem = write_waypoints(tmp_path / "small.toml", 2, 2, frames[:, :3, 3], frames[:, :3, 2])
     out = tmp_path / "res"
     assert main(["solve", str(problem), "--out", str(out)]) == 0
     assert main(["animate", str(out)]) == 0
