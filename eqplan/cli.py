@@ -2,67 +2,103 @@
 
 Exit codes: 0 success; 1 the plan does not meet its tolerance or limits
 (status ``unreachable``, ``failed`` or ``inaccurate``; the files are still
-written, whole); 2 bad input (a problem file, an option), nothing written.
+written, whole); 2 bad input (a problem file, an option, an unusable path),
+nothing written; 130 interrupted (Ctrl-C), 143 terminated (SIGTERM), nothing
+new written.  No input gives a traceback: one only shows a bug in eqplan.
+
+The signal handlers are installed before the heavy imports (CasADi, numpy),
+which happen inside the guarded part of :func:`main`.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
+import os
 import sys
-import typing
 from pathlib import Path
 
-import numpy as np
-
 from . import __version__
-from .planners import PLANNERS, planner_options, solve
-from .planners.base import Status, Trajectory
-from .problem import ProblemError, load_problem, packaged_problem
-from .results import default_out_dir, write_results
+from .errors import EqplanError
+from .interrupt import Terminated, install_handlers
 
-EXIT_OK, EXIT_PLAN, EXIT_INPUT = 0, 1, 2
+EXIT_OK, EXIT_PLAN, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
+#: The planners' names, for the parser (checked against the registry by the tests).
+PLANNER_NAMES = ("nlp", "qp", "rr")
 
 
-class UsageError(Exception):
+class UsageError(EqplanError):
     """Bad command-line input (exit code 2)."""
 
 
 def _parse_options(planner: str, pairs: list[str]) -> dict:
-    """``KEY=VALUE`` strings -> typed options of ``planner``'s options dataclass."""
-    spec = PLANNERS[planner]
-    hints = typing.get_type_hints(spec.options)
-    fields = {f.name for f in dataclasses.fields(spec.options)}
+    """``KEY=VALUE`` strings -> typed options of ``planner``'s options dataclass.
+
+    Booleans are ``true`` or ``false``; whole numbers and numbers as Python
+    writes them; ``none`` where the option may be unset.  Ranges are checked
+    by the options dataclass itself.
+    """
+    from .planners import PLANNERS
+    from .planners.options import field_kinds
+
+    kinds = field_kinds(PLANNERS[planner].options)
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep:
             raise UsageError(f"option {pair!r}: expected KEY=VALUE")
-        if key not in fields:
-            raise UsageError(f"unknown option {key!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}")
-        hint = hints[key]
-        try:
-            if value.lower() == "none" and type(None) in typing.get_args(hint):
-                out[key] = None
-            elif hint is bool:
-                out[key] = value.lower() in ("1", "true", "yes")
-            elif hint is int:
+        if key not in kinds:
+            raise UsageError(f"unknown option {key!r} for planner {planner!r}; valid: {', '.join(sorted(kinds))}")
+        kind, allows_none = kinds[key]
+        text = value.strip().lower()
+        if allows_none and text == "none":
+            out[key] = None
+        elif kind is bool:
+            if text not in ("true", "false"):
+                raise UsageError(f"option {key}={value!r}: expected true or false")
+            out[key] = text == "true"
+        elif kind is int:
+            try:
                 out[key] = int(value)
-            elif hint is float or float in typing.get_args(hint):
+            except ValueError:
+                raise UsageError(f"option {key}={value!r}: expected a whole number") from None
+        elif kind is float:
+            try:
                 out[key] = float(value)
-            else:
-                out[key] = value
-        except ValueError:
-            raise UsageError(f"option {key}={value!r}: expected {hint}") from None
+            except ValueError:
+                raise UsageError(f"option {key}={value!r}: expected a number") from None
+        else:
+            out[key] = value
     return out
+
+
+def check_writable(path: Path, what: str = "output folder", folder: bool = True) -> None:
+    """Raise :class:`UsageError` unless ``path`` can be written, creating nothing.
+
+    A folder (``folder=True``) must be an existing folder or creatable under
+    its nearest existing parent; a file must not be a folder, and its folder
+    must be writable or creatable.
+    """
+    path = Path(path)
+    if path.exists():
+        if folder and not path.is_dir():
+            raise UsageError(f"{path}: the {what} is a file, expected a folder")
+        if not folder and path.is_dir():
+            raise UsageError(f"{path}: the {what} is a folder, expected a file name")
+    parent = path if folder and path.is_dir() else path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{path}: cannot create the {what}: {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{path}: cannot write the {what}: {parent} is not writable")
 
 
 def _fmt(x: float) -> str:
     return f"{x:.3g}"
 
 
-def summary_table(trajs: list[Trajectory]) -> str:
+def summary_table(trajs) -> str:
     """A plain-text table of the main figures, one row per trajectory."""
     head = [
         "planner",
@@ -93,6 +129,10 @@ def summary_table(trajs: list[Trajectory]) -> str:
 
 
 def cmd_info(args) -> int:
+    import numpy as np
+
+    from .problem import load_problem
+
     problem = load_problem(args.problem)
     arm = problem.arm
     print(f"problem  {problem.path}")
@@ -108,14 +148,17 @@ def cmd_info(args) -> int:
 
 
 def cmd_solve(args) -> int:
+    from .planners import planner_options, solve
+    from .planners.base import Status
+    from .problem import load_problem
+    from .results import default_out_dir, write_results
+
     problem = load_problem(args.problem)
-    try:
-        options = _parse_options(args.planner, args.option or [])
-        planner_options(args.planner, **options)  # validate before any work
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    traj = solve(problem, args.planner, **options)
+    options = _parse_options(args.planner, args.option or [])
+    planner_options(args.planner, **options)  # validate before any work
     out = Path(args.out) if args.out else default_out_dir(problem.name, args.planner)
+    check_writable(out)
+    traj = solve(problem, args.planner, **options)
     write_results(traj, out)
     print(f"{problem.name}: {problem.arm.describe()}")
     print(summary_table([traj]))
@@ -152,6 +195,9 @@ class Progress:
 
 def cmd_compare(args) -> int:
     from .compare import DEFAULT_PLANNERS, comparison_rows, markdown_table, run_all
+    from .planners import PLANNERS
+    from .planners.base import Status
+    from .problem import load_problem
     from .results import result_files, to_json, write_atomically
 
     problem = load_problem(args.problem)
@@ -160,6 +206,7 @@ def cmd_compare(args) -> int:
         if name not in PLANNERS:
             raise UsageError(f"unknown planner {name!r}; choose from {', '.join(PLANNERS)}")
     out = Path(args.out) if args.out else Path("results") / problem.name
+    check_writable(out)
     steps = len(planners) + (0 if args.no_plots else 3)
     bar = Progress(steps, f"compare {problem.name}")
     trajs = run_all(problem, planners, on_done=lambda name, t: bar.step(f"{name}: {t.status.value}"))
@@ -193,9 +240,12 @@ def cmd_compare(args) -> int:
 
 
 def cmd_export_urdf(args) -> int:
+    from .problem import load_problem
     from .urdf import arm_urdf
 
     problem = load_problem(args.problem)
+    if args.output not in (None, "-"):
+        check_writable(Path(args.output), "URDF file", folder=False)
     text = arm_urdf(problem.arm, name=problem.name)
     if args.output in (None, "-"):
         sys.stdout.write(text)
@@ -211,6 +261,9 @@ def _load_result_dir(folder: Path):
     """The problem and active angles (nodes, N, 2) [rad] of a result folder written by ``solve``."""
     import json
 
+    import numpy as np
+
+    from .problem import load_problem, packaged_problem
     from .results import read_trajectory_csv
 
     summary_path, csv_path = folder / "summary.json", folder / "trajectory.csv"
@@ -218,15 +271,18 @@ def _load_result_dir(folder: Path):
         if not path.is_file():
             raise UsageError(f"{path}: not found; expected a folder written by 'eqplan solve' or 'eqplan compare'")
     try:
-        summary = json.loads(summary_path.read_text())
+        summary = json.loads(summary_path.read_text(encoding="utf-8"))
         problem_path = Path(summary["problem"])
-    except (ValueError, KeyError) as exc:
+    except (ValueError, KeyError, TypeError) as exc:
         raise UsageError(f"{summary_path}: unreadable or without a 'problem' key ({exc})") from None
     if not problem_path.is_file():  # results moved to another machine: the packaged copy, if it is one
         packaged = packaged_problem(summary.get("problem_name", ""))
         problem_path = packaged if packaged.is_file() else problem_path
     problem = load_problem(problem_path)
-    cols = read_trajectory_csv(csv_path)
+    try:
+        cols = read_trajectory_csv(csv_path)
+    except (ValueError, IndexError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{csv_path}: not a trajectory.csv of numbers ({exc})") from None
     n = problem.arm.segments
     try:
         active = np.stack([np.stack([cols[f"pitch_{i}"], cols[f"yaw_{i}"]], axis=-1) for i in range(1, n + 1)], axis=1)
@@ -234,6 +290,8 @@ def _load_result_dir(folder: Path):
         raise UsageError(f"{csv_path}: column {exc} missing for a {n}-segment arm") from None
     if len(active) != problem.targets.nodes:
         raise UsageError(f"{csv_path}: {len(active)} rows, the problem has {problem.targets.nodes} nodes")
+    if not np.all(np.isfinite(active)):
+        raise UsageError(f"{csv_path}: angles must be finite numbers")
     return problem, active, summary
 
 
@@ -245,8 +303,12 @@ def cmd_animate(args) -> int:
     from .results import _default_mode
 
     folder = Path(args.folder)
+    if args.fps is not None and not (args.fps > 0 and args.fps < 1e4):
+        raise UsageError(f"--fps {args.fps}: expected a number of frames per second in (0, 10000)")
     problem, active, summary = _load_result_dir(folder)
     out = Path(args.output) if args.output else folder / "animation.gif"
+    check_writable(out, "GIF file", folder=False)
+    out.parent.mkdir(parents=True, exist_ok=True)
     bar = Progress(len(active), f"animate {summary.get('planner', '')}")
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".gif", dir=out.parent)
     os.close(fd)
@@ -280,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("solve", help="plan a problem and write trajectory.csv and summary.json")
     p.add_argument("problem", nargs="?", help=problem_help)
-    p.add_argument("--planner", choices=sorted(PLANNERS), default="qp", help="default: qp")
+    p.add_argument("--planner", choices=PLANNER_NAMES, default="qp", help="default: qp")
     p.add_argument("--out", help="output folder; default results/<problem>/<planner>/")
     p.add_argument(
         "-o",
@@ -312,17 +374,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    """Run the command line; returns the exit code (see the module docstring)."""
+    install_handlers()
     try:
+        args = build_parser().parse_args(argv)
+        level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
+        logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
         return args.func(args)
-    except (ProblemError, UsageError) as exc:
+    except EqplanError as exc:
         print(f"eqplan: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except OSError as exc:  # the file system refused (a full disk, a folder made read-only meanwhile)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"eqplan: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except Terminated:
+        print("eqplan: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("eqplan: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -31,10 +31,17 @@ from typing import Any
 
 import numpy as np
 
+from .errors import EqplanError
 from .kinematics.arm import Arm
 
+#: Largest magnitude of any number in a problem file: far beyond any arm (lengths in m,
+#: angles in deg), small enough that no sum or product of them overflows to inf.
+MAX_MAGNITUDE = 1e9
+#: Most nodes a task may have (a trajectory of a million nodes is already 100 MB of results).
+MAX_NODES = 1_000_000
 
-class ProblemError(ValueError):
+
+class ProblemError(EqplanError, ValueError):
     """A problem file that cannot be used; the message says where and why.
 
     Attributes: ``path`` (the file, or None), ``key`` (dotted key, or None).
@@ -125,18 +132,21 @@ class _Reader:
         v = float(v)
         if not math.isfinite(v):
             self.fail(name, f"expected a finite number, found {v!r}")
+        if abs(v) > MAX_MAGNITUDE:
+            self.fail(name, f"expected a number of magnitude at most {MAX_MAGNITUDE:g}, found {v:g}")
         if minimum is not None and (v <= minimum if strict else v < minimum):
             self.fail(name, f"expected a number {'>' if strict else '>='} {minimum:g}, found {v:g}")
         if maximum is not None and (v >= maximum if strict else v > maximum):
             self.fail(name, f"expected a number {'<' if strict else '<='} {maximum:g}, found {v:g}")
         return v
 
-    def integer(self, name, *, minimum: int):
+    def integer(self, name, *, minimum: int, maximum: int | None = None):
         v = self.get(name)
+        expected = f"an integer >= {minimum}" + ("" if maximum is None else f" and <= {maximum}")
         if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(name, f"expected an integer >= {minimum}, found {v!r}")
-        if v < minimum:
-            self.fail(name, f"expected an integer >= {minimum}, found {v}")
+            self.fail(name, f"expected {expected}, found {v!r}")
+        if v < minimum or (maximum is not None and v > maximum):
+            self.fail(name, f"expected {expected}, found {v}")
         return v
 
     def vector(self, name, value=None, *, nonzero=False, length=3):
@@ -144,12 +154,14 @@ class _Reader:
         if not isinstance(v, list) or len(v) != length:
             self.fail(name, f"expected a list of {length} numbers, found {v!r}")
         out = np.array([self.number(name, x) for x in v])
-        if nonzero and not np.linalg.norm(out) > 0:
+        if nonzero and not np.abs(out).max() > 0:
             self.fail(name, f"expected a non-zero vector, found {v!r}")
         return out
 
 
 def _unit(v):
+    """``v / |v|``, scaled first so that no square overflows or underflows."""
+    v = v / np.abs(v).max()
     return v / np.linalg.norm(v)
 
 
@@ -171,6 +183,8 @@ def _arm(path, data) -> Arm:
     else:
         lengths = (r.number("link_length", ll, minimum=0.0),) * n_seg
     limit = r.number("joint_limit_deg", minimum=0.0, maximum=90.0)
+    if not 1e-12 < min(lengths):  # a positive length far below any link: the arm would be a point
+        r.fail("link_length", f"expected lengths > 1e-12 m, found {min(lengths):g}")
     return Arm(n_seg, n_joint, lengths, float(np.radians(limit)))
 
 
@@ -209,7 +223,7 @@ def _arc(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
     a0, a1 = (r.number("angle_deg", x) for x in ang)
     if a0 == a1:
         r.fail("angle_deg", f"expected two different angles, found {ang!r}")
-    nodes = r.integer("nodes", minimum=2)
+    nodes = r.integer("nodes", minimum=2, maximum=MAX_NODES)
     eta = np.radians(np.linspace(a0, a1, nodes))
     k = np.array([[0, -normal[2], normal[1]], [normal[2], 0, -normal[0]], [-normal[1], normal[0], 0]])
     # Rodrigues, paper eq. 26:  exp(eta [n]x) = I + sin(eta) [n]x + (1 - cos(eta)) [n]x^2
@@ -223,6 +237,8 @@ def _waypoints(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
     pts = r.get("points")
     if not isinstance(pts, list) or not pts:
         r.fail("points", f"expected a non-empty list of [x, y, z] points in m, found {pts!r}")
+    if len(pts) > MAX_NODES:
+        r.fail("points", f"expected at most {MAX_NODES} points, found {len(pts)}")
     pos = np.array([r.vector("points", p) for p in pts])
     nodes = len(pos)
     has_one, has_many = "direction" in r.table, "directions" in r.table

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .interrupt import deferred
 from .planners.base import Trajectory
 
 
@@ -93,8 +94,9 @@ def write_atomically(files: dict[Path, str | bytes]) -> None:
             with os.fdopen(fd, "wb") as fh:
                 fh.write(data)
             os.chmod(tmp, _default_mode())  # mkstemp makes files private
-        for tmp, path in temps:
-            os.replace(tmp, path)
+        with deferred():  # all renamed, or none: a Ctrl-C waits for the last rename
+            for tmp, path in temps:
+                os.replace(tmp, path)
     finally:
         for tmp, _ in temps:
             if os.path.exists(tmp):

@@ -228,7 +228,7 @@ def test_planner_option_errors(paper):
         eqplan.solve(paper, "rr", kq=3)
     with pytest.raises(ValueError, match="unknown planner"):
         eqplan.solve(paper, "magic")
-    with pytest.raises(ValueError, match="limits must be one of"):
+    with pytest.raises(eqplan.OptionsError, match="option limits=.soft.: expected one of box, relaxed"):
         eqplan.solve(paper, "qp", limits="soft")
 
 

@@ -121,7 +121,7 @@ BAD = {
         _set("task", "radius_vector", [0.0, 0.0, 0.3]),
         r"radius_vector: must not be parallel",
     ),
-    "one node": (_set("task", "nodes", 1), r"nodes: expected an integer >= 2, found 1"),
+    "one node": (_set("task", "nodes", 1), r"nodes: expected an integer >= 2 and <= 1000000, found 1"),
     "zero node time": (_set("task", "node_time", 0.0), r"node_time: expected a number > 0"),
     "bad angle range": (_set("task", "angle_deg", [0.0]), r"angle_deg: expected \[start, end\]"),
     "unknown task kind": (

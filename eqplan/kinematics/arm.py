@@ -15,6 +15,7 @@ is ``yaw_{i+1}``, in [rad].  The flat vector used by the solvers is
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
@@ -28,16 +29,26 @@ from .limits import BoxLimit, RelaxedLimit
 from .rotations import CASADI, qmatrix
 
 _SHARED: dict[tuple, object] = {}
+#: Held while a model is built: two threads asking for the same model build it once.
+#: Re-entrant, since a model's build asks for the models it is made of.
+_BUILD_LOCK = threading.RLock()
 
 
 def shared(arm: Arm, name: str, build):
-    """``build(arm)``, built once per process for all arms equal to ``arm``, cached under ``name``."""
+    """``build(arm)``, built once per process for all arms equal to ``arm``, cached under ``name``.
+
+    Thread-safe: the lookup takes no lock; a missing model is built under
+    :data:`_BUILD_LOCK`, so concurrent first calls build it once.
+    """
     key = (arm, name)
     try:
         return _SHARED[key]
     except KeyError:
-        value = _SHARED[key] = build(arm)
-        return value
+        pass
+    with _BUILD_LOCK:
+        if key not in _SHARED:
+            _SHARED[key] = build(arm)
+        return _SHARED[key]
 
 
 class shared_property:

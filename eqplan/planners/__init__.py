@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import OptionsError
 from ..problem import Problem
 from ..verify import measure
 from .base import Plan, Status, Trajectory
@@ -50,19 +51,31 @@ register(PlannerSpec("nlp", plan_nlp, NLPOptions, "whole-trajectory NLP (IPOPT),
 
 
 def planner_options(planner: str, **options):
-    """The options dataclass of ``planner`` built from keyword options (checked)."""
+    """The options dataclass of ``planner`` built from keyword options (checked).
+
+    Raises :class:`eqplan.errors.OptionsError` for an unknown planner or
+    option, or a value of the wrong type or out of range.
+    """
     spec = _spec(planner)
     fields = {f.name for f in dataclasses.fields(spec.options)}
     unknown = sorted(set(options) - fields)
     if unknown:
-        raise ValueError(f"unknown option {unknown[0]!r} for planner {planner!r}; valid: {', '.join(sorted(fields))}")
+        valid = ", ".join(sorted(fields))
+        message = f"unknown option {unknown[0]!r} for planner {planner!r}; valid: {valid}"
+        raise OptionsError(unknown[0], options[unknown[0]], valid, message)
     return spec.options(**options)
 
 
 def _spec(planner: str) -> PlannerSpec:
     if planner not in PLANNERS:
-        raise ValueError(f"unknown planner {planner!r}; choose one of {', '.join(PLANNERS)}")
+        choices = ", ".join(PLANNERS)
+        raise OptionsError("planner", planner, choices, f"unknown planner {planner!r}; choose one of {choices}")
     return PLANNERS[planner]
+
+
+#: A planned angle may exceed its limit by this much [rad] and still count as inside
+#: (the round trip through the paper's angles leaves ~1e-16 rad).
+LIMIT_SLACK = 1e-12
 
 
 def _tolerance(opts) -> tuple[float, float]:
@@ -73,11 +86,17 @@ def solve(problem: Problem, planner: str = "qp", **options) -> Trajectory:
     """Plan ``problem`` with ``planner`` and verify the result on the 2Nn-axis chain.
 
     options: fields of the planner's options dataclass (e.g. ``solver="osqp"``
-    for ``qp``).  Building and compiling the models (once per arm and
-    process) is timed apart: ``summary["setup_time_s"]``; ``solve_time_s`` is
-    the planning alone.  The returned status is the planner's, downgraded when the
-    chain's measurement disagrees (a node outside the tolerance, or outside
-    the planner's limits).
+    for ``qp``); bad ones raise :class:`eqplan.errors.OptionsError`.
+    Building and compiling the models (once per arm and process) is timed
+    apart: ``summary["setup_time_s"]``; ``solve_time_s`` is the planning
+    alone.  Thread-safe: many threads may plan at once.
+
+    What is checked here, whatever the planner says: the angles are finite
+    (else ``failed``); every node within the planner's limits (its
+    ``limits`` option: the box, the paper's relaxed limit, or none) to
+    :data:`LIMIT_SLACK` (else ``failed``); and a plan the planner calls
+    ``ok`` has every node within its tolerance on the 2Nn-axis chain (else
+    ``inaccurate``).
     """
     spec = _spec(planner)
     opts = planner_options(planner, **options)
@@ -91,6 +110,9 @@ def solve(problem: Problem, planner: str = "qp", **options) -> Trajectory:
     plan = _sanitised(plan, problem)
     measured = measure(problem.arm, plan.active, problem.targets)
     tol = _tolerance(opts)
+    outside = _outside_limits(problem, plan, measured, getattr(opts, "limits", "box"))
+    if outside and plan.status is not Status.FAILED:
+        plan.status, plan.message = Status.FAILED, outside
     if plan.status is Status.OK:
         bad = np.flatnonzero((measured.pos_err_m > tol[0]) | (measured.dir_err_deg > tol[1]))
         if len(bad):
@@ -98,6 +120,20 @@ def solve(problem: Problem, planner: str = "qp", **options) -> Trajectory:
             plan.message = f"{len(bad)} node(s) outside the tolerance on the chain, first: {int(bad[0])}"
     log.info("%s on %s: %s in %.4f s", planner, problem.name, plan.status.value, elapsed)
     return Trajectory(problem, planner, plan, measured, elapsed, tol)
+
+
+def _outside_limits(problem: Problem, plan: Plan, measured, mode: str) -> str:
+    """A message naming the nodes outside the planner's limits, or ''."""
+    if mode == "box":
+        excess = measured.box_violation_deg
+    elif mode == "relaxed":
+        excess = measured.relaxed_violation_deg
+    else:
+        return ""
+    bad = np.flatnonzero(np.radians(excess) > LIMIT_SLACK)
+    if not len(bad):
+        return ""
+    return f"{len(bad)} node(s) outside the {mode} limit, first: {int(bad[0])} by {excess[bad[0]]:.3g} deg"
 
 
 def _sanitised(plan: Plan, problem: Problem) -> Plan:

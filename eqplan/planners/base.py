@@ -121,6 +121,10 @@ class TipModel:
     equivalent model (exact).  The residual is ``r = (p - p_t, a - a_t)``, whose
     squared norm is the Gauss-Newton cost; ``dir_err`` is
     ``atan2(|a x a_t|, a . a_t)`` [rad].
+
+    Every output is one slice of a single output vector: a call is one
+    compiled evaluation into the calling thread's buffer and one copy, and the
+    state's arrays are views of that copy.  Thread-safe.
     """
 
     def __init__(self, arm: Arm):
@@ -130,38 +134,22 @@ class TipModel:
         p, a = t[:3, 3], t[:3, 2]
         r = ca.vertcat(p - pt, a - at)
         j = ca.densify(ca.jacobian(r, q))
-        outs = [
-            p,
-            a,
-            r,
-            j,
-            ca.densify(j.T @ j),
-            j.T @ r,
-            ca.vertcat(ca.norm_2(p - pt), ca.atan2(ca.norm_2(ca.cross(a, at)), ca.dot(a, at)), ca.dot(r, r)),
-        ]
-        self.function = ca.Function("tip_task", [q, pt, at], outs)
+        errs = ca.vertcat(ca.norm_2(p - pt), ca.atan2(ca.norm_2(ca.cross(a, at)), ca.dot(a, at)), ca.dot(r, r))
+        parts = [p, a, r, ca.vec(j), ca.vec(ca.densify(j.T @ j)), j.T @ r, errs]
+        self.function = ca.Function("tip_task", [q, pt, at], [ca.vertcat(*parts)])
         self._fast = FastFunction(compiled(self.function))
-        self.dof = arm.dof
+        n = self.dof = arm.dof
+        sizes = [3, 3, 6, 6 * n, n * n, n, 3]
+        self._cuts = np.cumsum([0, *sizes])
 
     def __call__(self, q: np.ndarray, p_t: np.ndarray, a_t: np.ndarray) -> TipState:
-        p, a, r, j, jtj, jtr, err = self._fast(q, p_t, a_t)
-        n = self.dof
-        return TipState(
-            p.copy(),
-            a.copy(),
-            r.copy(),
-            j.reshape(n, 6).T.copy(),
-            jtj.reshape(n, n).copy(),
-            jtr.copy(),
-            float(err[0]),
-            float(err[1]),
-            float(err[2]),
-        )
+        return TipState(self._fast(q, p_t, a_t)[0].copy(), self.dof, self._cuts)
 
 
-@dataclass(frozen=True)
 class TipState:
-    """The tip task at one configuration (see :class:`TipModel`)."""
+    """The tip task at one configuration (see :class:`TipModel`); arrays are views of one vector."""
+
+    __slots__ = ("p", "a", "r", "jac", "jtj", "jtr", "pos_err", "dir_err", "cost")
 
     p: np.ndarray
     """(3,) tip position [m]."""
@@ -181,6 +169,13 @@ class TipState:
     """Angle between ``a`` and ``a_t`` [rad]."""
     cost: float
     """``|r|^2``."""
+
+    def __init__(self, v: np.ndarray, n: int, cuts):
+        self.p, self.a, self.r = v[0:3], v[3:6], v[6:12]
+        self.jac = v[cuts[3] : cuts[4]].reshape(n, 6).T  # column-major nonzeros
+        self.jtj = v[cuts[4] : cuts[5]].reshape(n, n)  # symmetric: either order
+        self.jtr = v[cuts[5] : cuts[6]]
+        self.pos_err, self.dir_err, self.cost = float(v[-3]), float(v[-2]), float(v[-1])
 
 
 def tip_model(arm: Arm) -> TipModel:

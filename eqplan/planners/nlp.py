@@ -34,15 +34,20 @@ the targets as parameters.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
+import threading
 from dataclasses import asdict, dataclass
 
 import casadi as ca
 import numpy as np
 
-from ..problem import Problem
+from ..interrupt import interruptible
+from ..kinematics.reach import ReachBounds
+from ..problem import Problem, Targets
 from .base import Plan, Status, tip_model
+from .options import at_least, check_types, one_of, positive
 from .qp import QPOptions, _NodeSolver, _tangent_basis, plan_qp, prepare_qp
 
 log = logging.getLogger(__name__)
@@ -76,26 +81,38 @@ class NLPOptions:
     """IPOPT's overall (scaled) optimality tolerance."""
 
     def __post_init__(self):
-        if self.init not in GUESSES:
-            raise ValueError(f"init must be one of {GUESSES}, got {self.init!r}")
-        if self.limits not in LIMIT_MODES:
-            raise ValueError(f"limits must be one of {LIMIT_MODES}, got {self.limits!r}")
-        for name in ("pos_tol", "dir_tol_deg", "ipopt_tol"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.max_iter < 1:
-            raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
+        check_types(self)
+        one_of(self, "init", GUESSES)
+        one_of(self, "limits", LIMIT_MODES)
+        positive(self, "pos_tol", "dir_tol_deg", "ipopt_tol")
+        at_least(self, "max_iter", 1)
 
 
-_solvers: dict[tuple, tuple[ca.Function, dict]] = {}
+_solvers: dict[tuple, tuple[ca.Function, dict, dict]] = {}
+#: Builds of NLPs are serialised; each built solver has its own lock (see :func:`_build`).
+_build_lock = threading.Lock()
 
 
 def _build(problem: Problem, opts: NLPOptions):
+    """``(solver, bounds, form)`` for the problem's arm and node count, built once per process.
+
+    ``form["lock"]`` serialises the calls of one solver: IPOPT's statistics
+    are read from the solver's memory after the call, which another thread's
+    call would overwrite.  (Threads that plan problems of other sizes use
+    other solvers and do not wait for each other.)
+    """
+    arm = problem.arm
+    nodes = problem.targets.nodes
+    key = (arm, nodes, opts.limits, opts.max_iter, opts.ipopt_tol, opts.pos_tol)
+    with _build_lock:
+        if key not in _solvers:
+            _solvers[key] = _make(problem, opts)
+        return _solvers[key]
+
+
+def _make(problem: Problem, opts: NLPOptions):
     arm = problem.arm
     nodes, dof = problem.targets.nodes, arm.dof
-    key = (arm, nodes, opts.limits, opts.max_iter, opts.ipopt_tol, opts.pos_tol)
-    if key in _solvers:
-        return _solvers[key]
 
     # --- one node's constraints, mapped over all nodes
     least_squares = dof < TASK_ROWS
@@ -149,8 +166,7 @@ def _build(problem: Problem, opts: NLPOptions):
     bounds = {"lbg": np.tile(lo, nodes), "ubg": np.tile(hi, nodes)}
     lb, ub = (arm.box if opts.limits == "box" else arm.relaxed).bounds(arm.segments)
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
-    form = {"least_squares": least_squares}
-    _solvers[key] = (solver, bounds, form)
+    form = {"least_squares": least_squares, "lock": threading.Lock()}
     return solver, bounds, form
 
 
@@ -181,8 +197,60 @@ def _polish(problem: Problem, opts: NLPOptions, x: np.ndarray, bounds) -> np.nda
 
 
 def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
-    """Plan all nodes of ``problem`` at once with IPOPT."""
+    """Plan all nodes of ``problem`` at once with IPOPT.
+
+    Nodes are independent of each other's reachability: a node that breaks a
+    reachability bound (:mod:`eqplan.kinematics.reach`), or that the ``qp``
+    seed could not reach, is left out of the NLP (it would make the whole
+    program infeasible), reported as unreachable, and given the seed's best
+    configuration; the NLP plans the other nodes.
+    """
     opts = opts or NLPOptions()
+    tg = problem.targets
+    nodes = tg.nodes
+    refused, _ = _reachable(problem, opts)
+    seeds = [opts.init] + ([g for g in GUESSES if g != opts.init] if opts.retry else [])
+    guesses: dict[str, np.ndarray] = {}
+    out_of_reach = set(refused)
+    if seeds[0] != "start":  # the first seed also tells which nodes no local search reached
+        seed = _qp_seed(problem, opts, seeds[0])
+        guesses[seeds[0]] = seed.active.reshape(nodes, -1)
+        out_of_reach |= set(seed.unreachable_nodes)
+    keep = [k for k in range(nodes) if k not in out_of_reach]
+    base = guesses[seeds[0]] if guesses else np.tile(problem.start.reshape(1, -1), (nodes, 1))
+    info: dict = {"refused_nodes": {str(k): v for k, v in sorted(refused.items())}}
+    if not keep:
+        plan = Plan(base.reshape(nodes, -1, 2).copy(), Status.UNREACHABLE, "", info={"options": asdict(opts)})
+    else:
+        sub = problem if len(keep) == nodes else _subproblem(problem, keep)
+        plan = _plan_nodes(sub, opts, seeds, {g: x[keep] for g, x in guesses.items()})
+        if len(keep) < nodes:
+            full = base.reshape(nodes, -1, 2).copy()
+            full[keep] = plan.active
+            plan.active = full
+            plan.unreachable_nodes = [keep[k] for k in plan.unreachable_nodes]
+    info.update(plan.info)
+    plan.info = info
+    if out_of_reach:
+        missed = sorted(out_of_reach | set(plan.unreachable_nodes))
+        first = missed[0]
+        why = refused.get(first, "the qp seed found no configuration within the limits")
+        plan.unreachable_nodes = missed
+        prefix = f"{len(missed)} node(s) unreachable: {missed[:10]}; node {first}: {why}"
+        plan.message = prefix + (f"; the NLP over the other {len(keep)}: {plan.message}" if keep else "")
+        if plan.status is Status.OK:
+            plan.status = Status.UNREACHABLE
+    return plan
+
+
+def _subproblem(problem: Problem, keep: list[int]) -> Problem:
+    """``problem`` with only the nodes ``keep`` (their targets and times)."""
+    tg = problem.targets
+    return dataclasses.replace(problem, targets=Targets(tg.positions[keep], tg.directions[keep], tg.times[keep]))
+
+
+def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: dict) -> Plan:
+    """IPOPT on every node of ``problem``, from each guess of ``seeds`` in turn until one succeeds."""
     arm, tg = problem.arm, problem.targets
     nodes, dof = tg.nodes, arm.dof
     solver, bounds, form = _build(problem, opts)
@@ -201,18 +269,23 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
         "formulation": "least squares (2N < 5)" if form["least_squares"] else "task as constraints",
         "attempts": [],
     }
-    seeds = [opts.init] + ([g for g in GUESSES if g != opts.init] if opts.retry else [])
     lbx, ubx = bounds["lbx"].reshape(nodes, dof), bounds["ubx"].reshape(nodes, dof)
     model = tip_model(arm)
     total_iters, last = 0, None
     for guess in seeds:
-        x0 = np.clip(_initial_guess(problem, opts, guess), lbx, ubx)
-        try:
-            sol = solver(x0=x0.reshape(-1), p=par.reshape(-1, order="F"), **bounds)
-        except RuntimeError as exc:
-            info["attempts"].append({"init": guess, "ipopt_status": f"error: {exc}", "iterations": 0})
+        x0 = guesses.get(guess)
+        if x0 is None:
+            x0 = _initial_guess(problem, opts, guess)
+        x0 = np.clip(x0, lbx, ubx)
+        with form["lock"], interruptible():
+            try:
+                sol = solver(x0=x0.reshape(-1), p=par.reshape(-1, order="F"), **bounds)
+                stats = dict(solver.stats())
+            except RuntimeError as exc:
+                sol, stats = None, {"return_status": f"error: {exc}"}
+        if sol is None:
+            info["attempts"].append({"init": guess, "ipopt_status": stats["return_status"], "iterations": 0})
             continue
-        stats = solver.stats()
         # IPOPT returns bounds to the last bit (bound_relax_factor = 0); clip guards round-off.
         x = np.clip(np.asarray(sol["x"]).reshape(nodes, dof), lbx, ubx)
         if form["least_squares"]:
@@ -249,21 +322,36 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
     )
 
 
-def _initial_guess(problem: Problem, opts: NLPOptions, guess: str) -> np.ndarray:
-    """(nodes, 2N) starting point of IPOPT for the guess named ``guess`` (see :data:`GUESSES`)."""
-    nodes = problem.targets.nodes
-    if guess == "start":
-        return np.tile(problem.start.reshape(1, -1), (nodes, 1))
+def _qp_seed(problem: Problem, opts: NLPOptions, guess: str) -> Plan:
+    """The ``qp`` plan behind the guesses ``qp`` and ``qp-posture``."""
     posture = 0.5 if guess == "qp-posture" else 0.0
-    seed = plan_qp(
+    return plan_qp(
         problem,
         QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg, posture_weight=posture),
     )
-    return seed.active.reshape(nodes, -1)
+
+
+def _initial_guess(problem: Problem, opts: NLPOptions, guess: str) -> np.ndarray:
+    """(nodes, 2N) starting point of IPOPT for the guess named ``guess`` (see :data:`GUESSES`)."""
+    if guess == "start":
+        return np.tile(problem.start.reshape(1, -1), (problem.targets.nodes, 1))
+    return _qp_seed(problem, opts, guess).active.reshape(problem.targets.nodes, -1)
+
+
+def _reachable(problem: Problem, opts: NLPOptions) -> tuple[dict[int, str], list[int]]:
+    """The nodes refused by the reachability bounds (``{node: reason}``) and the others."""
+    tg = problem.targets
+    refused = ReachBounds.of(problem.arm).refusals(
+        tg.positions, tg.directions, opts.pos_tol, math.radians(opts.dir_tol_deg)
+    )
+    return refused, [k for k in range(tg.nodes) if k not in refused]
 
 
 def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
-    """Build the NLP (once per arm, node count and options) and the qp seed's model."""
-    _build(problem, opts)
+    """Build the NLP of the nodes within the reachability bounds (once per arm, node count and
+    options) and the qp seed's model."""
+    _, keep = _reachable(problem, opts)
+    if keep:
+        _build(problem if len(keep) == problem.targets.nodes else _subproblem(problem, keep), opts)
     tip_model(problem.arm)
     prepare_qp(problem, QPOptions(limits=opts.limits))

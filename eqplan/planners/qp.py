@@ -39,8 +39,27 @@ far from the straight start: a plain box-bounded Gauss-Newton from the
 straight arm stalls on the box) follows a homotopy: intermediate targets on
 the straight line (position) and great circle (direction) from the current
 tip to the target, halved where a step fails; then seeded restarts from
-random configurations in the limits.  A node that none reaches is reported
-as unreachable with the best configuration found.
+random configurations in the limits, all within a budget of Gauss-Newton
+steps per node (``search_budget``).  A node that none reaches is reported as
+unreachable with the best configuration found; a target that breaks a cheap
+necessary condition of reachability (:mod:`eqplan.kinematics.reach`) is
+refused at once, without a search.  Nodes are independent: the node after an
+unreachable one starts from the last node reached.
+
+Each node starts from a polynomial extrapolation of the last nodes reached
+(``predictor``: cubic by default, from four nodes; ``linear`` is the
+second-order prediction of earlier versions).  The QPs go straight to DAQP
+when it is the back-end (its own call, without qpsolvers' conversions);
+every other back-end is called through qpsolvers.
+
+Convergence at singular solutions (the straight arm's tip, a pose at full
+reach, where ``J`` loses rank at the answer): Gauss-Newton converges only
+linearly there, and a damping floor ``lambda`` stalls it once ``|J|^2`` falls
+below ``lambda`` (measured: 2.3e-6 m short of the straight arm's tip).  When
+an accepted step reduces the cost by less than a factor 4 the damping may
+fall below ``damping``, down to ``damping * 1e-6``, and the next step is the
+exact unconstrained one (a Cholesky solve) where it keeps the bounds:
+DAQP's steps were measured to lose the accuracy that such steps need.
 """
 
 from __future__ import annotations
@@ -55,12 +74,16 @@ import numpy as np
 import qpsolvers
 from scipy import sparse
 
+from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from .base import Plan, Status, tip_model
+from .options import at_least, check_types, one_of, positive
 
 log = logging.getLogger(__name__)
 
 LIMIT_MODES = ("box", "relaxed")
+#: Degree of the polynomial that predicts each node's start from the nodes before it.
+PREDICTORS = {"linear": 1, "quadratic": 2, "cubic": 3}
 
 
 @dataclass(frozen=True)
@@ -68,7 +91,7 @@ class QPOptions:
     """Options of the ``qp`` planner."""
 
     solver: str = "daqp"
-    """qpsolvers back-end; ``daqp`` is the fastest measured here (see scripts/bench_planners.py)."""
+    """QP back-end: ``daqp`` (called directly, the fastest measured here) or any qpsolvers back-end."""
     limits: str = "box"
     """``box``: the robot's hardware box (default); ``relaxed``: the paper's eq. 29."""
     pos_tol: float = 1e-12
@@ -78,7 +101,7 @@ class QPOptions:
     max_iter: int = 30
     """Gauss-Newton steps per node (and per homotopy stage) before giving up."""
     damping: float = 1e-9
-    """Smallest Levenberg-Marquardt damping lambda in [m^2/rad^2].
+    """Smallest Levenberg-Marquardt damping lambda in [m^2/rad^2] while convergence is fast.
 
     ``J^T J`` has rank 5 of 10: with ``lambda = 1e-12`` DAQP's steps were
     measured 1e-8 m off their own linear model, with 1e-9 they are exact to
@@ -93,27 +116,30 @@ class QPOptions:
     restarts: int = 20
     """Seeded random restarts for a node the homotopy cannot reach."""
     seed: int = 0
-    """Seed of the restarts' generator."""
+    """Seed of the restarts' generator (>= 0)."""
+    predictor: str = "cubic"
+    """Start of each node: ``cubic``, ``quadratic`` or ``linear`` extrapolation of the nodes before it."""
+    search_budget: int = 1500
+    """Gauss-Newton steps at most per node for the search (homotopy and restarts) after its direct try."""
 
     def __post_init__(self):
-        if self.limits not in LIMIT_MODES:
-            raise ValueError(f"limits must be one of {LIMIT_MODES}, got {self.limits!r}")
+        check_types(self)
+        one_of(self, "limits", LIMIT_MODES)
+        one_of(self, "predictor", tuple(PREDICTORS))
         if self.solver not in qpsolvers.available_solvers:
-            raise ValueError(
-                f"QP solver {self.solver!r} is not installed; available: {qpsolvers.available_solvers}"
-                " (pip install qpsolvers[open_source_solvers] adds more)"
-            )
+            one_of(self, "solver", tuple(qpsolvers.available_solvers))
         if not 0 <= self.posture_weight <= 1:
-            raise ValueError(f"posture_weight must be in [0, 1], got {self.posture_weight}")
-        for name in ("pos_tol", "dir_tol_deg", "damping", "max_step"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.max_rate is not None and not self.max_rate > 0:
-            raise ValueError(f"max_rate must be > 0 rad/s, got {self.max_rate}")
+            one_of(self, "posture_weight", ("a number in [0, 1]",))
+        positive(self, "pos_tol", "dir_tol_deg", "damping", "max_step", "max_rate")
+        at_least(self, "max_iter", 1)
+        for name in ("restarts", "seed", "search_budget"):
+            at_least(self, name, 0)
 
 
 #: Levenberg-Marquardt damping beyond which a node is given up from this start [m^2/rad^2].
 _MAX_DAMPING = 1e6
+#: How far below ``damping`` the damping may fall while convergence is only linear.
+_SLOW_DAMPING = 1e-6
 
 _SOLVER_SETTINGS = {
     # OSQP is a first-order method: ask for an accurate answer (Gauss-Newton needs exact steps).
@@ -162,21 +188,51 @@ class _Limits:
         return g, cp * cy - self.cmin
 
 
-class _NodeSolver:
-    """Gauss-Newton with QP steps towards one target at a time."""
+class QPBackend:
+    """One QP ``min 1/2 x'Hx + g'x  s.t.  lb <= x <= ub, G x <= h, A x = b``; None when no answer.
 
-    def __init__(self, problem: Problem, opts: QPOptions):
-        self.problem, self.opts = problem, opts
-        self.model = tip_model(problem.arm)
-        self.limits = _Limits(problem, opts.limits)
-        self.settings = _SOLVER_SETTINGS.get(opts.solver, {})
-        self.sparse = opts.solver in qpsolvers.sparse_solvers and opts.solver not in qpsolvers.dense_solvers
-        self.dir_tol = math.radians(opts.dir_tol_deg)
-        self.qp_solves = 0
-        self.eye = np.eye(problem.arm.dof)
+    DAQP is called directly (bounds and rows in its own form, no conversions);
+    every other back-end through qpsolvers.  Only the back-ends' own failures
+    (an exit flag, ``qpsolvers.SolverError``) become None; anything else is a
+    bug and raises.
+    """
 
-    def _qp(self, h, g, lb, ub, G=None, hh=None, A=None, b=None):
-        self.qp_solves += 1
+    def __init__(self, solver: str, dof: int):
+        self.solver = solver
+        self.direct = solver == "daqp"
+        self.settings = _SOLVER_SETTINGS.get(solver, {})
+        self.sparse = solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
+        self.solves = 0
+        if self.direct:
+            import daqp
+
+            self._daqp = daqp.solve
+            self._no_rows = np.zeros((0, dof))
+            self._box_sense = np.zeros(dof, dtype=np.intc)
+
+    def __call__(self, h, g, lb, ub, G=None, hh=None, A=None, b=None):
+        self.solves += 1
+        if self.direct:
+            return self._solve_daqp(h, g, lb, ub, G, hh, A, b)
+        return self._solve_qpsolvers(h, g, lb, ub, G, hh, A, b)
+
+    def _solve_daqp(self, h, g, lb, ub, G, hh, A, b):
+        if G is None and A is None:
+            x, _, flag, _ = self._daqp(h, g, self._no_rows, ub, lb, self._box_sense)
+            return x if flag > 0 else None
+        rows = [m for m in (G, A) if m is not None]
+        upper = [ub] + [v for v in (hh, b) if v is not None]
+        n_in = 0 if G is None else len(G)
+        n_eq = 0 if A is None else len(A)
+        blower = np.concatenate([lb, np.full(n_in + n_eq, -1e30)])
+        bupper = np.concatenate(upper)
+        sense = np.zeros(len(bupper), dtype=np.intc)
+        if n_eq:
+            sense[len(lb) + n_in :] = 5  # equality rows
+        x, _, flag, _ = self._daqp(h, g, np.vstack(rows), bupper, blower, sense)
+        return x if flag > 0 else None
+
+    def _solve_qpsolvers(self, h, g, lb, ub, G, hh, A, b):
         if self.sparse:
             h = sparse.csc_matrix(h)
             G = None if G is None else sparse.csc_matrix(G)
@@ -187,15 +243,30 @@ class _NodeSolver:
             with quiet as caught:
                 if self.sparse:
                     warnings.simplefilter("always")
-                x = qpsolvers.solve_qp(
-                    h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.opts.solver, **self.settings
-                )
+                x = qpsolvers.solve_qp(h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.solver, **self.settings)
             for w in caught:
-                log.debug("QP solver %s: %s", self.opts.solver, w.message)
+                log.debug("QP solver %s: %s", self.solver, w.message)
             return x
-        except Exception as exc:  # a back-end's own error type: report as no step
-            log.debug("QP solver %s raised %s", self.opts.solver, exc)
+        except qpsolvers.SolverError as exc:  # the back-end's own failure: no step
+            log.debug("QP solver %s raised %s", self.solver, exc)
             return None
+
+
+class _NodeSolver:
+    """Gauss-Newton with QP steps towards one target at a time."""
+
+    def __init__(self, problem: Problem, opts: QPOptions):
+        self.problem, self.opts = problem, opts
+        self.model = tip_model(problem.arm)
+        self.limits = _Limits(problem, opts.limits)
+        self.qp = QPBackend(opts.solver, problem.arm.dof)
+        self.box_only = self.limits.cmin is None
+        self.dir_tol = math.radians(opts.dir_tol_deg)
+        self.eye = np.eye(problem.arm.dof)
+
+    @property
+    def qp_solves(self) -> int:
+        return self.qp.solves
 
     def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter):
         """Iterate from ``q`` towards ``(p_t, a_t)``.
@@ -204,42 +275,57 @@ class _NodeSolver:
         Returns ``(q, converged, iterations, pos_err, dir_err)``.
         """
         lb, ub = bounds
-        lam = self.opts.damping
+        opts = self.opts
+        floor = opts.damping
+        lam = floor
         s = self.model(q, p_t, a_t)
         it = 0
+        slow = False  # the last accepted step reduced the cost by less than a factor 4
         while it < max_iter:
             if s.pos_err <= pos_tol and s.dir_err <= dir_tol:
                 return q, True, it, s.pos_err, s.dir_err
             it += 1
-            dlb = np.maximum(lb - q, -self.opts.max_step)
-            dub = np.minimum(ub - q, self.opts.max_step)
+            dlb = np.maximum(lb - q, -opts.max_step)
+            dub = np.minimum(ub - q, opts.max_step)
             gin, hin = self.limits.inequalities(q)
             dq = None
-            first = posture and it == 1 and self.opts.posture_weight > 0
+            first = posture and it == 1 and opts.posture_weight > 0
             if first:
                 # tangent basis of the direction error: 5 independent task rows
                 basis = _tangent_basis(a_t)
                 a_eq = np.vstack([s.jac[:3], basis @ s.jac[3:]])
                 b_eq = -np.concatenate([s.r[:3], basis @ s.r[3:]])
-                dq = self._qp(self.eye, self.opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
+                dq = self.qp(self.eye, opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
+            if slow and gin is None:
+                # near a singular answer DAQP's steps lose accuracy (H's condition ~ |J|^2 / lambda):
+                # the exact unconstrained step, where it keeps the bounds
+                try:
+                    dq = np.linalg.solve(s.jtj + lam * self.eye, -s.jtr)
+                except np.linalg.LinAlgError:  # singular to round-off: the QP, better damped
+                    dq = None
+                if dq is not None and not (np.all(dq >= dlb) and np.all(dq <= dub)):
+                    dq = None
             while dq is None and lam <= _MAX_DAMPING:
-                dq = self._qp(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
+                dq = self.qp(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
                 if dq is None:  # the back-end gave up (OSQP near singular poses): better conditioned
                     lam *= 10
             if dq is None:
                 return q, False, it, s.pos_err, s.dir_err
             # back inside the node's bounds (box and rate limits) to the last bit: QP solvers meet
             # their bounds only to their own tolerance (DAQP: 1e-6)
-            q_new = self.limits.project(np.clip(q + dq, lb, ub))
+            q_new = np.clip(q + dq, lb, ub)
+            if not self.box_only:
+                q_new = self.limits.project(q_new)
             s_new = self.model(q_new, p_t, a_t)
             if s_new.cost <= s.cost or first:
                 step = float(np.abs(q_new - q).max())
+                slow = s_new.cost > 0.25 * s.cost  # linear convergence: a singular answer
                 q, s = q_new, s_new
-                lam = max(lam / 10, self.opts.damping)
+                lam = max(lam / 10, floor * _SLOW_DAMPING if slow else floor)
                 if step < 1e-15 and not (s.pos_err <= pos_tol and s.dir_err <= dir_tol):
                     return q, False, it, s.pos_err, s.dir_err  # stalled: a local minimum (on the limits)
             else:
-                lam *= 10
+                lam = max(lam, floor) * 10
                 if lam > _MAX_DAMPING:
                     return q, False, it, s.pos_err, s.dir_err
         ok = s.pos_err <= pos_tol and s.dir_err <= dir_tol
@@ -277,50 +363,79 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng, direc
     """Reach one target from ``q`` by any strategy.  Returns (q, ok, iterations, pos_err, dir_err).
 
     direct: the failed ``(q, pos_err, dir_err)`` of a plain iteration from ``q``
-    that the caller already ran, so that it is not run again.
+    that the caller already ran, so that it is not run again.  The search
+    spends at most ``opts.search_budget`` Gauss-Newton steps.
     """
+    budget = opts.search_budget
     total = 0
+    length = solver.problem.arm.length
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+
+    def run(q0, pt, at, iters, **tols):
+        nonlocal total
+        out = solver.converge(q0, pt, at, bounds, posture=False, max_iter=max(0, min(iters, budget - total)), **tols)
+        total += out[2]
+        return out
+
     if direct is None:
-        q1, ok, it, ep, ed = solver.converge(q, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
-        total += it
+        q1, ok, it, ep, ed = run(q, p_t, a_t, opts.max_iter, **tol)
         if ok:
             return q1, True, total, ep, ed
     else:
         q1, ep, ed = direct
-    best = (ep + ed * solver.problem.arm.length, q1, ep, ed)
+    best = (ep + ed * length, q1, ep, ed)
     # homotopy from the current tip pose
     s0 = solver.model(q, p_t, a_t)
-    p0, a0 = s0.p, s0.a
+    p0, a0 = s0.p.copy(), s0.a.copy()
     s, ds, qh = 0.0, 0.25, q
     loose = dict(pos_tol=1e-6, dir_tol=1e-6)
-    while s < 1.0 and ds > 1e-3:
+    while s < 1.0 and ds > 1e-3 and total < budget:
         s_try = min(1.0, s + ds)
         pt = p0 + s_try * (p_t - p0)
         at = _slerp(a0, a_t, s_try)
-        q2, ok2, it2, _, _ = solver.converge(qh, pt, at, bounds, posture=False, max_iter=opts.max_iter, **loose)
-        total += it2
+        q2, ok2, _, _, _ = run(qh, pt, at, opts.max_iter, **loose)
         if ok2:
             s, qh = s_try, q2
             ds = min(ds * 2, 0.5)
         else:
             ds /= 2
     if s >= 1.0:
-        q1, ok, it, ep, ed = solver.converge(qh, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
-        total += it
+        q1, ok, it, ep, ed = run(qh, p_t, a_t, opts.max_iter, **tol)
         if ok:
             return q1, True, total, ep, ed
-        best = min(best, (ep + ed * solver.problem.arm.length, q1, ep, ed), key=lambda b: b[0])
+        best = min(best, (ep + ed * length, q1, ep, ed), key=lambda b: b[0])
     # seeded restarts
     lb, ub = bounds
     for _ in range(opts.restarts):
+        if total >= budget:
+            break
         q0 = solver.limits.project(rng.uniform(lb, ub))
-        q1, ok, it, ep, ed = solver.converge(q0, p_t, a_t, bounds, posture=False, max_iter=3 * opts.max_iter, **tol)
-        total += it
+        q1, ok, it, ep, ed = run(q0, p_t, a_t, 3 * opts.max_iter, **tol)
         if ok:
             return q1, True, total, ep, ed
-        best = min(best, (ep + ed * solver.problem.arm.length, q1, ep, ed), key=lambda b: b[0])
+        best = min(best, (ep + ed * length, q1, ep, ed), key=lambda b: b[0])
     return best[1], False, total, best[2], best[3]
+
+
+def _extrapolate(history: list, k: int, degree: int):
+    """The polynomial extrapolation to node ``k`` of the last consecutive nodes reached, or None.
+
+    history: ``[(node, q), ...]`` of reached nodes, oldest first.  Uses the
+    highest degree up to ``degree`` that the consecutive nodes allow.
+    """
+    run = 0
+    for j in range(1, min(degree + 1, len(history)) + 1):
+        if history[-j][0] != k - j:
+            break
+        run = j
+    d = min(degree, run - 1)
+    if d < 1:
+        return None
+    # equally spaced nodes: q_k = sum_j (-1)^(j+1) C(d+1, j) q_{k-j}
+    out = np.zeros_like(history[-1][1])
+    for j in range(1, d + 2):
+        out += (-1) ** (j + 1) * math.comb(d + 1, j) * history[-j][1]
+    return out
 
 
 def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
@@ -330,20 +445,35 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
     tg = problem.targets
     rng = np.random.default_rng(opts.seed)
     q = solver.limits.project(problem.start.reshape(-1).astype(float))
+    refused = ReachBounds.of(problem.arm).refusals(tg.positions, tg.directions, opts.pos_tol, solver.dir_tol)
     out = np.zeros((tg.nodes, problem.arm.dof))
     node_it = np.zeros(tg.nodes, dtype=int)
-    unreachable, strategies = [], {"direct": 0, "search": 0}
+    history: list = []
+    unreachable, strategies = [], {"direct": 0, "search": 0, "refused": 0}
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    degree = PREDICTORS[opts.predictor]
     for k in range(tg.nodes):
+        if k in refused:
+            out[k] = q  # held where it is; the next node starts from the last one reached
+            unreachable.append(k)
+            strategies["refused"] += 1
+            log.info("node %d refused: %s", k, refused[k])
+            continue
         lb, ub = solver.limits.lb, solver.limits.ub
         if opts.max_rate is not None and k > 0:
+            # a rate limit couples each node to the one before it as planned (reached or not):
+            # the robot passes through both
+            q = out[k - 1]
             reach = opts.max_rate * problem.node_time
             lb, ub = np.maximum(lb, q - reach), np.minimum(ub, q + reach)
         p_t, a_t = tg.positions[k], tg.directions[k]
-        guess = q
-        if k >= 2 and not unreachable[-1:] == [k - 1]:
-            # second-order predictor along the trajectory, inside the limits
-            guess = solver.limits.project(np.clip(2 * out[k - 1] - out[k - 2], lb, ub))
+        guess = _extrapolate(history, k, degree)
+        if guess is None:
+            guess = q
+        elif solver.box_only:
+            guess = np.clip(guess, lb, ub)
+        else:
+            guess = solver.limits.project(np.clip(guess, lb, ub))
         posture = k > 0 and opts.posture_weight > 0
         q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=posture, max_iter=opts.max_iter, **tol)
         if ok:
@@ -353,18 +483,25 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
             q1, ok, it2, ep, ed = _reach(solver, q, p_t, a_t, (lb, ub), opts, rng, (q1, ep, ed) if plain else None)
             it += it2
             strategies["search"] += 1
-            if not ok:
-                unreachable.append(k)
-                log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
-        q = q1
-        out[k] = q
+        out[k] = q1
         node_it[k] = it
+        if ok:
+            q = q1
+            history.append((k, q1))
+            del history[: -(degree + 1)]
+        else:
+            unreachable.append(k)
+            log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
     status = Status.UNREACHABLE if unreachable else Status.OK
-    msg = (
-        f"{len(unreachable)} node(s) not reached within the {opts.limits} limits: {unreachable[:10]}"
-        if unreachable
-        else "every node converged"
-    )
+    if unreachable:
+        first = unreachable[0]
+        why = refused.get(first, "no configuration found within the search budget")
+        msg = (
+            f"{len(unreachable)} node(s) not reached within the {opts.limits} limits: {unreachable[:10]}"
+            f"; node {first}: {why}"
+        )
+    else:
+        msg = "every node converged"
     return Plan(
         active=out.reshape(tg.nodes, -1, 2),
         status=status,
@@ -372,7 +509,12 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
         iterations=solver.qp_solves,
         node_iterations=node_it,
         unreachable_nodes=unreachable,
-        info={"options": asdict(opts), "qp_solves": solver.qp_solves, "node_strategies": strategies},
+        info={
+            "options": asdict(opts),
+            "qp_solves": solver.qp_solves,
+            "node_strategies": strategies,
+            "refused_nodes": {str(k): v for k, v in sorted(refused.items())},
+        },
     )
 
 

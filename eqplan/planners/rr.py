@@ -36,8 +36,10 @@ import numpy as np
 from ..kinematics.arm import Arm, shared
 from ..kinematics.coordinates import active_to_equivalent, equivalent_to_active
 from ..kinematics.evaluate import FastFunction, compiled
+from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from .base import Plan, Status
+from .options import at_least, check_types, one_of, positive
 
 LIMIT_MODES = ("relaxed", "box", "none")
 
@@ -66,13 +68,10 @@ class RROptions:
     than one node time of control.  Later nodes get ``node_time`` each."""
 
     def __post_init__(self):
-        if self.limits not in LIMIT_MODES:
-            raise ValueError(f"limits must be one of {LIMIT_MODES}, got {self.limits!r}")
-        for name in ("kp", "dt", "pos_tol", "dir_tol_deg"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if not self.approach_time >= 0:
-            raise ValueError(f"approach_time must be >= 0 s, got {self.approach_time}")
+        check_types(self)
+        one_of(self, "limits", LIMIT_MODES)
+        positive(self, "kp", "dt", "pos_tol", "dir_tol_deg")
+        at_least(self, "approach_time", 0)
 
 
 def _model(arm: Arm) -> FastFunction:
@@ -92,8 +91,16 @@ def plan_rr(problem: Problem, opts: RROptions | None = None) -> Plan:
     e = np.stack([beta, alpha], axis=-1).reshape(-1)
     out = np.zeros((tg.nodes, n, 2))
     total = 0
+    # out of reach for sure: no control for those nodes (the arm holds where it is), the
+    # first reachable node gets the approach time; the relaxed limit's largest tilt per joint
+    # equals the box corner's, and without limits only the reach bound holds
+    bounds = ReachBounds.of(arm) if opts.limits != "none" else ReachBounds(arm.length, arm.link_lengths[-1], math.pi)
+    refused = bounds.refusals(tg.positions, tg.directions, opts.pos_tol, math.radians(opts.dir_tol_deg))
     node_steps = np.full(tg.nodes, steps)
-    node_steps[0] = max(1, round(opts.approach_time / opts.dt))
+    reachable = [k for k in range(tg.nodes) if k not in refused]
+    if reachable:
+        node_steps[reachable[0]] = max(1, round(opts.approach_time / opts.dt))
+    node_steps[sorted(refused)] = 0
     for k in range(tg.nodes):
         p_t, a_t = tg.positions[k], tg.directions[k]
         for _ in range(node_steps[k]):
@@ -113,13 +120,22 @@ def plan_rr(problem: Problem, opts: RROptions | None = None) -> Plan:
         out[k] = equivalent_to_active(pairs[:, 0], pairs[:, 1])
         if opts.limits == "box":  # the round trip through (beta, alpha) may leave 1e-16 rad of excess
             out[k] = np.clip(out[k], -arm.joint_limit, arm.joint_limit)
+    message = f"{steps} Euler steps of {opts.dt:g} s per node ({node_steps.max()} to the first)"
+    if refused:
+        first = min(refused)
+        message = f"{len(refused)} node(s) out of reach: {sorted(refused)[:10]}; node {first}: {refused[first]}"
     return Plan(
         active=out,
-        status=Status.OK,
-        message=f"{steps} Euler steps of {opts.dt:g} s per node ({node_steps[0]} to the first)",
+        status=Status.UNREACHABLE if refused else Status.OK,
+        message=message,
+        unreachable_nodes=sorted(refused),
         iterations=total,
         node_iterations=node_steps,
-        info={"options": asdict(opts), "euler_steps": total},
+        info={
+            "options": asdict(opts),
+            "euler_steps": total,
+            "refused_nodes": {str(k): v for k, v in sorted(refused.items())},
+        },
     )
 
 

@@ -1,0 +1,25 @@
+"""eqplan's exceptions: one root, so that callers can catch everything eqplan raises for bad input.
+
+* :class:`EqplanError`: the root; every error that eqplan raises on purpose.
+* :class:`ProblemError` (in :mod:`eqplan.problem`): a problem file that cannot be used.
+* :class:`OptionsError`: a planner option (or a command-line value) out of its range or of the wrong type.
+
+Both input errors are also :class:`ValueError`, as they were before the root existed.
+"""
+
+from __future__ import annotations
+
+
+class EqplanError(Exception):
+    """Root of the errors eqplan raises on purpose (bad input, unusable paths)."""
+
+
+class OptionsError(EqplanError, ValueError):
+    """An option that cannot be used: the message names the option, the value and what is expected.
+
+    Attributes: ``option`` (its name) and ``value`` (what was given).
+    """
+
+    def __init__(self, option: str, value, expected: str, message: str | None = None):
+        self.option, self.value = option, value
+        super().__init__(message or f"option {option}={value!r}: expected {expected}")

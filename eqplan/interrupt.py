@@ -1,0 +1,77 @@
+"""Ctrl-C and SIGTERM that reach the user as what they are, never as a failed plan.
+
+CasADi's IPOPT interface checks for signals during a solve: it runs Python's
+signal handler, catches the :class:`KeyboardInterrupt` it raises, and ends
+the solve as ``NonIpopt_Exception_Thrown``, which would read as an IPOPT
+failure (and the next initial guess would run).  :func:`interruptible`
+counts the signals that arrive while a block runs and raises them again when
+the block returns.
+
+:class:`Terminated` is SIGTERM as an exception (a :class:`KeyboardInterrupt`,
+so every clean-up that runs on Ctrl-C runs on it too); the command line
+installs :func:`install_handlers` so that both end a run the same way.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+
+class Terminated(KeyboardInterrupt):
+    """The process received SIGTERM."""
+
+
+_received: list[int] = []
+
+
+def _handler(signum, frame):
+    _received.append(signum)
+    raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+
+def install_handlers() -> None:
+    """SIGINT -> KeyboardInterrupt and SIGTERM -> :class:`Terminated`, both counted (main thread only)."""
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)
+
+
+@contextlib.contextmanager
+def interruptible():
+    """Raise again, after the block, a SIGINT or SIGTERM that a library swallowed during it.
+
+    In the main thread, and only where SIGINT has Python's default handler
+    or :func:`install_handlers`'s: elsewhere no signal reaches Python code.
+    """
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGINT) if main else None
+    ours = main and previous in (signal.default_int_handler, _handler)
+    if ours and previous is not _handler:
+        signal.signal(signal.SIGINT, _handler)
+    before = len(_received)
+    try:
+        yield
+    finally:
+        if ours and previous is not _handler:
+            signal.signal(signal.SIGINT, previous)
+    if len(_received) > before:
+        raise Terminated if _received[-1] == signal.SIGTERM else KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def deferred():
+    """Hold SIGINT and SIGTERM while the block runs (a few renames that must happen together).
+
+    Main thread only (elsewhere the block just runs); the held signals are
+    delivered when the block ends.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
