@@ -95,7 +95,7 @@ def run_pink(model, q0, targets, max_steps, solver="daqp"):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("problem", nargs="?", help="problem file (default: the paper's arc)")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=11)
     args = ap.parse_args()
     problem = eqplan.load_problem(args.problem)
     arm = problem.arm
@@ -123,13 +123,16 @@ def main() -> int:
         },
         name=problem.name,
     )
-    eq_runs = [eqplan.solve(data, "qp") for _ in range(args.repeats + 1)][1:]
-    eq = eq_runs[-1]
     q0 = np.zeros(model.nq)
     q0[idx] = q_first.reshape(-1)
-    run_pink(model, q0, problem.targets, 50)  # warm-up
-    pk_runs = [run_pink(model, q0, problem.targets, 50) for _ in range(args.repeats)]
-    pk = pk_runs[-1]
+    eqplan.solve(data, "qp")  # warm-ups
+    run_pink(model, q0, problem.targets, 50)
+    # interleaved repeats: load that shifts during the run falls on both sides alike
+    eq_runs, pk_runs = [], []
+    for _ in range(args.repeats):
+        eq_runs.append(eqplan.solve(data, "qp"))
+        pk_runs.append(run_pink(model, q0, problem.targets, 50))
+    eq, pk = eq_runs[-1], pk_runs[-1]
     pk_q = pk["q"][:, idx].reshape(len(pk["q"]), arm.segments, 2)
     pk_box = max(0.0, float(np.degrees(np.abs(pk_q).max() - arm.joint_limit)))
     pk_measured = eqplan.verify.measure(arm, pk_q, problem.targets)  # pink's angles on eqplan's chain
@@ -144,7 +147,9 @@ def main() -> int:
 
     eq_time = statistics.median(t.solve_time_s for t in eq_runs)
     pk_time = statistics.median(r["time_s"] for r in pk_runs)
+    ratios = [r["time_s"] / t.solve_time_s for t, r in zip(eq_runs, pk_runs, strict=True)]
     eq_steps = eq.plan.iterations
+    pk_steps = int(sum(pk["steps"]))
     results = {
         "machine": machine(),
         "problem": str(problem.path),
@@ -153,16 +158,17 @@ def main() -> int:
             "arc_time_s": eq_time,
             "qp_steps": eq_steps,
             "steps_per_node": eq_steps / problem.targets.nodes,
-            "time_per_step_us": eq_time / eq_steps * 1e6,
+            "time_per_step_us": eq_time / eq_steps * 1e6,  # whole arc / steps, as for pink
             "max_pos_err_m": eq.summary["max_pos_err_m"],
             "max_dir_err_deg": eq.summary["max_dir_err_deg"],
             "box_excess_deg": eq.summary["max_limit_violation_deg"],
         },
         "pink": {
             "arc_time_s": pk_time,
-            "steps": int(sum(pk["steps"])),
+            "steps": pk_steps,
             "steps_per_node": float(np.mean(pk["steps"])),
-            "median_step_us": statistics.median(pk["step_times"]) * 1e6,
+            "time_per_step_us": pk_time / pk_steps * 1e6,  # whole arc / steps, as for eqplan
+            "median_step_us": statistics.median(pk["step_times"]) * 1e6,  # the solve_ik call alone
             "nodes_within_tolerance": int(
                 np.sum((pk["errors"][:, 0] <= POS_TOL) & (pk["errors"][:, 1] <= DIR_TOL_DEG))
             ),
@@ -180,6 +186,9 @@ def main() -> int:
             "first_node_qp_steps": int(first.plan.node_iterations[0]),
         },
         "speedup_eqplan_vs_pink": pk_time / eq_time,
+        "repeats": args.repeats,
+        "interleaved": True,
+        "median_of_per_repeat_ratios": statistics.median(ratios),
     }
     path = write_json("bench_vs_pink.json", results)
     e, p = results["eqplan_qp"], results["pink"]
@@ -198,7 +207,7 @@ def main() -> int:
             "pink (DAQP)",
             f"{p['arc_time_s'] * 1e3:.1f}",
             f"{p['steps_per_node']:.2f}",
-            f"{p['median_step_us']:.0f}",
+            f"{p['time_per_step_us']:.0f}",
             f"{p['nodes_within_tolerance']}/{problem.targets.nodes}",
             f"{p['max_pos_err_m']:.2e}",
             f"{p['max_dir_err_deg']:.2e}",
@@ -217,7 +226,11 @@ def main() -> int:
         "box excess [deg]",
     ]
     print(table(head, rows))
-    print(f"eqplan qp is {results['speedup_eqplan_vs_pink']:.1f}x faster than pink on the whole arc")
+    print(
+        f"eqplan qp is {results['speedup_eqplan_vs_pink']:.1f}x faster than pink on the whole arc "
+        f"(medians of {args.repeats} interleaved repeats; median of the per-repeat ratios "
+        f"{results['median_of_per_repeat_ratios']:.1f}x)"
+    )
     s = p["from_straight_to_first_node"]
     print(
         f"pink from the straight arm to the first node: {s['steps']} steps, {s['pos_err_m']:.3g} m and "

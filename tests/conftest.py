@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +12,9 @@ from hypothesis import settings
 import eqplan
 from eqplan.problem import problem_from_dict
 
-PAPER = "problems/paper_arc.toml"
+#: The repository's copy of the paper's problem, found from this file (tests run from any folder).
+ROOT = Path(__file__).resolve().parent.parent
+PAPER = str(ROOT / "problems" / "paper_arc.toml")
 
 
 @pytest.fixture(scope="session")

@@ -47,7 +47,7 @@ def test_cli_compare_writes_everything(tmp_path):
     path = write_waypoints(tmp_path / "small.toml", 3, 3, p.targets.positions, p.targets.directions)
     out = tmp_path / "cmp"
     code = main(["compare", str(path), "--out", str(out)])
-    assert code in (0, 1)  # 1 when rr misses its tolerance on this problem
+    assert code == 1  # rr ends 1.8 mm short on this problem (inaccurate); qp and nlp are ok
     names = {f.name for f in out.iterdir()}
     assert {"comparison.json", "comparison.md", "errors.png", "configurations.png", "joints.png"} <= names
     for planner in ("rr", "qp", "nlp"):
@@ -55,6 +55,7 @@ def test_cli_compare_writes_everything(tmp_path):
         row = next(r for r in json.loads((out / "comparison.json").read_text())["planners"] if r["planner"] == planner)
         assert row["max_pos_err_m"] == summary["max_pos_err_m"]
         assert row["status"] == summary["status"]
+        assert summary["status"] == ("inaccurate" if planner == "rr" else "ok")
     for png in out.glob("*.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from eqplan import Arm
-from eqplan.kinematics.rotations import rot_x, rot_y
 
 from .conftest import random_active
 
@@ -35,7 +34,6 @@ def reference_chain(arm, active):
     t = np.eye(4)
     for i in range(arm.segments):
         p, y = active[i]
-        rx, ry = np.array(rot_x(p, np)), np.array(rot_y(y, np))
         rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
         ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
         for j in range(1, arm.joints_per_segment + 1):
@@ -97,7 +95,8 @@ def test_single_pitch_bends_in_yz_plane():
     y = -length * sum(np.sin(j * p) for j in range(1, n + 1))
     z = length * sum(np.cos(j * p) for j in range(1, n + 1))
     np.testing.assert_allclose(t[:3, 3], [0, y, z], atol=1e-15)
-    np.testing.assert_allclose(t[:3, :3], rot_x(n * p, np), atol=1e-15)
+    c, s = np.cos(n * p), np.sin(n * p)
+    np.testing.assert_allclose(t[:3, :3], [[1, 0, 0], [0, c, -s], [0, s, c]], atol=1e-15)
 
 
 def test_chain_frames_end_at_tip():

@@ -94,8 +94,14 @@ def test_small_arms_reach_reachable_waypoints(segments, joints, planner):
     assert_within(traj)
 
 
-@pytest.mark.parametrize(("segments", "joints"), [(1, 3), (3, 3)])
-def test_small_arms_rr_runs_and_reports(segments, joints):
+@pytest.mark.parametrize(
+    ("segments", "joints", "expected"),
+    [
+        (1, 3, eqplan.Status.OK),  # 2 angles: the pseudo-inverse's least squares lands within 1e-5 m
+        (3, 3, eqplan.Status.INACCURATE),  # the fixed gain and the relaxed-limit clip stall 0.6 m short
+    ],
+)
+def test_small_arms_rr_runs_and_reports(segments, joints, expected):
     rng = np.random.default_rng(7 * segments + joints)
     base = make_problem(segments, joints)
     pos, dirs = smooth_targets(base.arm, rng)
@@ -105,9 +111,12 @@ def test_small_arms_rr_runs_and_reports(segments, joints):
         task={"kind": "waypoints", "points": pos.tolist(), "directions": dirs.tolist(), "node_time": 0.1},
     )
     traj = eqplan.solve(problem, "rr")
-    assert traj.status in (eqplan.Status.OK, eqplan.Status.INACCURATE)
+    assert traj.status is expected, traj.plan.message
     assert np.all(np.isfinite(traj.active))
     assert len(traj.measured.pos_err_m) == len(pos)
+    # the status is the chain's verdict against rr's tolerance (1e-5 m, 1e-3 deg)
+    within = (traj.measured.pos_err_m <= 1e-5) & (traj.measured.dir_err_deg <= 1e-3)
+    assert within.all() == (expected is eqplan.Status.OK)
 
 
 def test_start_on_a_corner_of_the_box(paper):

@@ -175,11 +175,14 @@ class FastFunction:
             return self._local.slots
 
     def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
-        trigger, dsts, res, _ = self._slots()
+        try:
+            trigger, dsts, res, _ = self._local.slots
+        except AttributeError:
+            trigger, dsts, res, _ = self._slots()
         if len(args) != len(dsts):
             raise TypeError(f"{self.function.name()} takes {len(dsts)} arguments, got {len(args)}")
-        for dst, src in zip(dsts, args, strict=True):
-            dst[:] = src
+        for k in range(len(dsts)):
+            dsts[k][:] = args[k]
         trigger()
         return res
 

@@ -140,42 +140,59 @@ class TipModel:
         self._fast = FastFunction(compiled(self.function))
         n = self.dof = arm.dof
         sizes = [3, 3, 6, 6 * n, n * n, n, 3]
-        self._cuts = np.cumsum([0, *sizes])
+        self._cuts = [int(c) for c in np.cumsum([0, *sizes])]
 
     def __call__(self, q: np.ndarray, p_t: np.ndarray, a_t: np.ndarray) -> TipState:
         return TipState(self._fast(q, p_t, a_t)[0].copy(), self.dof, self._cuts)
 
 
 class TipState:
-    """The tip task at one configuration (see :class:`TipModel`); arrays are views of one vector."""
+    """The tip task at one configuration (see :class:`TipModel`).
 
-    __slots__ = ("p", "a", "r", "jac", "jtj", "jtr", "pos_err", "dir_err", "cost")
+    The three errors are plain floats; the arrays are views of the one
+    output vector, made when first asked for (a Gauss-Newton step reads only
+    some of them).
+    """
 
-    p: np.ndarray
-    """(3,) tip position [m]."""
-    a: np.ndarray
-    """(3,) tip direction (unit)."""
-    r: np.ndarray
-    """(6,) residual ``(p - p_t, a - a_t)``."""
-    jac: np.ndarray
-    """(6, 2N) ``dr/dq``: rows 0-2 in [m/rad], rows 3-5 in [1/rad]."""
-    jtj: np.ndarray
-    """(2N, 2N) ``J^T J``."""
-    jtr: np.ndarray
-    """(2N,) ``J^T r``."""
-    pos_err: float
-    """``|p - p_t|`` [m]."""
-    dir_err: float
-    """Angle between ``a`` and ``a_t`` [rad]."""
-    cost: float
-    """``|r|^2``."""
+    __slots__ = ("_v", "_n", "_cuts", "pos_err", "dir_err", "cost")
 
     def __init__(self, v: np.ndarray, n: int, cuts):
-        self.p, self.a, self.r = v[0:3], v[3:6], v[6:12]
-        self.jac = v[cuts[3] : cuts[4]].reshape(n, 6).T  # column-major nonzeros
-        self.jtj = v[cuts[4] : cuts[5]].reshape(n, n)  # symmetric: either order
-        self.jtr = v[cuts[5] : cuts[6]]
-        self.pos_err, self.dir_err, self.cost = float(v[-3]), float(v[-2]), float(v[-1])
+        self._v, self._n, self._cuts = v, n, cuts
+        self.pos_err, self.dir_err, self.cost = v[-3:].tolist()
+        """``|p - p_t|`` [m]; the angle between ``a`` and ``a_t`` [rad]; ``|r|^2``."""
+
+    @property
+    def p(self) -> np.ndarray:
+        """(3,) tip position [m]."""
+        return self._v[0:3]
+
+    @property
+    def a(self) -> np.ndarray:
+        """(3,) tip direction (unit)."""
+        return self._v[3:6]
+
+    @property
+    def r(self) -> np.ndarray:
+        """(6,) residual ``(p - p_t, a - a_t)``."""
+        return self._v[6:12]
+
+    @property
+    def jac(self) -> np.ndarray:
+        """(6, 2N) ``dr/dq``: rows 0-2 in [m/rad], rows 3-5 in [1/rad]."""
+        c = self._cuts
+        return self._v[c[3] : c[4]].reshape(self._n, 6).T  # column-major nonzeros
+
+    @property
+    def jtj(self) -> np.ndarray:
+        """(2N, 2N) ``J^T J`` (symmetric: either storage order)."""
+        c = self._cuts
+        return self._v[c[4] : c[5]].reshape(self._n, self._n)
+
+    @property
+    def jtr(self) -> np.ndarray:
+        """(2N,) ``J^T r``."""
+        c = self._cuts
+        return self._v[c[5] : c[6]]
 
 
 def tip_model(arm: Arm) -> TipModel:

@@ -278,6 +278,7 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
             x0 = _initial_guess(problem, opts, guess)
         x0 = np.clip(x0, lbx, ubx)
         with form["lock"], interruptible():
+            log.debug("IPOPT: %d nodes from the %r guess", nodes, guess)
             try:
                 sol = solver(x0=x0.reshape(-1), p=par.reshape(-1, order="F"), **bounds)
                 stats = dict(solver.stats())
