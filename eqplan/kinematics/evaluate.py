@@ -95,20 +95,32 @@ def compile_function(f: ca.Function, flags: list[str]) -> ca.Function:
     gen.add(f)
     source = gen.generate(folder + os.sep)
     library = os.path.join(folder, f"lib{stem}.so")
+    # the compiler's own temporary files go to the same folder, removed at exit whatever happens
+    env = dict(os.environ, TMPDIR=folder)
     try:
-        done = subprocess.run(
+        proc = subprocess.Popen(
             [cc, *flags, "-shared", "-fPIC", source, "-o", library],
             stdin=subprocess.DEVNULL,
-            capture_output=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
             text=True,
-            check=False,
+            env=env,
         )
     except OSError as exc:
         raise RuntimeError(f"cannot run the C compiler {cc}: {exc}") from exc
-    if done.returncode in (-signal.SIGINT, -signal.SIGTERM):
+    try:
+        _, err = proc.communicate()
+    except BaseException:  # Ctrl-C: the compiler got it too; let it clean up, then make sure it is gone
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.terminate()
+            proc.wait()
+        raise
+    if proc.returncode in (-signal.SIGINT, -signal.SIGTERM):
         raise KeyboardInterrupt
-    if done.returncode != 0:
-        raise RuntimeError(f"{cc} failed ({done.returncode}): {done.stderr.strip()[-500:]}")
+    if proc.returncode != 0:
+        raise RuntimeError(f"{cc} failed ({proc.returncode}): {err.strip()[-500:]}")
     return ca.external(f.name(), library)
 
 
