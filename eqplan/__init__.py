@@ -24,6 +24,7 @@ _EXPORTS = {
     "Status": ".planners",
     "Trajectory": ".planners",
     "solve": ".planners",
+    "retime": ".planners",
     "Problem": ".problem",
     "ProblemError": ".problem",
     "Targets": ".problem",
@@ -36,11 +37,14 @@ __all__ = sorted(_EXPORTS)
 
 
 def __getattr__(name: str):
-    try:
-        module = _EXPORTS[name]
-    except KeyError:
-        raise AttributeError(f"module 'eqplan' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(module, __name__), name)
+    if name not in _EXPORTS:  # a submodule (eqplan.cli, eqplan.results, ...), as after a full import
+        try:
+            return importlib.import_module(f".{name}", __name__)
+        except ModuleNotFoundError as exc:
+            if exc.name != f"{__name__}.{name}":
+                raise
+            raise AttributeError(f"module 'eqplan' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
     globals()[name] = value
     return value
 

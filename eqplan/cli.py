@@ -164,7 +164,13 @@ def cmd_solve(args) -> int:
     print(summary_table([traj]))
     if traj.plan.message:
         print(f"{traj.planner}: {traj.plan.message}")
-    print(f"wrote {out / 'trajectory.csv'} and {out / 'summary.json'}")
+    m = traj.motion
+    print(
+        f"motion: {m.info['timing']} timing, {m.duration:.3f} s ({m.info['approach_duration_s']:.3f} s approach), "
+        f"{len(m.t)} samples every {m.settings.control_period:g} s"
+        + (f"; too fast for the limits: slowed by {m.slowdown:.4g}" if m.status == "too_fast" else "")
+    )
+    print(f"wrote {out / 'trajectory.csv'}, {out / 'motion.csv'} and {out / 'summary.json'}")
     return EXIT_OK if traj.status is Status.OK else EXIT_PLAN
 
 
@@ -207,7 +213,7 @@ def cmd_compare(args) -> int:
             raise UsageError(f"unknown planner {name!r}; choose from {', '.join(PLANNERS)}")
     out = Path(args.out) if args.out else Path("results") / problem.name
     check_writable(out)
-    steps = len(planners) + (0 if args.no_plots else 3)
+    steps = len(planners) + (0 if args.no_plots else 4)
     bar = Progress(steps, f"compare {problem.name}")
     trajs = run_all(problem, planners, on_done=lambda name, t: bar.step(f"{name}: {t.status.value}"))
     rows = comparison_rows(trajs)
@@ -229,6 +235,8 @@ def cmd_compare(args) -> int:
         bar.step("configurations.png")
         files[out / "joints.png"] = plots.png_bytes(plots.joints_figure(trajs))
         bar.step("joints.png")
+        files[out / "motion.png"] = plots.png_bytes(plots.motion_figure(shown))
+        bar.step("motion.png")
     write_atomically(files)
     print(f"{problem.name}: {problem.arm.describe()}")
     print(summary_table(trajs))
@@ -295,17 +303,37 @@ def _load_result_dir(folder: Path):
     return problem, active, summary
 
 
+#: Frames per second of an animation of a motion (its samples are taken at this rate).
+ANIMATION_FPS = 10.0
+
+
 def cmd_animate(args) -> int:
     import os
     import tempfile
 
+    import numpy as np
+
     from . import plots
-    from .results import _default_mode
+    from .results import _default_mode, read_trajectory_csv
 
     folder = Path(args.folder)
     if args.fps is not None and not (args.fps > 0 and args.fps < 1e4):
         raise UsageError(f"--fps {args.fps}: expected a number of frames per second in (0, 10000)")
     problem, active, summary = _load_result_dir(folder)
+    times = phases = None
+    motion_path = folder / "motion.csv"
+    if motion_path.is_file():  # the motion, approach included, at real time
+        try:
+            cols = read_trajectory_csv(motion_path)
+            n = problem.arm.segments
+            t = cols["t"]
+            q = np.stack([np.stack([cols[f"pitch_{i}"], cols[f"yaw_{i}"]], -1) for i in range(1, n + 1)], 1)
+            phase = cols["phase"]
+        except (ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{motion_path}: not a motion.csv of this problem ({exc})") from None
+        fps = args.fps or ANIMATION_FPS
+        pick = np.unique(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0 / fps)).clip(0, len(t) - 1))
+        active, times, phases = q[pick], t[pick], phase[pick]
     out = Path(args.output) if args.output else folder / "animation.gif"
     check_writable(out, "GIF file", folder=False)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -313,7 +341,15 @@ def cmd_animate(args) -> int:
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".gif", dir=out.parent)
     os.close(fd)
     try:
-        plots.animation_gif(problem, active, tmp, fps=args.fps, on_frame=lambda i, n: bar.step())
+        plots.animation_gif(
+            problem,
+            active,
+            tmp,
+            fps=args.fps or (ANIMATION_FPS if times is not None else None),
+            on_frame=lambda i, n: bar.step(),
+            times=times,
+            phases=phases,
+        )
         os.chmod(tmp, _default_mode())
         os.replace(tmp, out)
     finally:

@@ -4,7 +4,10 @@
   with the paper's reported bounds (the paper's Fig. 6);
 * :func:`configurations_figure`: the arm in 3D at several nodes, the targets
   and their directions (the paper's Fig. 7), equal axis scales;
-* :func:`joints_figure`: every active angle over time, with the box.
+* :func:`joints_figure`: every active angle over time, with the box;
+* :func:`motion_figure`: the timed motion: angles, rates and (with cables)
+  cable displacements and speeds against time, limits drawn, the approach
+  shaded.
 
 Each returns a matplotlib Figure; :func:`png_bytes` renders one.
 """
@@ -131,6 +134,54 @@ def joints_figure(trajs: Sequence[Trajectory]):
     return fig
 
 
+def motion_figure(traj: Trajectory):
+    """The timed motion of ``traj`` (``traj.motion``) against time."""
+    m = traj.motion
+    arm = traj.problem.arm
+    panels = 2 + (2 if m.cables is not None else 0)
+    fig, axes = plt.subplots(panels, 1, figsize=(8, 2.3 * panels + 0.6), sharex=True, constrained_layout=True)
+    t = m.t
+    approach_end = float(t[m.node_rows[0]])
+    lim = np.degrees(arm.joint_limit)
+    vmax = np.degrees(m.settings.max_velocity)
+    n = arm.segments
+
+    def angles(ax, values, label, bound, unit):
+        for i in range(n):
+            c = plt.get_cmap("tab20")(2 * (i % 10) / 20) if n > 1 else "C0"
+            ax.plot(t, values[:, i, 0], "-", color=c, lw=1.1, label=f"pitch_{i + 1}")
+            ax.plot(t, values[:, i, 1], "--", color=c, lw=1.1, label=f"yaw_{i + 1}")
+        ax.axhline(bound, color="k", lw=1.1, label=f"limit +/-{bound:g} {unit}")
+        ax.axhline(-bound, color="k", lw=1.1)
+        ax.set_ylabel(label)
+
+    angles(axes[0], np.degrees(m.active), "angle [deg]", lim, "deg")
+    angles(axes[1], np.degrees(m.rates), "rate [deg/s]", vmax, "deg/s")
+    axes[0].plot(t[m.node_rows], np.degrees(m.active[m.node_rows, 0, 0]), "k.", ms=2, label="nodes (pitch_1)")
+    if m.cables is not None:
+        axes[2].plot(t, m.cables * 1e3, lw=1)
+        axes[2].set_ylabel("cable displacement [mm]")
+        axes[3].plot(t, m.cable_rates * 1e3, lw=1)
+        axes[3].set_ylabel("cable speed [mm/s]")
+        if m.cable_speed_limit is not None:
+            for sign in (1, -1):
+                axes[3].axhline(sign * m.cable_speed_limit * 1e3, color="k", lw=1.1)
+    for ax in axes:
+        ax.axvspan(0, approach_end, color="tab:orange", alpha=0.12, lw=0)
+        ax.grid(True, alpha=0.3)
+    axes[0].text(approach_end / 2, lim * 0.9, "approach", ha="center", va="top", fontsize=8)
+    axes[0].legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7)
+    axes[-1].set_xlabel("time [s]")
+    info = m.info
+    axes[0].set_title(
+        f"{traj.problem.name} ({traj.planner}): {info['timing']} timing, {m.duration:.2f} s, "
+        f"approach {info['approach_duration_s']:.2f} s"
+        + (f", slowed by {m.slowdown:.3g} (too fast)" if m.status == "too_fast" else ""),
+        fontsize=10,
+    )
+    return fig
+
+
 def png_bytes(fig, dpi: int = 110) -> bytes:
     """The figure as PNG bytes (and the figure closed)."""
     buf = io.BytesIO()
@@ -139,11 +190,22 @@ def png_bytes(fig, dpi: int = 110) -> bytes:
     return buf.getvalue()
 
 
-def animation_gif(problem, active: np.ndarray, path, fps: float | None = None, on_frame=None, dpi: int = 80) -> None:
-    """Write a GIF of the arm following ``active`` (nodes, N, 2) [rad] to ``path``.
+def animation_gif(
+    problem,
+    active: np.ndarray,
+    path,
+    fps: float | None = None,
+    on_frame=None,
+    dpi: int = 80,
+    times: np.ndarray | None = None,
+    phases: np.ndarray | None = None,
+) -> None:
+    """Write a GIF of the arm following ``active`` (frames, N, 2) [rad] to ``path``.
 
-    fps: frames per second (default: real time, ``1 / node_time``);
-    on_frame(k, total): called after each rendered frame (progress).
+    times, phases: the time [s] and phase of each frame (a motion's samples);
+    default: the nodes at their task times.  fps: frames per second
+    (default: real time); on_frame(k, total): called after each rendered
+    frame (progress).
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -167,10 +229,16 @@ def animation_gif(problem, active: np.ndarray, path, fps: float | None = None, o
         seg = pts[k][:: arm.joints_per_segment]
         seg_pts.set_data_3d(*seg.T)
         tip_line.set_data_3d(*tips[: k + 1].T)
-        title.set_text(f"{problem.name}: node {k} / {len(active) - 1}, t = {tg.times[k]:.2f} s")
+        if times is None:
+            title.set_text(f"{problem.name}: node {k} / {len(active) - 1}, t = {tg.times[k]:.2f} s")
+        else:
+            title.set_text(f"{problem.name}: {phases[k]}, t = {times[k]:.2f} s")
         return arm_line, seg_pts, tip_line, title
 
-    rate = fps if fps is not None else 1.0 / problem.node_time
+    if times is None:
+        rate = fps if fps is not None else 1.0 / problem.node_time
+    else:
+        rate = fps if fps is not None else 1.0 / max(float(np.median(np.diff(times))), 1e-3)
     anim = FuncAnimation(fig, draw, frames=len(active), blit=False)
     anim.save(
         str(path),

@@ -15,6 +15,13 @@ Task kinds and their keys (all lengths in m, angles in deg, times in s):
     ``points`` (list of >= 1 points, one node each), ``direction`` (one for
     all) or ``directions`` (one per point), ``node_time`` (> 0).
 
+Optional tables: ``[motion]`` (ARM.md section 8: ``max_velocity_deg_s``,
+``max_acceleration_deg_s2``, ``control_period`` [s], ``timing`` ``"task"`` or
+``"fastest"``) and ``[cables]`` (section 9: ``per_segment``, ``radius`` [m],
+``disk_offset`` [m], ``first_angle_deg``, ``stagger_deg`` (default
+``360 / (per_segment N)``), ``routing`` ``"active"`` or ``"segment"``,
+``max_speed`` [m/s], optional).
+
 Every key is checked; an unknown table or key is an error (a typo must not
 become a silent default).  Errors are :class:`ProblemError`, whose message
 names the file, the key, what was found and what was expected.
@@ -33,6 +40,8 @@ import numpy as np
 
 from .errors import EqplanError
 from .kinematics.arm import Arm
+from .kinematics.cables import ROUTINGS, Cables
+from .motion.settings import TIMINGS, MotionSettings
 
 #: Largest magnitude of any number in a problem file: far beyond any arm (lengths in m,
 #: angles in deg), small enough that no sum or product of them overflows to inf.
@@ -88,6 +97,10 @@ class Problem:
     """The file it was read from, if any."""
     node_time: float = field(default=0.1)
     """Time from node to node in [s]."""
+    motion: MotionSettings = field(default_factory=MotionSettings)
+    """The ``[motion]`` table: rate limits and sampling of the timed motion."""
+    cables: Cables | None = None
+    """The ``[cables]`` table, or None when the arm has none."""
 
 
 PAPER_ARC = "paper_arc"
@@ -277,11 +290,62 @@ def _task(path, data) -> tuple[dict, Targets, float]:
     return dict(t), Targets(pos, dirs, dt * np.arange(nodes)), dt
 
 
+def _table(path, data, name: str) -> dict | None:
+    t = data.get(name)
+    if t is not None and not isinstance(t, dict):
+        raise ProblemError(path, f"[{name}]", f"expected a table, found {t!r}")
+    return t
+
+
+def motion_settings(table: dict, base: MotionSettings | None = None, path=None) -> MotionSettings:
+    """:class:`MotionSettings` from ``[motion]`` keys over ``base`` (default: ARM.md's defaults).
+
+    Raises :class:`ProblemError` naming the key for a bad value.
+    """
+    keys = {"max_velocity_deg_s", "max_acceleration_deg_s2", "control_period", "timing"}
+    r = _Reader(path, table, "motion", keys)
+    d = base or MotionSettings()
+    vel = r.number("max_velocity_deg_s", minimum=0.0, default=math.degrees(d.max_velocity))
+    acc = r.number("max_acceleration_deg_s2", minimum=0.0, default=math.degrees(d.max_acceleration))
+    period = r.number("control_period", minimum=0.0, maximum=10.0, default=d.control_period)
+    if period < 1e-6:
+        r.fail("control_period", f"expected a period of at least 1e-06 s, found {period:g}")
+    timing = r.get("timing", d.timing)
+    if timing not in TIMINGS:
+        r.fail("timing", f"expected one of {', '.join(map(repr, TIMINGS))}, found {timing!r}")
+    return MotionSettings(math.radians(vel), math.radians(acc), period, timing)
+
+
+def _motion(path, data) -> MotionSettings:
+    t = _table(path, data, "motion")
+    return MotionSettings() if t is None else motion_settings(t, path=path)
+
+
+def _cables(path, data, arm: Arm) -> Cables | None:
+    t = _table(path, data, "cables")
+    if t is None:
+        return None
+    keys = {"per_segment", "radius", "disk_offset", "first_angle_deg", "stagger_deg", "routing", "max_speed"}
+    r = _Reader(path, t, "cables", keys)
+    m = r.integer("per_segment", minimum=1, maximum=64)
+    radius = r.number("radius", minimum=0.0)
+    offset = r.number("disk_offset", minimum=0.0, strict=False)
+    first = r.number("first_angle_deg", default=0.0)
+    stagger = r.number("stagger_deg", default=360.0 / (m * arm.segments))
+    routing = r.get("routing", "active")
+    if routing not in ROUTINGS:
+        r.fail("routing", f"expected one of {', '.join(map(repr, ROUTINGS))}, found {routing!r}")
+    speed = r.number("max_speed", minimum=0.0) if "max_speed" in t else None
+    return Cables(m, radius, offset, math.radians(first), math.radians(stagger), routing, speed)
+
+
 def problem_from_dict(data: dict, path=None, name: str | None = None) -> Problem:
     """Build a :class:`Problem` from an already parsed TOML document."""
-    unknown = sorted(set(data) - {"arm", "start", "task"})
+    unknown = sorted(set(data) - {"arm", "start", "task", "motion", "cables"})
     if unknown:
-        raise ProblemError(path, f"[{unknown[0]}]", "unknown table; expected [arm], [start] and [task]")
+        raise ProblemError(
+            path, f"[{unknown[0]}]", "unknown table; expected [arm], [start], [task], [motion] and [cables]"
+        )
     try:
         arm = _arm(path, data)
     except ValueError as exc:
@@ -290,9 +354,11 @@ def problem_from_dict(data: dict, path=None, name: str | None = None) -> Problem
         raise ProblemError(path, "[arm]", str(exc)) from exc
     start = _start(path, data, arm)
     task, targets, dt = _task(path, data)
+    motion = _motion(path, data)
+    cables = _cables(path, data, arm)
     if name is None:
         name = Path(path).stem if path is not None else "problem"
-    return Problem(name, arm, start, task, targets, None if path is None else Path(path), dt)
+    return Problem(name, arm, start, task, targets, None if path is None else Path(path), dt, motion, cables)
 
 
 def load_problem(path=None) -> Problem:

@@ -21,8 +21,8 @@ from .interrupt import deferred
 from .planners.base import Trajectory
 
 
-def csv_header(segments: int) -> list[str]:
-    """The column names of ``trajectory.csv`` for an arm of ``segments`` segments."""
+def csv_header(segments: int, cables: list[str] | None = None) -> list[str]:
+    """The column names of ``trajectory.csv`` for an arm of ``segments`` segments (and its cables)."""
     idx = range(1, segments + 1)
     return (
         ["node", "t", "px", "py", "pz", "ax", "ay", "az"]
@@ -31,21 +31,60 @@ def csv_header(segments: int) -> list[str]:
         + [f"beta_{i}" for i in idx]
         + [f"alpha_{i}" for i in idx]
         + ["pos_err_m", "dir_err_deg"]
+        + list(cables or [])
     )
+
+
+def motion_header(segments: int, cables: list[str] | None = None) -> list[str]:
+    """The column names of ``motion.csv`` (ARM.md sections 8 and 9)."""
+    idx = range(1, segments + 1)
+    names = list(cables or [])
+    return (
+        ["t", "phase"]
+        + [f"pitch_{i}" for i in idx]
+        + [f"yaw_{i}" for i in idx]
+        + [f"pitch_rate_{i}" for i in idx]
+        + [f"yaw_rate_{i}" for i in idx]
+        + names
+        + [n.replace("cable_", "cable_rate_", 1) for n in names]
+    )
+
+
+def _cable_names(traj: Trajectory) -> list[str]:
+    c = traj.problem.cables
+    return [] if c is None else c.names(traj.problem.arm.segments)
 
 
 def trajectory_csv(traj: Trajectory) -> str:
     """The text of ``trajectory.csv``: one row per node, angles in [rad], full precision."""
     tg, n = traj.problem.targets, traj.problem.arm.segments
     beta, alpha = traj.equivalent
+    cables = traj.cables
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(csv_header(n))
+    w.writerow(csv_header(n, _cable_names(traj)))
     for k in range(tg.nodes):
         row = [tg.times[k], *tg.positions[k], *tg.directions[k]]
         row += [*traj.active[k, :, 0], *traj.active[k, :, 1], *beta[k], *alpha[k]]
         row += [traj.measured.pos_err_m[k], traj.measured.dir_err_deg[k]]
+        if cables is not None:
+            row += list(cables[k])
         w.writerow([k] + [repr(float(v)) for v in row])
+    return buf.getvalue()
+
+
+def motion_csv(traj: Trajectory) -> str:
+    """The text of ``motion.csv``: one row per sample, angles [rad], rates [rad/s], cables [m], [m/s]."""
+    m, n = traj.motion, traj.problem.arm.segments
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(motion_header(n, m.cable_names))
+    cols = [m.active[:, :, 0], m.active[:, :, 1], m.rates[:, :, 0], m.rates[:, :, 1]]
+    if m.cables is not None:
+        cols += [m.cables, m.cable_rates]
+    body = np.hstack([m.t[:, None], *cols])
+    for phase, row in zip(m.phase, body, strict=True):
+        w.writerow([repr(float(row[0])), phase] + [repr(float(v)) for v in row[1:]])
     return buf.getvalue()
 
 
@@ -104,24 +143,31 @@ def write_atomically(files: dict[Path, str | bytes]) -> None:
 
 
 def result_files(traj: Trajectory, out_dir) -> dict[Path, str]:
-    """``{path: text}`` of ``trajectory.csv`` and ``summary.json`` of ``traj`` in ``out_dir``."""
+    """``{path: text}`` of ``trajectory.csv``, ``summary.json`` and (with a motion) ``motion.csv``."""
     out = Path(out_dir)
-    return {out / "trajectory.csv": trajectory_csv(traj), out / "summary.json": to_json(traj.summary)}
+    files = {out / "trajectory.csv": trajectory_csv(traj), out / "summary.json": to_json(traj.summary)}
+    if traj.motion is not None:
+        files[out / "motion.csv"] = motion_csv(traj)
+    return files
 
 
 def write_results(traj: Trajectory, out_dir) -> dict[str, Path]:
-    """Write ``trajectory.csv`` and ``summary.json`` of ``traj`` into ``out_dir``."""
+    """Write ``trajectory.csv``, ``summary.json`` and ``motion.csv`` of ``traj`` into ``out_dir``."""
     files = result_files(traj, out_dir)
     write_atomically(files)
     return {p.name: p for p in files}
 
 
 def read_trajectory_csv(path) -> dict[str, np.ndarray]:
-    """Columns of a ``trajectory.csv`` as float arrays, by header name."""
+    """Columns of a ``trajectory.csv`` (or ``motion.csv``) as arrays by header name: floats, or
+    strings for the ``phase`` column."""
     with open(path, newline="", encoding="utf-8") as fh:
         rows = list(csv.reader(fh))
-    header, body = rows[0], np.array(rows[1:], dtype=float)
-    return {name: body[:, i] for i, name in enumerate(header)}
+    header, body = rows[0], np.array(rows[1:], dtype=object)
+    out = {}
+    for i, name in enumerate(header):
+        out[name] = body[:, i].astype(str) if name == "phase" else body[:, i].astype(float)
+    return out
 
 
 def default_out_dir(problem_name: str, planner: str, root="results") -> Path:

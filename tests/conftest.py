@@ -50,7 +50,7 @@ def make_problem(segments=2, joints=3, lengths=0.1, limit_deg=15.0, task=None, s
     return problem_from_dict(data, name=f"test_{segments}x{joints}")
 
 
-def write_waypoints(path, segments, joints, points, directions, link=0.1, limit_deg=15.0):
+def write_waypoints(path, segments, joints, points, directions, link=0.1, limit_deg=15.0, node_time=0.1):
     """Write a waypoints problem file with every coordinate to full precision; returns ``path``."""
 
     def vectors(rows):
@@ -60,7 +60,7 @@ def write_waypoints(path, segments, joints, points, directions, link=0.1, limit_
         f"[arm]\nsegments = {segments}\njoints_per_segment = {joints}\nlink_length = {link}\n"
         f"joint_limit_deg = {limit_deg}\n"
         f'[task]\nkind = "waypoints"\npoints = [{vectors(points)}]\ndirections = [{vectors(directions)}]\n'
-        "node_time = 0.1\n"
+        f"node_time = {node_time}\n"
     )
     return path
 

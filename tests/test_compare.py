@@ -44,18 +44,20 @@ def test_comparison_numbers_are_each_planners_summary():
 
 def test_cli_compare_writes_everything(tmp_path):
     p = small_problem()
-    path = write_waypoints(tmp_path / "small.toml", 3, 3, p.targets.positions, p.targets.directions)
+    # 1 s between the two nodes: slow enough for the default rate limits (0.1 s is too fast)
+    path = write_waypoints(tmp_path / "small.toml", 3, 3, p.targets.positions, p.targets.directions, node_time=1.0)
     out = tmp_path / "cmp"
     code = main(["compare", str(path), "--out", str(out)])
-    assert code == 1  # rr ends 1.8 mm short on this problem (inaccurate); qp and nlp are ok
+    assert code == 0  # with 1 s per node even rr's fixed gain reaches the node (with 0.1 s it ends 1.8 mm short)
     names = {f.name for f in out.iterdir()}
-    assert {"comparison.json", "comparison.md", "errors.png", "configurations.png", "joints.png"} <= names
+    assert {"comparison.json", "comparison.md", "errors.png", "configurations.png", "joints.png", "motion.png"} <= names
     for planner in ("rr", "qp", "nlp"):
         summary = json.loads((out / planner / "summary.json").read_text())
+        assert (out / planner / "motion.csv").is_file()
         row = next(r for r in json.loads((out / "comparison.json").read_text())["planners"] if r["planner"] == planner)
         assert row["max_pos_err_m"] == summary["max_pos_err_m"]
         assert row["status"] == summary["status"]
-        assert summary["status"] == ("inaccurate" if planner == "rr" else "ok")
+        assert summary["status"] == "ok"
     for png in out.glob("*.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

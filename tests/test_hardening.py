@@ -136,8 +136,9 @@ def test_an_unreachable_waypoint_does_not_spoil_the_next(planner):
     q = random_active(rng, arm, 1, limit=0.15)[0]
     fa, fb = arm.fk_chain(np.stack([q, 0.9 * q]))
     far = [4.0, 0.0, 1.0]
-    three = eqplan.solve(waypoints([fa[:3, 3], far, fb[:3, 3]], [fa[:3, 2], [1, 0, 0], fb[:3, 2]]), planner)
-    two = eqplan.solve(waypoints([fa[:3, 3], fb[:3, 3]], [fa[:3, 2], fb[:3, 2]]), planner)
+    three = waypoints([fa[:3, 3], far, fb[:3, 3]], [fa[:3, 2], [1, 0, 0], fb[:3, 2]])
+    two = waypoints([fa[:3, 3], fb[:3, 3]], [fa[:3, 2], fb[:3, 2]])
+    three, two = (eqplan.solve(p, planner, motion=False) for p in (three, two))  # the plans alone
     assert three.status is eqplan.Status.UNREACHABLE and three.plan.unreachable_nodes == [1]
     if planner == "rr":
         # the paper's method: the far node gets no control, so B is tracked exactly as in [A, B]

@@ -89,7 +89,7 @@ def test_small_arms_reach_reachable_waypoints(segments, joints, planner):
         lengths=0.1,
         task={"kind": "waypoints", "points": pos.tolist(), "directions": dirs.tolist(), "node_time": 0.1},
     )
-    traj = eqplan.solve(problem, planner)
+    traj = eqplan.solve(problem, planner, motion=False)  # the planner alone: these nodes are 0.1 s apart
     assert traj.status is eqplan.Status.OK, traj.plan.message
     assert_within(traj)
 

@@ -106,12 +106,15 @@ def test_cli_export_urdf(tmp_path):
 def test_cli_animate(tmp_path):
     arm = eqplan.Arm(2, 2, (0.1, 0.1), np.radians(15))
     frames = arm.fk_chain(np.radians([[[3.0, 1.0], [2.0, -2.0]], [[4.0, 1.0], [2.0, -1.0]], [[5.0, 2.0], [1.0, 0.0]]]))
-    problem = write_waypoints(tmp_path / "small.toml", 2, 2, frames[:, :3, 3], frames[:, :3, 2])
+    problem = write_waypoints(tmp_path / "small.toml", 2, 2, frames[:, :3, 3], frames[:, :3, 2], node_time=1.0)
     out = tmp_path / "res"
     assert main(["solve", str(problem), "--out", str(out)]) == 0
     assert main(["animate", str(out)]) == 0
     from PIL import Image
 
+    from eqplan.results import read_trajectory_csv
+
+    duration = read_trajectory_csv(out / "motion.csv")["t"][-1]  # the approach and the task, at 10 frames/s
     with Image.open(out / "animation.gif") as gif:
-        assert gif.n_frames == 3
+        assert gif.n_frames == int(np.floor(duration * 10 + 1e-9)) + 1
     assert main(["animate", str(tmp_path / "nothing")]) == 2

@@ -228,8 +228,10 @@ class BatchFunction:
     small ones go through a thread-safe :class:`FastFunction`.
     """
 
-    def __init__(self, f: ca.Function):
+    def __init__(self, f: ca.Function, chunk: int = CHUNK):
         self.function = f
+        self.chunk = chunk
+        """Columns of the compiled map: a batch is padded to a multiple of it."""
         self._one = FastFunction(f)
         self._many: FastFunction | None = None
         self._lock = threading.Lock()
@@ -237,20 +239,20 @@ class BatchFunction:
     def _compiled(self) -> FastFunction:
         if self._many is None:
             f = self.function
-            x = ca.MX.sym("x", f.nnz_in(0), CHUNK)
+            x = ca.MX.sym("x", f.nnz_in(0), self.chunk)
             name = f.name() + "_batch"
             g = None
             if not os.environ.get("EQPLAN_NO_JIT"):
                 try:  # the generated C code parallelises the map with OpenMP
                     _pin_openmp()
                     with _quiet_native_stderr():
-                        mapped = f.map(CHUNK, "openmp")
+                        mapped = f.map(self.chunk, "openmp")
                     g = compile_function(ca.Function(name, [x], [mapped(x)]), JIT_FLAGS)
                     _KEEP_LOADED.append(g)
                 except RuntimeError as exc:  # no working C compiler here
                     log.warning("could not compile %s, batches use CasADi's VM: %s", name, exc)
             if g is None:
-                g = ca.Function(name, [x], [f.map(CHUNK, "serial")(x)])
+                g = ca.Function(name, [x], [f.map(self.chunk, "serial")(x)])
             self._many = FastFunction(g)
         return self._many
 
@@ -266,10 +268,11 @@ class BatchFunction:
         with self._lock:
             fast = self._compiled()
             trigger, args, res, _ = fast._slots()
-            arg = args[0].reshape(CHUNK, nin)  # column k of the map's input = row k
-            res = res[0].reshape(CHUNK, -1)
-            for start in range(0, b, CHUNK):
-                stop = min(start + CHUNK, b)
+            chunk = self.chunk
+            arg = args[0].reshape(chunk, nin)  # column k of the map's input = row k
+            res = res[0].reshape(chunk, -1)
+            for start in range(0, b, chunk):
+                stop = min(start + chunk, b)
                 arg[: stop - start] = x[start:stop]
                 trigger()
                 out[start:stop] = res[: stop - start]

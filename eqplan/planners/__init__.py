@@ -82,11 +82,13 @@ def _tolerance(opts) -> tuple[float, float]:
     return float(opts.pos_tol), float(opts.dir_tol_deg)
 
 
-def solve(problem: Problem, planner: str = "qp", **options) -> Trajectory:
+def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **options) -> Trajectory:
     """Plan ``problem`` with ``planner`` and verify the result on the 2Nn-axis chain.
 
     options: fields of the planner's options dataclass (e.g. ``solver="osqp"``
     for ``qp``); bad ones raise :class:`eqplan.errors.OptionsError`.
+    motion: also time the motion (the problem's ``[motion]``, see
+    :func:`retime`); ``motion_time_s`` in the summary.
     Building and compiling the models (once per arm and process) is timed
     apart: ``summary["setup_time_s"]``; ``solve_time_s`` is the planning
     alone.  Thread-safe: many threads may plan at once.
@@ -119,7 +121,30 @@ def solve(problem: Problem, planner: str = "qp", **options) -> Trajectory:
             plan.status = Status.INACCURATE
             plan.message = f"{len(bad)} node(s) outside the tolerance on the chain, first: {int(bad[0])}"
     log.info("%s on %s: %s in %.4f s", planner, problem.name, plan.status.value, elapsed)
-    return Trajectory(problem, planner, plan, measured, elapsed, tol)
+    traj = Trajectory(problem, planner, plan, measured, elapsed, tol)
+    return retime(traj) if motion else traj
+
+
+def retime(traj: Trajectory, settings=None, **motion) -> Trajectory:
+    """``traj`` with its motion timed again, without planning it again.
+
+    settings: a :class:`eqplan.motion.MotionSettings`; or ``motion``: keys of
+    the ``[motion]`` table (``max_velocity_deg_s``, ``max_acceleration_deg_s2``,
+    ``control_period``, ``timing``) over the problem's own; default: the
+    problem's ``[motion]``.  Bad values raise :class:`eqplan.ProblemError`
+    naming the key.  Returns a new :class:`Trajectory`; its status becomes
+    ``too_fast`` when the plan is ok but the task's node times break a limit.
+    """
+    from ..motion import build_motion
+    from ..problem import motion_settings
+
+    if settings is None:
+        settings = motion_settings(motion, traj.problem.motion) if motion else traj.problem.motion
+    elif motion:
+        raise TypeError("give either settings or [motion] keys, not both")
+    t0 = time.perf_counter()
+    timed = build_motion(traj.problem, traj.active, settings)
+    return dataclasses.replace(traj, motion=timed, motion_time_s=time.perf_counter() - t0)
 
 
 def _outside_limits(problem: Problem, plan: Plan, measured, mode: str) -> str:
@@ -151,4 +176,4 @@ def _sanitised(plan: Plan, problem: Problem) -> Plan:
     return plan
 
 
-__all__ = ["PLANNERS", "Plan", "Status", "Trajectory", "planner_options", "solve"]
+__all__ = ["PLANNERS", "Plan", "Status", "Trajectory", "planner_options", "retime", "solve"]

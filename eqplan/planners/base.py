@@ -32,6 +32,9 @@ class Status(enum.StrEnum):
     """Some node could not be reached within the limits; its residual is reported."""
     FAILED = "failed"
     """The planner broke down; ``message`` says why."""
+    TOO_FAST = "too_fast"
+    """Every node planned, but the task's node times break a rate limit: the motion is
+    written slower, by ``summary["motion"]["slowdown_factor"]``."""
 
 
 @dataclass
@@ -63,6 +66,10 @@ class Trajectory:
     """Wall time of the planner in [s], verification excluded."""
     tolerance: tuple[float, float]
     """(position [m], direction [deg]) the status was judged against."""
+    motion: Any = None
+    """The timed motion (:class:`eqplan.motion.Motion`): what the robot executes."""
+    motion_time_s: float = 0.0
+    """Wall time of computing the motion in [s]."""
 
     @property
     def active(self) -> np.ndarray:
@@ -71,7 +78,21 @@ class Trajectory:
 
     @property
     def status(self) -> Status:
+        """The plan's status; ``too_fast`` when the plan is ok but its motion had to be slowed."""
+        if self.plan.status is Status.OK and self.motion is not None and self.motion.status == "too_fast":
+            return Status.TOO_FAST
         return self.plan.status
+
+    @property
+    def cables(self) -> np.ndarray | None:
+        """(nodes, N m) cable displacements at the nodes [m], or None when the arm has no cables."""
+        if self.problem.cables is None:
+            return None
+        from ..kinematics.cables import cable_model
+
+        model = cable_model(self.problem.arm, self.problem.cables)
+        q = self.active.reshape(len(self.active), -1)
+        return model.along(q, np.zeros_like(q), np.zeros_like(q))[0]
 
     @property
     def equivalent(self) -> tuple[np.ndarray, np.ndarray]:
@@ -110,6 +131,11 @@ class Trajectory:
             else 0.0,
             "errors_measured_on": f"{p.arm.axes}-axis chain",
             **self.plan.info,
+            **(
+                {}
+                if self.motion is None
+                else {"motion": {"status": self.motion.status, **self.motion.info}, "motion_time_s": self.motion_time_s}
+            ),
         }
 
 

@@ -1,0 +1,171 @@
+"""Geometric paths through configurations: the first stage of the motion.
+
+:class:`HermitePath` is the piecewise cubic Hermite curve through waypoints
+``q_0 .. q_M`` of the active angles at the path positions ``s = 0 .. M``,
+with *shape-preserving* slopes (Fritsch-Carlson / Fritsch-Butland, as in
+PCHIP): at a waypoint where a coordinate changes direction its slope is 0,
+elsewhere the harmonic mean of the neighbouring secants, and 0 at both ends.
+Each coordinate is then monotone between two consecutive waypoints, so the
+curve never leaves the box spanned by them: a path through configurations
+inside the hardware box stays inside it (no overshoot between two nodes near
+a limit).  Two waypoints give the straight line between them.
+
+The same slopes serve the task timing (in time instead of ``s``).  The path
+implements toppra's ``AbstractGeometricPath``; with a cable model it also
+carries the cable displacements as extra coordinates (their first and second
+derivatives from the chain rule), so that toppra's joint velocity and
+acceleration constraints bound the cables too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from toppra.interpolator import AbstractGeometricPath
+
+
+def monotone_slopes(y: np.ndarray, h: np.ndarray, ends: str = "rest") -> np.ndarray:
+    """Shape-preserving slopes (M+1, d) of waypoints ``y`` (M+1, d) at spacings ``h`` (M,).
+
+    ends: ``rest`` (slope 0 at both ends: a curve in time that starts and
+    stops at rest) or ``secant`` (the end intervals' secants: a regular path
+    for toppra, whose rest comes from the path velocity).
+
+    Interior slope: the weighted harmonic mean of the two secants where they
+    have the same sign (Fritsch-Butland), else 0.  Every slope is at most
+    3 times either secant, the Fritsch-Carlson condition for monotone pieces.
+    """
+    y = np.asarray(y, dtype=float)
+    d = np.zeros_like(y)
+    delta = np.diff(y, axis=0) / h[:, None]
+    if ends == "secant":
+        d[0], d[-1] = delta[0], delta[-1]
+    if len(y) < 3:
+        return d
+    h0, h1 = h[:-1, None], h[1:, None]
+    w1, w2 = 2 * h1 + h0, h1 + 2 * h0
+    a, b = delta[:-1], delta[1:]
+    same = (a * b) > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hm = (w1 + w2) / (w1 / a + w2 / b)
+    d[1:-1] = np.where(same, hm, 0.0)
+    return d
+
+
+class HermiteCurve:
+    """Piecewise cubic Hermite curve through ``y`` (M+1, d) at knots ``x`` (M+1,) with slopes ``d``."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, ends: str = "rest"):
+        self.x = np.asarray(x, dtype=float)
+        self.y = np.asarray(y, dtype=float)
+        self.h = np.diff(self.x)
+        if np.any(self.h <= 0):
+            raise ValueError("knots must increase")
+        self.d = monotone_slopes(self.y, self.h, ends)
+
+    def __call__(self, x, order: int = 0) -> np.ndarray:
+        """Values (order 0), first or second derivatives at ``x`` (n,) -> (n, d)."""
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        i = np.clip(np.searchsorted(self.x, x, side="right") - 1, 0, len(self.h) - 1)
+        h = self.h[i][:, None]
+        t = ((x - self.x[i]) / self.h[i])[:, None]
+        y0, y1, d0, d1 = self.y[i], self.y[i + 1], self.d[i] * h, self.d[i + 1] * h
+        if order == 0:
+            h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+            return h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1
+        if order == 1:
+            g00, g10, g01, g11 = 6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t
+            return (g00 * y0 + g10 * d0 + g01 * y1 + g11 * d1) / h
+        if order == 2:
+            k00, k10, k01, k11 = 12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2
+            return (k00 * y0 + k10 * d0 + k01 * y1 + k11 * d1) / h**2
+        raise ValueError(f"order must be 0, 1 or 2, got {order}")
+
+    def derivative_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact largest ``|y'|`` and ``|y''|`` of each coordinate over the whole curve, each (d,).
+
+        On a piece ``y'`` is a quadratic (its extreme at an end or at its
+        vertex) and ``y''`` is linear (its extreme at an end).
+        """
+        h = self.h[:, None]
+        y0, y1, d0, d1 = self.y[:-1], self.y[1:], self.d[:-1] * h, self.d[1:] * h
+        # y'(t) h = A t^2 + B t + C on t in [0, 1]
+        a = 6 * y0 + 3 * d0 - 6 * y1 + 3 * d1
+        b = -6 * y0 - 4 * d0 + 6 * y1 - 2 * d1
+        c = d0
+        cand = [np.abs(c), np.abs(a + b + c)]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tv = np.where(a != 0, -b / (2 * a), -1.0)
+        inside = (tv > 0) & (tv < 1)
+        cand.append(np.where(inside, np.abs(a * tv**2 + b * tv + c), 0.0))
+        vel = np.max(np.stack(cand), axis=0) / h
+        acc = np.maximum(np.abs(b), np.abs(2 * a + b)) / h**2
+        return vel.max(axis=0), acc.max(axis=0)
+
+
+class SplineCurve:
+    """The C2 cubic spline (not-a-knot) through ``y`` at knots ``x``, with the interface of :class:`HermiteCurve`."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray):
+        from scipy.interpolate import CubicSpline
+
+        self.x = np.asarray(x, dtype=float)
+        self.y = np.asarray(y, dtype=float)
+        self._spline = CubicSpline(self.x, self.y)
+        self.d = self._spline(self.x, 1)
+
+    def __call__(self, x, order: int = 0) -> np.ndarray:
+        return self._spline(np.atleast_1d(np.asarray(x, dtype=float)), order)
+
+
+class HermitePath(AbstractGeometricPath):
+    """The curve through configurations (M+1, 2N) at their chord lengths ``s``, for toppra; optionally with cables.
+
+    Its end slopes are the end secants, so that ``q'(s)`` vanishes only at
+    interior waypoints where a coordinate turns back (where every coordinate
+    does, the path has a stop: :func:`.timing.time_optimal` times the parts
+    on either side apart).  With ``smooth`` the curve is the C2 cubic spline
+    instead: its ``q''`` is continuous, so the constraints that toppra holds
+    at its grid points also hold between them (the shape-preserving curve is
+    only C1: its ``q''`` jumps at the waypoints, where toppra's motion on the
+    paper's arc was measured 12 % over the acceleration limit), but it may
+    overshoot between waypoints: the timing falls back to the
+    shape-preserving curve where the spline leaves the box.
+
+    With ``cables`` (a :class:`eqplan.kinematics.cables.CableModel`) the path's
+    coordinates are ``(q, L(q))``: 2N angles [rad] then N m cable
+    displacements [m].
+    """
+
+    def __init__(self, waypoints: np.ndarray, cables=None, smooth: bool = False):
+        w = np.asarray(waypoints, dtype=float)
+        # chord-length knots: |q'(s)| ~ 1, which toppra's solver needs (index knots on the
+        # paper's arc, 6e-4 rad apart, were measured 'not controllable')
+        knots = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(w, axis=0), axis=1))])
+        self.curve = SplineCurve(knots, w) if smooth and len(w) > 2 else HermiteCurve(knots, w, ends="secant")
+        self.cables = cables
+        self.angles = w.shape[1]
+
+    def __call__(self, path_positions, order: int = 0) -> np.ndarray:
+        scalar = np.ndim(path_positions) == 0
+        s = np.atleast_1d(np.asarray(path_positions, dtype=float))
+        out = self.curve(s, order)
+        if self.cables is not None:
+            out = np.hstack([out, self._cables_at(s)[order]])
+        return out[0] if scalar else out
+
+    def _cables_at(self, s: np.ndarray):
+        """``(L, L', L'')`` at ``s``; toppra asks for the three orders at the same points in turn."""
+        cached = getattr(self, "_cache", None)
+        if cached is not None and cached[0].shape == s.shape and np.array_equal(cached[0], s):
+            return cached[1]
+        value = self.cables.along(self.curve(s, 0), self.curve(s, 1), self.curve(s, 2))
+        self._cache = (s.copy(), value)
+        return value
+
+    @property
+    def dof(self) -> int:
+        return self.angles + (0 if self.cables is None else self.cables.count)
+
+    @property
+    def path_interval(self) -> np.ndarray:
+        return np.array([0.0, float(self.curve.x[-1])])

@@ -1,0 +1,224 @@
+"""Time parametrisation of a geometric path: the second stage of the motion.
+
+* :func:`time_optimal`: the fastest motion along a :class:`.path.HermitePath`
+  from rest to rest under the joint velocity and acceleration limits and the
+  cable speed limit, by TOPP-RA (toppra), then *checked and corrected*:
+  toppra holds its constraints at its grid points only, so the exact largest
+  rates of the returned motion are measured on a dense sampling and the
+  whole motion is slowed by the smallest factor that brings every one back
+  within its limit.
+* :func:`time_task`: the task's own timing, node ``k`` at ``k * node_time``,
+  with the shape-preserving Hermite curve in time (at rest at both ends);
+  when that breaks a limit, the factor by which the node times must be
+  stretched (rates scale with ``1/f``, accelerations with ``1/f^2``).
+
+Timed curves are returned as :class:`Timed`: functions of time for the
+angles, their rates (and accelerations), the times at which each waypoint is
+passed, and the duration.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import toppra.algorithm as algo
+import toppra.constraint as constraint
+
+from .path import HermiteCurve, HermitePath
+
+log = logging.getLogger(__name__)
+
+#: The cables have no acceleration limit; toppra needs a finite one [m/s^2].
+_NO_LIMIT = 1e9
+#: Path samples per toppra grid interval for the check of the returned motion.
+_CHECK_PER_INTERVAL = 4
+#: toppra grid intervals per waypoint interval (at least :data:`_MIN_GRID` in all); the
+#: check and correction below bound what happens between them.
+_GRID_PER_PIECE = 16
+_MIN_GRID = 2000
+_LINE_GRID = 256
+
+logging.getLogger("toppra").setLevel(logging.WARNING)  # its INFO lines are per call
+
+
+class MotionError(RuntimeError):
+    """toppra found no parametrisation (never expected for positive limits; a bug otherwise)."""
+
+
+@dataclass
+class Timed:
+    """A timed curve ``q(t)`` for ``0 <= t <= duration`` (angles flat, (samples, 2N))."""
+
+    duration: float
+    """[s]"""
+    passes: np.ndarray
+    """(waypoints,) times at which the path passes its waypoints [s]."""
+    evaluate: object
+    """``evaluate(t) -> (q, dq, ddq)`` at times ``t`` (n,): angles [rad], rates [rad/s] and
+    accelerations [rad/s^2], each (n, 2N)."""
+    slowdown: float = 1.0
+    """Factor by which the timing had to be stretched to hold the limits (1: not at all)."""
+
+
+def _limits(dof: int, settings, cables) -> tuple[np.ndarray, np.ndarray]:
+    vel = np.full(dof, settings.max_velocity)
+    acc = np.full(dof, settings.max_acceleration)
+    if cables is not None:
+        speed = cables.cables.max_speed
+        vel = np.concatenate([vel, np.full(cables.count, _NO_LIMIT if speed is None else speed)])
+        acc = np.concatenate([acc, np.full(cables.count, _NO_LIMIT)])
+    return vel, acc
+
+
+def _rest(q: np.ndarray, n: int):
+    """``n`` samples at rest at ``q``."""
+    return np.repeat(q[None], n, 0), np.zeros((n, len(q))), np.zeros((n, len(q)))
+
+
+_CONSTRAINTS: dict[tuple, list] = {}
+
+
+def _constraints(dof: int, settings, cables) -> list:
+    """toppra's joint velocity and acceleration constraints for these limits (built once: their
+    checks format the limit arrays, a millisecond each)."""
+    key = (dof, settings.max_velocity, settings.max_acceleration, None if cables is None else cables.cables)
+    if key not in _CONSTRAINTS:
+        vel, acc = _limits(dof, settings, cables)
+        _CONSTRAINTS[key] = [
+            constraint.JointVelocityConstraint(np.column_stack([-vel, vel])),
+            constraint.JointAccelerationConstraint(np.column_stack([-acc, acc])),
+        ]
+    return _CONSTRAINTS[key]
+
+
+def rate_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings, cables) -> tuple[float, float, float]:
+    """Largest ``|q'| / v_max``, ``|q''| / a_max`` and cable speed / its limit over samples (n, 2N)."""
+    rv = float(np.abs(dq).max() / settings.max_velocity) if len(dq) else 0.0
+    ra = float(np.abs(ddq).max() / settings.max_acceleration) if ddq is not None and len(ddq) else 0.0
+    rc = 0.0
+    if cables is not None and cables.cables.max_speed is not None and len(q):
+        _, rate, _ = cables.along(q, dq, np.zeros_like(dq))
+        rc = float(np.abs(rate).max() / cables.cables.max_speed)
+    return rv, ra, rc
+
+
+def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None = None) -> Timed:
+    """The fastest rest-to-rest motion through ``waypoints`` (M+1, 2N) along their path.
+
+    The path is the C2 spline through the waypoints where it stays within
+    ``box`` (|angle| <= box [rad]), else the shape-preserving curve (see
+    :class:`.path.HermitePath`).  Where every coordinate turns back at a
+    waypoint, the path stops there: the parts on either side are timed apart,
+    each from rest to rest.
+    """
+    w = np.asarray(waypoints, dtype=float)
+    keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
+    w = w[keep]  # a repeated waypoint adds nothing to the path
+    if len(w) < 2:
+        return Timed(0.0, np.zeros(len(keep)), lambda t: _rest(w[0], len(t)))
+    slopes = HermitePath(w).curve.d
+    stops = [0, *[k for k in range(1, len(w) - 1) if not np.any(slopes[k])], len(w) - 1]
+    parts = [
+        _time_optimal_part(w[a : b + 1], settings, cables, box) for a, b in zip(stops[:-1], stops[1:], strict=True)
+    ]
+    starts = np.concatenate([[0.0], np.cumsum([p.duration for p in parts])])
+    passes = np.concatenate([[0.0]] + [st + p.passes[1:] for st, p in zip(starts, parts, strict=False)])
+    # waypoints that were repeated pass at the time of their twin
+    full = np.empty(len(keep))
+    full[keep] = passes
+    for k in np.flatnonzero(~keep):
+        full[k] = full[k - 1]
+
+    def evaluate(t):
+        t = np.asarray(t, dtype=float)
+        idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(parts) - 1)
+        q, dq, ddq = (np.empty((len(t), w.shape[1])) for _ in range(3))
+        for i, p in enumerate(parts):
+            m = idx == i
+            if m.any():
+                q[m], dq[m], ddq[m] = p.evaluate(t[m] - starts[i])
+        return q, dq, ddq
+
+    return Timed(float(starts[-1]), full, evaluate, max(p.slowdown for p in parts))
+
+
+def _time_optimal_part(w: np.ndarray, settings, cables, box: float | None, smooth: bool = True) -> Timed:
+    """toppra on the path through ``w`` (no interior stop), checked and corrected."""
+    path = HermitePath(w, cables, smooth=smooth)
+    pieces = len(w) - 1
+    # a straight line without cable limits is timed exactly on any grid (q' constant, q'' = 0);
+    # with them, the cable speed limit varies slowly along the line
+    if pieces == 1:
+        per_piece = _GRID_PER_PIECE if cables is None or cables.cables.max_speed is None else _LINE_GRID
+    else:
+        per_piece = max(_GRID_PER_PIECE, math.ceil(_MIN_GRID / pieces))
+    knots = path.curve.x
+    grid = np.interp(np.arange(pieces * per_piece + 1) / per_piece, np.arange(pieces + 1), knots)
+    grid[::per_piece] = knots  # every waypoint's s exactly
+    at_knots = np.searchsorted(grid, knots)
+    solver = algo.TOPPRA(_constraints(w.shape[1], settings, cables), path, gridpoints=grid)
+    solver.compute_parameterization(0.0, 0.0)
+    data = solver.problem_data
+    sd = data.sd_vec
+    if data.return_code != algo.ParameterizationReturnCode.Ok or sd is None:
+        raise MotionError(f"toppra found no parametrisation ({data.return_code})")
+    sd = np.maximum(np.asarray(sd, dtype=float), 0.0)
+    # toppra's own constant-acceleration parametrisation, evaluated vectorised:
+    # s(t) = s_i + v_i tau + u_i tau^2 / 2 on each grid interval
+    ds = np.diff(grid)
+    ts = np.concatenate([[0.0], np.cumsum(2 * ds / (sd[:-1] + sd[1:]))])
+    us = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * ds)
+    duration = float(ts[-1])
+    passes = ts[at_knots].copy()
+    curve = path.curve
+
+    def raw(t):
+        t = np.clip(np.asarray(t, dtype=float), 0.0, duration)
+        i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ds) - 1)
+        tau = t - ts[i]
+        s = np.minimum(grid[i] + sd[i] * tau + 0.5 * us[i] * tau**2, grid[-1])
+        v = (sd[i] + us[i] * tau)[:, None]
+        d1, d2 = curve(s, 1), curve(s, 2)
+        return curve(s, 0), d1 * v, d2 * v**2 + d1 * us[i][:, None]
+
+    # check and correct: the exact rates on a dense sampling, and the smallest slow-down
+    dense = np.unique(np.concatenate([np.linspace(0, duration, len(grid) * _CHECK_PER_INTERVAL), ts]))
+    q, dq, ddq = raw(dense)
+    if smooth and box is not None and len(w) > 2 and np.abs(q).max() > box:
+        log.debug("the spline through the waypoints leaves the box: the shape-preserving curve instead")
+        return _time_optimal_part(w, settings, cables, box, smooth=False)
+    rv, ra, rc = rate_ratios(q, dq, ddq, settings, cables)
+    slow = max(1.0, rv, math.sqrt(ra), rc) * (1 + 1e-9)
+    if slow > 1 + 1e-6:
+        log.debug("toppra's motion exceeds a limit between grid points by %.3g: slowed down", slow - 1)
+
+    def evaluate(t):
+        q, dq, ddq = raw(np.asarray(t, dtype=float) / slow)
+        return q, dq / slow, ddq / slow**2
+
+    return Timed(duration * slow, passes * slow, evaluate, slow)
+
+
+def time_task(nodes: np.ndarray, node_time: float, settings, cables=None) -> Timed:
+    """Node ``k`` at ``k * node_time * f``, ``f >= 1`` the least stretch that holds every limit."""
+    w = np.asarray(nodes, dtype=float)
+    if len(w) == 1:
+        return Timed(0.0, np.zeros(1), lambda t: _rest(w[0], len(t)))
+    curve = HermiteCurve(np.arange(len(w)) * node_time, w)
+    vmax, amax = curve.derivative_bounds()
+    need = max(float(vmax.max() / settings.max_velocity), math.sqrt(float(amax.max() / settings.max_acceleration)))
+    if cables is not None and cables.cables.max_speed is not None:
+        t = np.linspace(0, curve.x[-1], 16 * len(w))
+        t = np.unique(np.concatenate([t, curve.x]))
+        rc = rate_ratios(curve(t), curve(t, 1), None, settings, cables)[2]
+        need = max(need, rc)
+    f = max(1.0, need * (1 + 1e-9))  # with a margin for the round-off of the rates
+
+    def evaluate(t):
+        s = np.asarray(t, dtype=float) / f
+        return curve(s), curve(s, 1) / f, curve(s, 2) / f**2
+
+    return Timed(float(curve.x[-1] * f), curve.x * f, evaluate, f)

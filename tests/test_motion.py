@@ -1,0 +1,194 @@
+"""The timed motion (ARM.md section 8), measured from motion.csv and trajectory.csv as a user would.
+
+Tolerances: node rows equal their nodes to 1e-9 rad (the contract; they are
+set exactly); finite differences of consecutive rows within the limits to
+1e-6 relative (the contract); "active" means within 1 % of a limit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import eqplan
+from eqplan.cli import main
+from eqplan.motion import MotionSettings, build_motion
+from eqplan.results import read_trajectory_csv
+
+from .conftest import PAPER, make_problem
+
+REL = 1e-6
+
+
+def _angles(cols, n, prefix=""):
+    return np.stack([np.stack([cols[f"pitch_{prefix}{i}"], cols[f"yaw_{prefix}{i}"]], -1) for i in range(1, n + 1)], 1)
+
+
+def check_motion_files(folder, problem, timing="task"):
+    """Every promise of ARM.md section 8, from the files alone; returns the motion's columns."""
+    m = read_trajectory_csv(folder / "motion.csv")
+    tr = read_trajectory_csv(folder / "trajectory.csv")
+    n, s = problem.arm.segments, problem.motion
+    q, rate = _angles(m, n), _angles(m, n, "rate_")
+    nodes = _angles(tr, n)
+    t = m["t"]
+    # from the start at rest, to the last node at rest
+    np.testing.assert_array_equal(q[0], problem.start)
+    assert t[0] == 0.0 and np.abs(rate[0]).max() == 0.0 and np.abs(rate[-1]).max() == 0.0
+    np.testing.assert_allclose(q[-1], nodes[-1], atol=1e-9, rtol=0)
+    # a row at every node's time, equal to the node
+    rows = [int(np.argmin(np.abs(q - node).reshape(len(q), -1).max(axis=1))) for node in nodes]
+    for k, r in enumerate(rows):
+        assert np.abs(q[r] - nodes[k]).max() <= 1e-9, k
+    assert rows == sorted(rows)
+    phase = m["phase"]
+    assert set(phase[: rows[0]]) <= {"approach"} and set(phase[rows[0] :]) == {"task"}
+    if timing == "task":
+        np.testing.assert_allclose(t[rows] - t[rows[0]], problem.targets.times, atol=1e-9)
+    # every row inside the box; finite differences within the limits
+    assert np.abs(q).max() <= problem.arm.joint_limit + 1e-12
+    h = np.diff(t)
+    assert h.min() > 0
+    v = np.diff(q.reshape(len(t), -1), axis=0) / h[:, None]
+    a = 2 * np.diff(v, axis=0) / (h[:-1] + h[1:])[:, None]
+    assert np.abs(v).max() <= s.max_velocity * (1 + REL)
+    assert np.abs(a).max() <= s.max_acceleration * (1 + REL)
+    assert np.abs(rate).max() <= s.max_velocity * (1 + REL)
+    return m
+
+
+def test_paper_arc_default_motion(tmp_path):
+    out = tmp_path / "qp"
+    assert main(["solve", PAPER, "--out", str(out)]) == 0
+    problem = eqplan.load_problem(PAPER)
+    m = check_motion_files(out, problem)
+    # sampled every control period, from the start to the end
+    np.testing.assert_allclose(np.diff(m["t"]), 0.01, atol=1e-9)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["motion"]["slowdown_factor"] == 1.0
+
+
+def _waypoint_problem(tmp_path, timing, extra=""):
+    """A 3 x 3 arm through four reachable waypoints (their tip poses), 0.5 s apart."""
+    arm = eqplan.Arm(3, 3, (0.1,) * 3, math.radians(15))
+    configs = np.radians(
+        [
+            [[5, -3], [4, 6], [-6, 2]],
+            [[8, -1], [2, 9], [-4, 4]],
+            [[11, 3], [-2, 10], [-1, 7]],
+            [[9, 7], [-6, 8], [3, 9]],
+        ]
+    )
+    frames = arm.fk_chain(configs)
+
+    def vectors(rows):
+        return ", ".join("[" + ", ".join(f"{v:.17g}" for v in row) + "]" for row in rows)
+
+    path = tmp_path / "wp.toml"
+    path.write_text(
+        "[arm]\nsegments = 3\njoints_per_segment = 3\nlink_length = 0.1\njoint_limit_deg = 15.0\n"
+        f'[task]\nkind = "waypoints"\npoints = [{vectors(frames[:, :3, 3])}]\n'
+        f"directions = [{vectors(frames[:, :3, 2])}]\nnode_time = 0.5\n"
+        f'[motion]\ntiming = "{timing}"\nmax_velocity_deg_s = 20.0\nmax_acceleration_deg_s2 = 40.0\n{extra}'
+    )
+    return path
+
+
+@pytest.mark.parametrize("cables", [False, True])
+def test_fastest_is_time_optimal_and_within_the_limits(tmp_path, cables):
+    extra = "[cables]\nper_segment = 3\nradius = 0.012\ndisk_offset = 0.008\nmax_speed = 0.004\n" if cables else ""
+    path = _waypoint_problem(tmp_path, "fastest", extra)
+    problem = eqplan.load_problem(path)
+    traj = eqplan.solve(problem, "qp")
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    out = tmp_path / "out"
+    eqplan.results.write_results(traj, out)
+    cols = check_motion_files(out, problem, timing="fastest")
+    m, s = traj.motion, problem.motion
+    activity = np.maximum(
+        np.abs(m.rates).reshape(len(m.t), -1).max(axis=1) / s.max_velocity,
+        np.abs(m.accelerations).reshape(len(m.t), -1).max(axis=1) / s.max_acceleration,
+    )
+    if cables:
+        speed = np.abs(m.cable_rates).max(axis=1) / problem.cables.max_speed
+        activity = np.maximum(activity, speed)
+        assert speed.max() <= 1 + REL and (speed >= 0.99).any()  # the cable limit holds and binds
+        fd = np.abs(np.diff(m.cables, axis=0) / np.diff(m.t)[:, None]).max()
+        assert fd <= problem.cables.max_speed * (1 + REL)
+        for name in m.cable_names:
+            assert name in cols and name.replace("cable_", "cable_rate_") in cols
+    assert activity.min() >= 0.99, f"samples with no limit within 1 %: {np.flatnonzero(activity < 0.99)}"
+    # faster than the task's own timing (0.5 s per node)
+    task = eqplan.retime(traj, timing="task")
+    assert task.motion.duration > m.duration
+
+
+def test_task_too_fast_exit_1_with_the_slowdown(tmp_path, capsys):
+    path = _waypoint_problem(tmp_path, "task")
+    path.write_text(path.read_text().replace("node_time = 0.5", "node_time = 0.02"))
+    out = tmp_path / "out"
+    assert main(["solve", str(path), "--out", str(out)]) == 1
+    assert "too fast for the limits: slowed by" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    f = summary["motion"]["slowdown_factor"]
+    assert summary["status"] == "too_fast" and f > 1
+    problem = eqplan.load_problem(path)
+    m = read_trajectory_csv(out / "motion.csv")
+    # written at the slower timing: node k at k * node_time * f after the first node, limits held
+    check_motion_files(out, problem, timing="fastest")
+    nodes = _angles(read_trajectory_csv(out / "trajectory.csv"), 3)
+    q = _angles(m, 3)
+    rows = [int(np.argmin(np.abs(q - node).reshape(len(q), -1).max(axis=1))) for node in nodes]
+    np.testing.assert_allclose(m["t"][rows] - m["t"][rows[0]], problem.targets.times * f, rtol=1e-9)
+    # and the factor is the least that holds them: 1 % faster breaks a limit
+    faster = MotionSettings(problem.motion.max_velocity * 1.02**2, problem.motion.max_acceleration * 1.02**2)
+    quick = build_motion(problem, nodes, faster)
+    assert quick.slowdown < f
+
+
+def test_no_overshoot_between_nodes_near_a_limit():
+    """Nodes at and just below the box: every sample stays inside (the shape-preserving curve)."""
+    problem = make_problem(2, 3)
+    lim = problem.arm.joint_limit
+    k = np.arange(12)
+    nodes = np.zeros((12, 2, 2))
+    nodes[:, 0, 0] = lim - 0.02 * (k % 2)  # limit, limit - 0.02, limit, ...
+    nodes[:, 1, 1] = -lim + 0.03 * (k % 3 == 1)
+    for timing in ("task", "fastest"):
+        m = build_motion(problem, nodes, MotionSettings(timing=timing))
+        assert np.abs(m.active).max() <= lim, timing
+        np.testing.assert_array_equal(m.active[m.node_rows], nodes)
+
+
+def test_retime_keeps_the_plan_and_checks_its_keys(paper):
+    traj = eqplan.solve(paper, "qp")
+    fast = eqplan.retime(traj, timing="fastest", max_velocity_deg_s=10.0)
+    np.testing.assert_array_equal(fast.active, traj.active)
+    assert fast.motion.settings.max_velocity == pytest.approx(math.radians(10.0))
+    assert traj.motion.settings.timing == "task"  # the original is unchanged
+    with pytest.raises(eqplan.ProblemError, match=r"\[motion\] timing: expected one of"):
+        eqplan.retime(traj, timing="soon")
+    with pytest.raises(eqplan.ProblemError, match=r"\[motion\] max_velocity_deg_s: expected a number > 0"):
+        eqplan.retime(traj, max_velocity_deg_s=-1.0)
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ("max_velocity_deg_s = 0.0", r"\[motion\] max_velocity_deg_s: expected a number > 0"),
+        ("max_acceleration_deg_s2 = inf", r"\[motion\] max_acceleration_deg_s2: expected a finite number"),
+        ("control_period = 1e-9", r"\[motion\] control_period: expected a period of at least 1e-06 s"),
+        ('timing = "slow"', r"\[motion\] timing: expected one of 'task', 'fastest'"),
+        ("rate = 1", r"motion.rate: unknown key"),
+    ],
+)
+def test_bad_motion_table(tmp_path, table, message, capsys):
+    text = (eqplan.problem.packaged_problem().read_text()) + f"\n[motion]\n{table}\n"
+    (tmp_path / "p.toml").write_text(text)
+    assert main(["solve", str(tmp_path / "p.toml"), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and __import__("re").search(message, err[0]), err
+    assert not (tmp_path / "out").exists()
