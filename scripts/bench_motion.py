@@ -17,10 +17,12 @@ import math
 import statistics
 import time
 
+import numpy as np
 from benchlib import machine, table, write_json
 
 import eqplan
 from eqplan.kinematics.cables import Cables
+from eqplan.problem import problem_from_dict
 
 CABLES = Cables(3, 0.012, 0.008, 0.0, math.radians(24.0), "active", max_speed=0.02)
 
@@ -78,6 +80,36 @@ def main() -> int:
                 "-" if v["fd_cable_speed_ratio"] is None else f"{v['fd_cable_speed_ratio']:.4f}",
             ]
         )
+    # fastest against task timing on a waypoints problem (4 waypoints of a 3 x 3 arm, 0.5 s apart)
+    arm = eqplan.Arm(3, 3, (0.1,) * 3, math.radians(15))
+    configs = [
+        [[5, -3], [4, 6], [-6, 2]],
+        [[8, -1], [2, 9], [-4, 4]],
+        [[11, 3], [-2, 10], [-1, 7]],
+        [[9, 7], [-6, 8], [3, 9]],
+    ]
+    frames = arm.fk_chain(np.radians(configs))
+    wp = problem_from_dict(
+        {
+            "arm": {"segments": 3, "joints_per_segment": 3, "link_length": 0.1, "joint_limit_deg": 15.0},
+            "task": {
+                "kind": "waypoints",
+                "points": frames[:, :3, 3].tolist(),
+                "directions": frames[:, :3, 2].tolist(),
+                "node_time": 0.5,
+            },
+            "motion": {"max_velocity_deg_s": 20.0, "max_acceleration_deg_s2": 40.0},
+        },
+        name="waypoints_3x3",
+    )
+    traj = eqplan.solve(wp, "qp")
+    fastest = eqplan.retime(traj, timing="fastest").motion
+    out["waypoints_fastest_vs_task"] = {
+        "task_duration_s": traj.motion.duration,
+        "fastest_duration_s": fastest.duration,
+        "task_part_task_timing_s": traj.motion.info["task_duration_s"],
+        "task_part_fastest_s": fastest.info["task_duration_s"],
+    }
     path = write_json("bench_motion.json", out)
     print(f"paper arc, qp plan and its motion, {args.repeats} interleaved repeats; machine: {out['machine']['cpu']}")
     head = [
@@ -92,6 +124,12 @@ def main() -> int:
         "cable/max",
     ]
     print(table(head, rows))
+    w = out["waypoints_fastest_vs_task"]
+    print(
+        f"waypoints (3 x 3 arm, 4 nodes 0.5 s apart): task timing {w['task_duration_s']:.3f} s, fastest "
+        f"{w['fastest_duration_s']:.3f} s (task part {w['task_part_task_timing_s']:.3f} s against "
+        f"{w['task_part_fastest_s']:.3f} s)"
+    )
     print(f"wrote {path}")
     return 0
 
