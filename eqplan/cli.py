@@ -359,6 +359,182 @@ def cmd_animate(args) -> int:
     return EXIT_OK
 
 
+def _bar(total: int, label: str):
+    """A tqdm progress bar on stderr (shown on a terminal only)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="chunk", disable=None, leave=False, file=sys.stderr)
+
+
+def _workers(args) -> int:
+    from .parallel import default_workers
+
+    workers = default_workers() if args.workers is None else args.workers
+    if workers < 1:
+        raise UsageError(f"--workers {workers}: expected a whole number >= 1")
+    return workers
+
+
+def cmd_workspace(args) -> int:
+    import time
+
+    import numpy as np
+
+    from . import workspace as ws
+    from .parallel import run_chunks
+    from .problem import load_problem
+    from .results import write_atomically
+
+    problem = load_problem(args.problem)
+    if not (args.step > 0 and np.isfinite(args.step)):
+        raise UsageError(f"--step {args.step}: expected a grid spacing in m > 0")
+    cells = (2 * problem.arm.length / args.step) ** 3
+    if cells > 5e7:
+        raise UsageError(
+            f"--step {args.step}: {cells:.3g} grid cells for a {problem.arm.length:g} m arm; expected "
+            "a coarser grid (at most 5e7 cells)"
+        )
+    if args.direction is not None:
+        try:
+            d = np.array([float(v) for v in args.direction.split(",")])
+        except ValueError:
+            d = np.zeros(0)
+        if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.abs(d).max() > 0:
+            raise UsageError(f"--direction {args.direction!r}: expected three numbers x,y,z, not all zero")
+        directions = (d / np.abs(d).max() / np.linalg.norm(d / np.abs(d).max()))[None]
+    else:
+        if args.directions < 1:
+            raise UsageError(f"--directions {args.directions}: expected a whole number >= 1")
+        directions = ws.fibonacci_directions(args.directions)
+    for name in ("restarts", "chunk", "seeds", "check"):
+        if getattr(args, name) < (1 if name == "chunk" else 0):
+            raise UsageError(
+                f"--{name} {getattr(args, name)}: expected a whole number >= {1 if name == 'chunk' else 0}"
+            )
+    workers = _workers(args)
+    out = Path(args.out) if args.out else Path("results") / f"{problem.name}_workspace"
+    check_writable(out)
+    spec = ws.MapSpec.of(problem, args.step, directions, {"restarts": args.restarts}, seeds=args.seeds)
+    from .planners.qp import QPOptions
+
+    QPOptions(**spec.options)  # bad options: exit 2 before any work
+    t0 = time.perf_counter()
+    chunks = ws.chunks(spec, args.chunk)
+    t1 = time.perf_counter()
+    with _bar(len(chunks), f"workspace {problem.name}") as bar:
+        parts = run_chunks(ws.solve_chunk, chunks, workers, args.scheduler, on_done=lambda i: bar.update())
+    t2 = time.perf_counter()
+    wmap = ws.WorkspaceMap.assemble(spec, parts)
+    summary = wmap.summary()
+    summary.update(
+        {
+            "problem": str(problem.path) if problem.path else problem.name,
+            "workers": workers,
+            "scheduler": args.scheduler,
+            "chunk": args.chunk,
+            "chunks": len(chunks),
+            "seed_time_s": t1 - t0,
+            "solve_time_s": t2 - t1,
+            "problems_per_s": len(wmap.reached) / (t2 - t1),
+        }
+    )
+    if args.check:
+        summary["forward_check"] = ws.forward_check(wmap, args.check)
+    files = ws.workspace_files(wmap, out, summary)
+    if not args.no_plots:
+        from . import plots
+
+        title = f"{problem.name}: {problem.arm.describe()}, step {args.step:g} m, {len(directions)} direction(s)"
+        files[out / "workspace.png"] = plots.png_bytes(plots.workspace_figure(wmap, title))
+    write_atomically(files)
+    print(f"{problem.name}: {problem.arm.describe()}")
+    print(
+        f"{summary['points']} points x {len(directions)} directions = {summary['problems']} problems in "
+        f"{summary['solve_time_s']:.1f} s on {workers} worker(s) ({summary['problems_per_s']:.0f} per s)"
+    )
+    print(
+        f"reachable volume {summary['reachable_volume_m3']:.3f} m^3, dexterous volume "
+        f"{summary['dexterous_volume_m3']:.3f} m^3 (lower bounds); coverage per direction: "
+        + ", ".join(f"{c:.2f}" for c in summary["coverage_per_direction"])
+    )
+    if args.check:
+        fc = summary["forward_check"]
+        print(
+            f"forward check: {fc['cells_reached']} / {fc['cells_hit']} cells hit by {fc['samples']} random "
+            f"configurations reached ({100 * fc['fraction_reached']:.2f} %)"
+        )
+    print(f"wrote {len(files)} files under {out}/")
+    return EXIT_OK
+
+
+def _solve_one(task: dict) -> dict:
+    """One problem file of a batch, in any process: plan, verify, write its results, report."""
+    from .planners import solve
+    from .problem import load_problem
+    from .results import write_results
+
+    problem = load_problem(task["problem"])
+    traj = solve(problem, task["planner"], **task["options"])
+    write_results(traj, task["out"])
+    s = traj.summary
+    return {
+        "problem": task["problem"],
+        "out": task["out"],
+        "status": traj.status.value,
+        "max_pos_err_m": s["max_pos_err_m"],
+        "max_dir_err_deg": s["max_dir_err_deg"],
+        "solve_time_s": s["solve_time_s"],
+        "message": s["message"],
+    }
+
+
+def cmd_batch(args) -> int:
+    from .planners import planner_options
+    from .problem import load_problem
+    from .results import to_json, write_atomically
+
+    options = _parse_options(args.planner, args.option or [])
+    planner_options(args.planner, **options)
+    problems = [load_problem(p) for p in args.problems]  # every file checked before any work
+    names = [p.name for p in problems]
+    if len(set(names)) != len(names):
+        raise UsageError(
+            f"two problem files share a name ({sorted(n for n in names if names.count(n) > 1)[0]}); "
+            "their result folders would collide"
+        )
+    out = Path(args.out) if args.out else Path("results") / "batch"
+    check_writable(out)
+    tasks = [
+        {"problem": str(p.path), "planner": args.planner, "options": options, "out": str(out / p.name / args.planner)}
+        for p in problems
+    ]
+    workers = min(_workers(args), len(tasks))
+    from .parallel import run_chunks
+
+    with _bar(len(tasks), "batch") as bar:
+        rows = run_chunks(_solve_one, tasks, workers, args.scheduler, on_done=lambda i: bar.update())
+    write_atomically({out / "batch.json": to_json({"planner": args.planner, "results": rows})})
+    head = ["problem", "status", "max pos err [m]", "max dir err [deg]", "time [s]"]
+    table = [
+        [
+            Path(r["problem"]).stem,
+            r["status"],
+            _fmt(r["max_pos_err_m"]),
+            _fmt(r["max_dir_err_deg"]),
+            _fmt(r["solve_time_s"]),
+        ]
+        for r in rows
+    ]
+    widths = [max(len(str(r[i])) for r in [head, *table]) for i in range(len(head))]
+    for r in [head, ["-" * w for w in widths], *table]:
+        print("  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)))
+    missed = [r for r in rows if r["status"] != "ok"]
+    for r in missed:
+        print(f"{Path(r['problem']).stem}: {r['status']}: {r['message']}")
+    print(f"wrote {len(rows)} result folders and {out / 'batch.json'}")
+    return EXIT_PLAN if missed else EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="eqplan",
@@ -400,6 +576,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("problem", nargs="?", help=problem_help)
     p.add_argument("-o", "--output", help="URDF file to write (default: standard output)")
     p.set_defaults(func=cmd_export_urdf)
+
+    p = sub.add_parser("workspace", help="workspace and dexterity map of the problem's arm (Dask)")
+    p.add_argument("problem", nargs="?", help=problem_help + "; its task is ignored")
+    p.add_argument("--step", type=float, default=0.2, help="grid spacing in m (default 0.2)")
+    p.add_argument("--directions", type=int, default=6, help="tip directions spread over the sphere (default 6)")
+    p.add_argument("--direction", help="one tip direction x,y,z instead")
+    p.add_argument("--restarts", type=int, default=0, help="random restarts per target (default 0)")
+    p.add_argument("--seeds", type=int, default=2_000_000, help="random configurations binned into seeds")
+    p.add_argument("--check", type=int, default=2_000_000, help="random configurations of the forward check (0: none)")
+    p.add_argument("--workers", type=int, help="worker processes (default: the cores; 1: no Dask)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://host:port)")
+    p.add_argument("--chunk", type=int, default=256, help="problems per Dask task (default 256)")
+    p.add_argument("--out", help="output folder; default results/<problem>_workspace/")
+    p.add_argument("--no-plots", action="store_true", help="skip the figure")
+    p.set_defaults(func=cmd_workspace)
+
+    p = sub.add_parser("batch", help="plan many problem files in parallel (Dask), one table of all")
+    p.add_argument("problems", nargs="+", help="problem files")
+    p.add_argument("--planner", choices=PLANNER_NAMES, default="qp", help="default: qp")
+    p.add_argument("-o", "--option", action="append", metavar="KEY=VALUE", help="planner option, repeatable")
+    p.add_argument("--workers", type=int, help="worker processes (default: the cores; 1: no Dask)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    p.add_argument("--out", help="output folder; default results/batch/ (one folder per problem)")
+    p.set_defaults(func=cmd_batch)
 
     p = sub.add_parser("animate", help="GIF of the arm following a solved trajectory")
     p.add_argument("folder", help="a result folder (trajectory.csv and summary.json)")

@@ -182,6 +182,43 @@ def motion_figure(traj: Trajectory):
     return fig
 
 
+def workspace_figure(wmap, title: str = ""):
+    """Slices through the base axis (x-z at y = 0, y-z at x = 0) coloured by the fraction of the
+    map's directions reached, and a 3D view of the points reached."""
+    frac = wmap.per_point.mean(axis=1)
+    pts = wmap.points[:: len(wmap.spec.directions)]
+    step = wmap.spec.step
+    fig = plt.figure(figsize=(13, 4.6), constrained_layout=True)
+    reach = wmap.spec.build_arm().length
+    for col, (axis, other, name) in enumerate(((1, 0, "y"), (0, 1, "x"))):
+        ax = fig.add_subplot(1, 3, col + 1)
+        on = np.abs(pts[:, axis]) < step / 2
+        sc = ax.scatter(
+            pts[on, other],
+            pts[on, 2],
+            c=frac[on],
+            cmap="viridis",
+            vmin=0,
+            vmax=1,
+            marker="s",
+            s=max(4.0, 9000 * step**2 / reach**2),
+        )
+        ax.add_patch(plt.Circle((0, 0), reach, fill=False, color="0.5", lw=0.8, ls="--"))
+        ax.plot([0], [0], "ks", ms=5)
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"{'xy'[other]} [m]")
+        ax.set_ylabel("z [m]")
+        ax.set_title(f"slice {name} = 0: fraction of directions reached", fontsize=9)
+    fig.colorbar(sc, ax=fig.axes[:2], shrink=0.8, label="directions reached")
+    ax3 = fig.add_subplot(1, 3, 3, projection="3d")
+    some = frac > 0
+    ax3.scatter(*pts[some].T, c=frac[some], cmap="viridis", vmin=0, vmax=1, s=4, alpha=0.5)
+    _equal_axes_3d(ax3, np.vstack([pts, [[0, 0, 0]]]))
+    ax3.set_title("points reached (some direction)", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    return fig
+
+
 def png_bytes(fig, dpi: int = 110) -> bytes:
     """The figure as PNG bytes (and the figure closed)."""
     buf = io.BytesIO()

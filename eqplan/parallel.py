@@ -1,0 +1,92 @@
+"""Chunks of work in parallel on Dask (``dask.distributed``), from one machine to a cluster.
+
+:func:`run_chunks` maps a function over descriptions of work (plain data:
+problem descriptions, never compiled objects) and returns the results in the
+order of the descriptions:
+
+* ``workers = 1`` and no scheduler: in this process, one chunk after the
+  other (small jobs need no cluster);
+* otherwise on a ``LocalCluster`` of ``workers`` processes with one thread
+  each (OpenMP held to one thread per worker, so that workers do not fight
+  for the cores), or on an existing cluster at ``scheduler``.
+
+Each worker process builds (and compiles) its models once, on its first
+chunk: the model caches live per process.  A worker that dies mid-run costs
+no results: Dask runs its chunks again elsewhere (``retries`` more times
+for a chunk whose own code failed).  The results do not depend on where a
+chunk ran.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+#: Environment of each worker process: one OpenMP thread, idle threads asleep.
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE", "OPENBLAS_NUM_THREADS": "1"}
+
+
+def default_workers() -> int:
+    """The cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def run_chunks(
+    fn: Callable[[Any], Any],
+    chunks: Sequence[Any],
+    workers: int = 1,
+    scheduler: str | None = None,
+    on_done: Callable[[int], None] | None = None,
+    retries: int = 2,
+) -> list[Any]:
+    """``[fn(c) for c in chunks]``, in parallel as described in the module docstring.
+
+    on_done(i): called in this process after chunk ``i`` is back (progress).
+    """
+    if scheduler is None and workers <= 1:
+        out = []
+        for i, c in enumerate(chunks):
+            out.append(fn(c))
+            if on_done is not None:
+                on_done(i)
+        return out
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    # Dask's own INFO lines (workers starting, connections closing) are not this run's output
+    quiet = logging.getLogger("distributed")
+    if quiet.getEffectiveLevel() < logging.ERROR and not log.isEnabledFor(logging.DEBUG):
+        quiet.setLevel(logging.CRITICAL)
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",  # any free port: never a clash with another run
+            silence_logs=logging.ERROR,
+            env=WORKER_ENV,  # passed on to each worker's nanny
+        )
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futures = client.map(fn, list(chunks), pure=False, retries=retries)
+        index = {f.key: i for i, f in enumerate(futures)}
+        out: list[Any] = [None] * len(futures)
+        for fut in as_completed(futures):
+            i = index[fut.key]
+            out[i] = fut.result()
+            if on_done is not None:
+                on_done(i)
+        return out
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
