@@ -47,6 +47,12 @@ log = logging.getLogger(__name__)
 #: Options of the qp planner that a map uses unless told otherwise: a smaller search than a
 #: trajectory's (a map has tens of thousands of targets, most unreached ones are out of reach).
 MAP_OPTIONS = {"restarts": 0, "search_budget": 100}
+#: A target left closer than this [m, rad] gets :data:`NEAR_RESTARTS` random restarts (within
+#: :data:`NEAR_BUDGET` steps): measured on the paper's arm, the targets a map missed but a long
+#: search reached had been left 1e-11 to 1e-7 m short, stalled on the box.
+POLISH_BELOW = 1e-4
+NEAR_RESTARTS = 8
+NEAR_BUDGET = 600
 
 
 def fibonacci_directions(k: int) -> np.ndarray:
@@ -230,6 +236,15 @@ def solve_chunk(chunk: dict) -> dict[str, Any]:
             rng = np.random.default_rng((opts.seed, first + k))  # the problem's own stream
             q1, ok, it2, ep, ed = _reach(solver, origin, pts[k], dirs[k], (lb, ub), opts, rng, (q1, ep, ed))
             it += it2
+        if not ok and ep < POLISH_BELOW and ed < POLISH_BELOW:
+            # nearly there but stalled (on the box, near a singular pose): seeded random restarts,
+            # which the long searches that reached such targets needed
+            rng = np.random.default_rng((opts.seed, first + k, 1))
+            near = dataclasses.replace(opts, restarts=max(opts.restarts, NEAR_RESTARTS), search_budget=NEAR_BUDGET)
+            q2, ok, it3, ep2, ed2 = _reach(solver, q1, pts[k], dirs[k], (lb, ub), near, rng, (q1, ep, ed))
+            it += it3
+            if ok or ep2 < ep:
+                q1, ep, ed = q2, ep2, ed2
         active[k], iterations[k] = q1, it
     # verified on the 2Nn-axis chain
     frames = arm.fk_chain(active.reshape(count, -1, 2))
