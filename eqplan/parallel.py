@@ -45,11 +45,16 @@ def run_chunks(
     scheduler: str | None = None,
     on_done: Callable[[int], None] | None = None,
     retries: int = 2,
+    client=None,
 ) -> list[Any]:
     """``[fn(c) for c in chunks]``, in parallel as described in the module docstring.
 
-    on_done(i): called in this process after chunk ``i`` is back (progress).
+    on_done(i): called in this process after chunk ``i`` is back (progress);
+    client: an open ``distributed.Client`` to use (kept open), instead of a
+    new cluster.
     """
+    if client is not None:
+        return _map(client, fn, chunks, on_done, retries)
     if scheduler is None and workers <= 1:
         out = []
         for i, c in enumerate(chunks):
@@ -57,7 +62,7 @@ def run_chunks(
             if on_done is not None:
                 on_done(i)
         return out
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, LocalCluster
 
     cluster = None
     # Dask's own INFO lines (workers starting, connections closing) are not this run's output
@@ -77,16 +82,22 @@ def run_chunks(
     else:
         client = Client(scheduler)
     try:
-        futures = client.map(fn, list(chunks), pure=False, retries=retries)
-        index = {f.key: i for i, f in enumerate(futures)}
-        out: list[Any] = [None] * len(futures)
-        for fut in as_completed(futures):
-            i = index[fut.key]
-            out[i] = fut.result()
-            if on_done is not None:
-                on_done(i)
-        return out
+        return _map(client, fn, chunks, on_done, retries)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _map(client, fn, chunks, on_done, retries) -> list[Any]:
+    from distributed import as_completed
+
+    futures = client.map(fn, list(chunks), pure=False, retries=retries)
+    index = {f.key: i for i, f in enumerate(futures)}
+    out: list[Any] = [None] * len(futures)
+    for fut in as_completed(futures):
+        i = index[fut.key]
+        out[i] = fut.result()
+        if on_done is not None:
+            on_done(i)
+    return out

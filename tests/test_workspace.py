@@ -1,0 +1,169 @@
+"""Workspace maps and batches: the same answer on one worker and on many, workers that die, checks.
+
+Maps here are of small arms on coarse grids (seconds); the paper arm's map is
+a benchmark (scripts/bench_workspace.py).  Every reached entry is re-checked
+on the 2Nn-axis chain to the planner's tolerance (1e-12 m, 1e-10 deg).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+
+import numpy as np
+
+import eqplan
+from eqplan.cli import main
+from eqplan.parallel import run_chunks
+from eqplan.workspace import (
+    MapSpec,
+    WorkspaceMap,
+    chunks,
+    fibonacci_directions,
+    forward_check,
+    grid_points,
+    solve_chunk,
+)
+
+from .conftest import PAPER, write_waypoints
+
+
+def small_spec(step=0.75, k=1, seeds=50_000):
+    """The paper's arm on a coarse grid (a few hundred problems)."""
+    return MapSpec.of(eqplan.load_problem(PAPER), step, fibonacci_directions(k), seeds=seeds)
+
+
+def test_fibonacci_directions_are_unit_and_spread():
+    d = fibonacci_directions(50)
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(d.mean(axis=0), 0.0, atol=0.02)  # balanced over the sphere
+    cos = d @ d.T - 2 * np.eye(50)
+    assert np.degrees(np.arccos(cos.max())) > 20  # no two closer than 20 deg (about 29 deg apart on average)
+
+
+def test_grid_is_the_lattice_inside_the_ball():
+    pts = grid_points(1.0, 0.25)
+    assert np.linalg.norm(pts, axis=1).max() <= 1.0 + 1e-12
+    assert len(pts) == sum(
+        1 for i in range(-4, 5) for j in range(-4, 5) for k in range(-4, 5) if i * i + j * j + k * k <= 16
+    )
+
+
+def _map(spec, workers, size=64):
+    return WorkspaceMap.assemble(spec, run_chunks(solve_chunk, chunks(spec, size), workers=workers))
+
+
+def test_reached_entries_hold_on_the_chain_and_refusals_hold():
+    spec = small_spec()
+    w = _map(spec, 1)
+    arm = spec.build_arm()
+    frames = arm.fk_chain(w.active[w.reached])
+    assert np.linalg.norm(frames[:, :3, 3] - w.points[w.reached], axis=1).max() <= 1e-12
+    ang = np.degrees(
+        np.arctan2(
+            np.linalg.norm(np.cross(frames[:, :3, 2], w.directions[w.reached]), axis=1),
+            np.sum(frames[:, :3, 2] * w.directions[w.reached], axis=1),
+        )
+    )
+    assert ang.max() <= 1e-10
+    assert np.abs(w.active[w.reached]).max() <= arm.joint_limit + 1e-12
+    assert 0 < w.reached.mean() < 1
+    s = w.summary()
+    assert s["dexterous_volume_m3"] <= s["reachable_volume_m3"] <= s["ball_volume_m3"]
+    # cut in other chunks, in one process: the same map
+    other = _map(spec, 1, size=37)
+    for key in ("reached", "pos_err_m", "dir_err_deg", "iterations", "active"):
+        np.testing.assert_array_equal(getattr(other, key), getattr(w, key))
+
+
+def test_forward_check():
+    """Random configurations' tip poses, reachable for sure, fall in reached cells (the paper's arm, 0.3 m).
+
+    (On arms whose reachable set is thin against the grid, e.g. 3 x 2 joints
+    at 8 cm, the check was measured at 83 %: there the cell centres next to
+    a reachable pose are themselves out of reach, which 100 restarts confirm.)
+    """
+    spec = small_spec(step=0.3, k=1, seeds=1_000_000)
+    w = _map(spec, 1, size=256)
+    fc = forward_check(w, 1_000_000)
+    assert fc["cells_hit"] > 100
+    assert fc["fraction_reached"] >= 0.999, fc
+
+
+def test_one_worker_and_two_give_the_same_map_even_when_a_worker_dies():
+    spec = small_spec()
+    one = _map(spec, 1)
+    import psutil
+
+    me = psutil.Process()
+    killed = []
+
+    def kill_a_worker(i):
+        if killed:
+            return
+        workers = [
+            p for p in me.children(recursive=True) if "distributed" in " ".join(p.cmdline()) or p.ppid() != me.pid
+        ]
+        grandchildren = [p for p in me.children(recursive=True) if p.ppid() != me.pid]
+        victims = grandchildren or workers
+        if victims:
+            os.kill(victims[0].pid, signal.SIGKILL)
+            killed.append(victims[0].pid)
+
+    parts = run_chunks(solve_chunk, chunks(spec, 16), workers=2, on_done=kill_a_worker)
+    assert killed, "no worker process was found to kill"
+    two = WorkspaceMap.assemble(spec, parts)
+    for key in ("reached", "pos_err_m", "dir_err_deg", "iterations", "active"):
+        np.testing.assert_array_equal(getattr(two, key), getattr(one, key))
+
+
+def test_cli_workspace_writes_every_file(tmp_path):
+    path = tmp_path / "small.toml"
+    path.write_text(
+        "[arm]\nsegments = 3\njoints_per_segment = 2\nlink_length = 0.1\njoint_limit_deg = 30.0\n"
+        '[task]\nkind = "waypoints"\npoints = [[0.0, 0.0, 0.6]]\ndirection = [0.0, 0.0, 1.0]\nnode_time = 1.0\n'
+    )
+    out = tmp_path / "ws"
+    args = ["workspace", str(path), "--step", "0.2", "--directions", "2", "--workers", "1", "--seeds", "20000"]
+    assert main([*args, "--check", "100000", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == {"workspace.npz", "workspace.csv", "summary.json", "workspace.png"}
+    data = np.load(out / "workspace.npz")
+    m = len(data["reached"])
+    assert data["points"].shape == (m, 3) and data["active"].shape == (m, 3, 2)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["problems"] == m and "lower bound" in summary["lower_bound"]
+    rows = (out / "workspace.csv").read_text().strip().splitlines()
+    assert len(rows) == m + 1 and rows[0].startswith("px,py,pz,ax,ay,az,reached")
+    assert main([*args[:-2], "--step", "-1", "--out", str(tmp_path / "bad")]) == 2
+    assert main(["workspace", str(path), "--direction", "0,0,0", "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
+
+
+def test_batch_reports_each_problem_and_exits_1_when_one_misses(tmp_path, capsys):
+    arm = eqplan.Arm(3, 3, (0.1,) * 3, math.radians(15))
+    frames = arm.fk_chain(np.radians([[[4.0, -2.0], [3.0, 5.0], [-6.0, 2.0]], [[5.0, -1.0], [2.0, 6.0], [-5.0, 3.0]]]))
+    good = write_waypoints(tmp_path / "good.toml", 3, 3, frames[:, :3, 3], frames[:, :3, 2], node_time=1.0)
+    far = write_waypoints(tmp_path / "far.toml", 3, 3, [[2.0, 0.0, 0.5]], [[0.0, 0.0, 1.0]], node_time=1.0)
+    out = tmp_path / "batch"
+    code = main(["batch", str(good), str(far), PAPER, "--workers", "2", "--out", str(out)])
+    assert code == 1
+    report = json.loads((out / "batch.json").read_text())["results"]
+    assert [r["status"] for r in report] == ["ok", "unreachable", "ok"]
+    for name in ("good", "far", "paper_arc"):
+        assert {p.name for p in (out / name / "qp").iterdir()} == {"trajectory.csv", "summary.json", "motion.csv"}
+    text = capsys.readouterr().out
+    assert "far: unreachable" in text
+    # a bad file: exit 2 before any work
+    (tmp_path / "bad.toml").write_text("[arm]\nsegments = 0\n")
+    assert main(["batch", str(good), str(tmp_path / "bad.toml"), "--out", str(tmp_path / "b2")]) == 2
+    assert not (tmp_path / "b2").exists()
+
+
+def test_paper_arm_spec_sizes():
+    """The paper's arm at 0.2 m: about 14,000 points in its 3 m ball."""
+    spec = MapSpec.of(eqplan.load_problem(PAPER), 0.2, fibonacci_directions(6), seeds=0)
+    n = len(grid_points(spec.build_arm().length, 0.2))
+    assert abs(n - 4 / 3 * math.pi * 15**3) / n < 0.01
+    assert len(spec.targets()[0]) == 6 * n
