@@ -272,7 +272,7 @@ def _load_result_dir(folder: Path):
     import numpy as np
 
     from .problem import load_problem, packaged_problem
-    from .results import read_trajectory_csv
+    from .results import angles_from_columns, read_trajectory_csv
 
     summary_path, csv_path = folder / "summary.json", folder / "trajectory.csv"
     for path in (summary_path, csv_path):
@@ -293,7 +293,7 @@ def _load_result_dir(folder: Path):
         raise UsageError(f"{csv_path}: not a trajectory.csv of numbers ({exc})") from None
     n = problem.arm.segments
     try:
-        active = np.stack([np.stack([cols[f"pitch_{i}"], cols[f"yaw_{i}"]], axis=-1) for i in range(1, n + 1)], axis=1)
+        active = angles_from_columns(cols, n)
     except KeyError as exc:
         raise UsageError(f"{csv_path}: column {exc} missing for a {n}-segment arm") from None
     if len(active) != problem.targets.nodes:
@@ -314,7 +314,7 @@ def cmd_animate(args) -> int:
     import numpy as np
 
     from . import plots
-    from .results import _default_mode, read_trajectory_csv
+    from .results import _default_mode, angles_from_columns, read_trajectory_csv
 
     folder = Path(args.folder)
     if args.fps is not None and not (args.fps > 0 and args.fps < 1e4):
@@ -325,10 +325,7 @@ def cmd_animate(args) -> int:
     if motion_path.is_file():  # the motion, approach included, at real time
         try:
             cols = read_trajectory_csv(motion_path)
-            n = problem.arm.segments
-            t = cols["t"]
-            q = np.stack([np.stack([cols[f"pitch_{i}"], cols[f"yaw_{i}"]], -1) for i in range(1, n + 1)], 1)
-            phase = cols["phase"]
+            t, q, phase = cols["t"], angles_from_columns(cols, problem.arm.segments), cols["phase"]
         except (ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:
             raise UsageError(f"{motion_path}: not a motion.csv of this problem ({exc})") from None
         fps = args.fps or ANIMATION_FPS

@@ -170,6 +170,17 @@ def read_trajectory_csv(path) -> dict[str, np.ndarray]:
     return out
 
 
+def angles_from_columns(cols: dict[str, np.ndarray], segments: int, prefix: str = "") -> np.ndarray:
+    """(rows, N, 2) active angles (or, with ``prefix="rate_"``, rates) from ``pitch_*``/``yaw_*`` columns.
+
+    Raises KeyError naming a missing column.
+    """
+    return np.stack(
+        [np.stack([cols[f"pitch_{prefix}{i}"], cols[f"yaw_{prefix}{i}"]], axis=-1) for i in range(1, segments + 1)],
+        axis=1,
+    )
+
+
 def default_out_dir(problem_name: str, planner: str, root="results") -> Path:
     """``results/<problem>/<planner>/``."""
     return Path(root) / problem_name / planner

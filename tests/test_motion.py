@@ -24,6 +24,7 @@ REL = 1e-6
 
 
 def _angles(cols, n, prefix=""):
+    """Written here again on purpose: the test reads the files as a user would, not through eqplan."""
     return np.stack([np.stack([cols[f"pitch_{prefix}{i}"], cols[f"yaw_{prefix}{i}"]], -1) for i in range(1, n + 1)], 1)
 
 
