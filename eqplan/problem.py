@@ -15,7 +15,10 @@ Task kinds and their keys (all lengths in m, angles in deg, times in s):
     ``points`` (list of >= 1 points, one node each), ``direction`` (one for
     all) or ``directions`` (one per point), ``node_time`` (> 0).
 
-Optional tables: ``[motion]`` (ARM.md section 8: ``max_velocity_deg_s``,
+Optional: ``[arm] link_radius`` [m] and the ``[scene]`` table with its
+``[[scene.obstacles]]`` (ARM.md section 7; an obstacle's key is named as
+``scene.obstacles[i].key`` in errors; a start in collision is an error naming
+the obstacle or the pair of links); ``[motion]`` (ARM.md section 8: ``max_velocity_deg_s``,
 ``max_acceleration_deg_s2``, ``control_period`` [s], ``timing`` ``"task"`` or
 ``"fastest"``) and ``[cables]`` (section 9: ``per_segment``, ``radius`` [m],
 ``disk_offset`` [m], ``first_angle_deg``, ``stagger_deg`` (default
@@ -42,6 +45,7 @@ from .errors import EqplanError
 from .kinematics.arm import Arm
 from .kinematics.cables import ROUTINGS, Cables
 from .motion.settings import TIMINGS, MotionSettings
+from .scene import KINDS, Obstacle, Scene, chain_joint_centres, checks_anything, clearance, rpy_matrix
 
 #: Largest magnitude of any number in a problem file: far beyond any arm (lengths in m,
 #: angles in deg), small enough that no sum or product of them overflows to inf.
@@ -101,6 +105,8 @@ class Problem:
     """The ``[motion]`` table: rate limits and sampling of the timed motion."""
     cables: Cables | None = None
     """The ``[cables]`` table, or None when the arm has none."""
+    scene: Scene | None = None
+    """``[arm] link_radius`` and the ``[scene]`` table (ARM.md section 7), or None when neither is given."""
 
 
 PAPER_ARC = "paper_arc"
@@ -115,8 +121,8 @@ def packaged_problem(name: str = PAPER_ARC) -> Path:
 class _Reader:
     """Typed access to one table, with errors that name the file and key."""
 
-    def __init__(self, path, table: dict, prefix: str, allowed: set[str]):
-        self.path, self.table, self.prefix = path, table, prefix
+    def __init__(self, path, table: dict, prefix: str, allowed: set[str], dotted: bool = False):
+        self.path, self.table, self.prefix, self.dotted = path, table, prefix, dotted
         unknown = sorted(set(table) - allowed)
         if unknown:
             raise ProblemError(
@@ -126,6 +132,8 @@ class _Reader:
             )
 
     def key(self, name: str) -> str:
+        if self.dotted:  # an entry of an array of tables: scene.obstacles[2].radius
+            return f"{self.prefix}.{name}"
         return f"[{self.prefix}] {name}" if self.prefix else name
 
     def fail(self, name: str, message: str):
@@ -182,7 +190,7 @@ def _arm(path, data) -> Arm:
     t = data.get("arm")
     if not isinstance(t, dict):
         raise ProblemError(path, "[arm]", "missing table; it is required")
-    r = _Reader(path, t, "arm", {"segments", "joints_per_segment", "link_length", "joint_limit_deg"})
+    r = _Reader(path, t, "arm", {"segments", "joints_per_segment", "link_length", "joint_limit_deg", "link_radius"})
     n_seg = r.integer("segments", minimum=1)
     n_joint = r.integer("joints_per_segment", minimum=1)
     ll = r.get("link_length")
@@ -339,12 +347,83 @@ def _cables(path, data, arm: Arm) -> Cables | None:
     return Cables(m, radius, offset, math.radians(first), math.radians(stagger), routing, speed)
 
 
+_OBSTACLE_KEYS = {
+    "sphere": {"center", "radius"},
+    "capsule": {"a", "b", "radius"},
+    "box": {"center", "size", "rpy_deg"},
+    "halfspace": {"point", "normal"},
+}
+
+
+def _obstacle(path, t, i: int) -> Obstacle:
+    name = f"scene.obstacles[{i}]"
+    if not isinstance(t, dict):
+        raise ProblemError(path, name, f"expected a table with a kind, found {t!r}")
+    kind = t.get("kind")
+    if kind not in KINDS:
+        raise ProblemError(path, f"{name}.kind", f"expected one of {', '.join(map(repr, KINDS))}, found {kind!r}")
+    r = _Reader(path, t, name, {"kind"} | _OBSTACLE_KEYS[kind], dotted=True)
+    if kind == "sphere":
+        return Obstacle(kind, center=tuple(r.vector("center")), radius=r.number("radius", minimum=0.0), name=name)
+    if kind == "capsule":
+        return Obstacle(
+            kind, a=tuple(r.vector("a")), b=tuple(r.vector("b")), radius=r.number("radius", minimum=0.0), name=name
+        )
+    if kind == "box":
+        size = r.vector("size")
+        if not np.all(size > 0):
+            r.fail("size", f"expected three edge lengths > 0 m, found {size.tolist()}")
+        rpy = np.radians(r.vector("rpy_deg")) if "rpy_deg" in t else np.zeros(3)
+        rot = rpy_matrix(*rpy)
+        return Obstacle(
+            kind, center=tuple(r.vector("center")), size=tuple(size), rotation=tuple(map(tuple, rot)), name=name
+        )
+    return Obstacle(
+        kind, center=tuple(r.vector("point")), normal=tuple(_unit(r.vector("normal", nonzero=True))), name=name
+    )
+
+
+def _scene(path, data, arm: Arm) -> Scene | None:
+    radius = 0.0
+    arm_table = data.get("arm", {})
+    if "link_radius" in arm_table:
+        radius = _Reader(path, arm_table, "arm", set(arm_table)).number("link_radius", minimum=0.0, strict=False)
+    t = _table(path, data, "scene")
+    if t is None:
+        return Scene(link_radius=radius) if radius > 0 else None
+    r = _Reader(path, t, "scene", {"margin", "self_collision", "obstacles"})
+    margin = r.number("margin", minimum=0.0, strict=False, default=0.0) if "margin" in t else 0.0
+    self_collision = t.get("self_collision", True)
+    if not isinstance(self_collision, bool):
+        r.fail("self_collision", f"expected true or false, found {self_collision!r}")
+    obstacles = t.get("obstacles", [])
+    if not isinstance(obstacles, list):
+        raise ProblemError(
+            path, "scene.obstacles", f"expected an array of tables [[scene.obstacles]], found {obstacles!r}"
+        )
+    return Scene(tuple(_obstacle(path, o, i) for i, o in enumerate(obstacles)), margin, self_collision, radius)
+
+
+def _check_start_clear(path, scene: Scene | None, arm: Arm, start: np.ndarray) -> None:
+    """A start configuration in collision is bad input (ARM.md section 7), measured on the chain."""
+    if not checks_anything(scene):
+        return
+    near = clearance(scene, chain_joint_centres(arm, start))
+    if near is not None and near.clearance < scene.margin:
+        raise ProblemError(
+            path,
+            "[start] active_deg",
+            f"the start configuration is in collision: link {near.link} is {near.clearance:.4g} m from "
+            f"{near.other}, expected a clearance of at least the margin, {scene.margin:g} m",
+        )
+
+
 def problem_from_dict(data: dict, path=None, name: str | None = None) -> Problem:
     """Build a :class:`Problem` from an already parsed TOML document."""
-    unknown = sorted(set(data) - {"arm", "start", "task", "motion", "cables"})
+    unknown = sorted(set(data) - {"arm", "start", "task", "motion", "cables", "scene"})
     if unknown:
         raise ProblemError(
-            path, f"[{unknown[0]}]", "unknown table; expected [arm], [start], [task], [motion] and [cables]"
+            path, f"[{unknown[0]}]", "unknown table; expected [arm], [start], [task], [motion], [cables] and [scene]"
         )
     try:
         arm = _arm(path, data)
@@ -356,9 +435,11 @@ def problem_from_dict(data: dict, path=None, name: str | None = None) -> Problem
     task, targets, dt = _task(path, data)
     motion = _motion(path, data)
     cables = _cables(path, data, arm)
+    scene = _scene(path, data, arm)
+    _check_start_clear(path, scene, arm, start)
     if name is None:
         name = Path(path).stem if path is not None else "problem"
-    return Problem(name, arm, start, task, targets, None if path is None else Path(path), dt, motion, cables)
+    return Problem(name, arm, start, task, targets, None if path is None else Path(path), dt, motion, cables, scene)
 
 
 def load_problem(path=None) -> Problem:

@@ -21,8 +21,8 @@ from .interrupt import deferred
 from .planners.base import Trajectory
 
 
-def csv_header(segments: int, cables: list[str] | None = None) -> list[str]:
-    """The column names of ``trajectory.csv`` for an arm of ``segments`` segments (and its cables)."""
+def csv_header(segments: int, cables: list[str] | None = None, clearance: bool = False) -> list[str]:
+    """The column names of ``trajectory.csv`` for an arm of ``segments`` segments (its cables, its clearance)."""
     idx = range(1, segments + 1)
     return (
         ["node", "t", "px", "py", "pz", "ax", "ay", "az"]
@@ -31,6 +31,7 @@ def csv_header(segments: int, cables: list[str] | None = None) -> list[str]:
         + [f"beta_{i}" for i in idx]
         + [f"alpha_{i}" for i in idx]
         + ["pos_err_m", "dir_err_deg"]
+        + (["clearance_m"] if clearance else [])
         + list(cables or [])
     )
 
@@ -62,11 +63,14 @@ def trajectory_csv(traj: Trajectory) -> str:
     cables = traj.cables
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(csv_header(n, _cable_names(traj)))
+    clear = traj.measured.clearance_m
+    w.writerow(csv_header(n, _cable_names(traj), clear is not None))
     for k in range(tg.nodes):
         row = [tg.times[k], *tg.positions[k], *tg.directions[k]]
         row += [*traj.active[k, :, 0], *traj.active[k, :, 1], *beta[k], *alpha[k]]
         row += [traj.measured.pos_err_m[k], traj.measured.dir_err_deg[k]]
+        if clear is not None:
+            row.append(clear[k])
         if cables is not None:
             row += list(cables[k])
         w.writerow([k] + [repr(float(v)) for v in row])

@@ -39,14 +39,32 @@ class Measured:
     """(nodes,) largest excess of any active angle over the box [deg], 0 inside."""
     relaxed_violation_deg: np.ndarray
     """(nodes,) largest excess of any ``alpha_i`` over the paper's eq. 29 [deg], 0 inside."""
+    clearance_m: np.ndarray | None = None
+    """(nodes,) clearance of the body (ARM.md section 7) [m], or None when the problem checks none."""
+    nearest: list | None = None
+    """(nodes,) the pair that sets each node's clearance (:class:`eqplan.scene.Nearest`)."""
 
 
-def measure(arm: Arm, active: np.ndarray, targets: Targets) -> Measured:
-    """Errors of the active angles (nodes, N, 2) [rad] against the targets, on the chain."""
+def body_clearances(arm: Arm, scene, active: np.ndarray) -> list:
+    """The :class:`eqplan.scene.Nearest` of each configuration (..., N, 2), joint centres from the chain."""
+    from .scene import chain_joint_centres, clearance
+
+    flat = np.asarray(active, dtype=float).reshape(-1, arm.segments, 2)
+    return [clearance(scene, chain_joint_centres(arm, q)) for q in flat]
+
+
+def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None) -> Measured:
+    """Errors of the active angles (nodes, N, 2) [rad] against the targets, on the chain;
+    with a scene that checks anything, each node's clearance too."""
     frames = arm.fk_chain(active)
     pos, dirs = frames[:, :3, 3], frames[:, :3, 2]
     pos_err = np.linalg.norm(pos - targets.positions, axis=1)
     dir_err = np.degrees(direction_angle(dirs, targets.directions))
     box = np.degrees(arm.box.violation(active)).reshape(len(active), -1).max(axis=1)
     relaxed = np.degrees(arm.relaxed.violation(active)).max(axis=1)
-    return Measured(pos, dirs, pos_err, dir_err, box, relaxed)
+    from .scene import checks_anything
+
+    if not checks_anything(scene):
+        return Measured(pos, dirs, pos_err, dir_err, box, relaxed)
+    nearest = body_clearances(arm, scene, active)
+    return Measured(pos, dirs, pos_err, dir_err, box, relaxed, np.array([n.clearance for n in nearest]), nearest)

@@ -68,6 +68,10 @@ class Motion:
     cable_names: list[str] = field(default_factory=list)
     cable_speed_limit: float | None = None
     """The cables' speed limit [m/s], if any."""
+    clearance_m: np.ndarray | None = None
+    """(S,) clearance of each sample on the chain [m], with a scene (ARM.md section 7)."""
+    nearest: list | None = None
+    """(S,) the pair that sets each sample's clearance."""
     info: dict[str, Any] = field(default_factory=dict)
     """Durations and the measured largest rates (see :func:`check_motion`)."""
 
@@ -161,6 +165,13 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
         motion.cables, motion.cable_rates = disp, rate
         motion.cable_names = problem.cables.names(arm.segments)
         motion.cable_speed_limit = problem.cables.max_speed
+    from ..scene import checks_anything
+
+    if checks_anything(problem.scene):
+        from ..verify import body_clearances
+
+        motion.nearest = body_clearances(arm, problem.scene, motion.active)
+        motion.clearance_m = np.array([n.clearance for n in motion.nearest])
     motion.info = {
         "timing": settings.timing,
         "duration_s": float(total),

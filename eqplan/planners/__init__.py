@@ -110,7 +110,7 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     elapsed = time.perf_counter() - t1
     plan.info.setdefault("setup_time_s", t1 - t0)
     plan = _sanitised(plan, problem)
-    measured = measure(problem.arm, plan.active, problem.targets)
+    measured = measure(problem.arm, plan.active, problem.targets, problem.scene)
     tol = _tolerance(opts)
     outside = _outside_limits(problem, plan, measured, getattr(opts, "limits", "box"))
     if outside and plan.status is not Status.FAILED:

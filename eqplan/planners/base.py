@@ -32,6 +32,9 @@ class Status(enum.StrEnum):
     """Some node could not be reached within the limits; its residual is reported."""
     FAILED = "failed"
     """The planner broke down; ``message`` says why."""
+    COLLISION = "collision"
+    """Every node planned, but some node or motion sample keeps less than the scene's margin
+    from an obstacle or from the arm itself (``summary["min_clearance_m"]``, measured on the chain)."""
     TOO_FAST = "too_fast"
     """Every node planned, but the task's node times break a rate limit: the motion is
     written slower, by ``summary["motion"]["slowdown_factor"]``."""
@@ -78,8 +81,17 @@ class Trajectory:
 
     @property
     def status(self) -> Status:
-        """The plan's status; ``too_fast`` when the plan is ok but its motion had to be slowed."""
-        if self.plan.status is Status.OK and self.motion is not None and self.motion.status == "too_fast":
+        """The plan's status; when the plan is ok: ``collision`` when a node or a motion sample keeps
+        less than the margin, else ``too_fast`` when its motion had to be slowed."""
+        if self.plan.status is not Status.OK:
+            return self.plan.status
+        margin = None if self.problem.scene is None else self.problem.scene.margin
+        if self.measured.clearance_m is not None and self.measured.clearance_m.min() < margin:
+            return Status.COLLISION
+        motion = self.motion
+        if motion is not None and motion.clearance_m is not None and motion.clearance_m.min() < margin:
+            return Status.COLLISION
+        if motion is not None and motion.status == "too_fast":
             return Status.TOO_FAST
         return self.plan.status
 
@@ -136,7 +148,30 @@ class Trajectory:
                 if self.motion is None
                 else {"motion": {"status": self.motion.status, **self.motion.info}, "motion_time_s": self.motion_time_s}
             ),
+            **self._clearance_summary(),
         }
+
+    def _clearance_summary(self) -> dict[str, Any]:
+        """``min_clearance_m`` over every node and every motion sample (ARM.md section 7), and where."""
+        m, scene = self.measured, self.problem.scene
+        if m.clearance_m is None:
+            return {}
+        k = int(np.argmin(m.clearance_m))
+        out = {
+            "min_clearance_m": float(m.clearance_m[k]),
+            "min_clearance_nodes_m": float(m.clearance_m[k]),
+            "min_clearance_at": f"node {k}: link {m.nearest[k].link} and {m.nearest[k].other}",
+            "margin_m": scene.margin,
+            "nodes_below_margin": [int(i) for i in np.flatnonzero(m.clearance_m < scene.margin)],
+        }
+        if self.motion is not None and self.motion.clearance_m is not None:
+            j = int(np.argmin(self.motion.clearance_m))
+            out["min_clearance_motion_m"] = float(self.motion.clearance_m[j])
+            if self.motion.clearance_m[j] < out["min_clearance_m"]:
+                near = self.motion.nearest[j]
+                out["min_clearance_m"] = float(self.motion.clearance_m[j])
+                out["min_clearance_at"] = f"motion t = {self.motion.t[j]:.4g} s: link {near.link} and {near.other}"
+        return out
 
 
 class TipModel:

@@ -1,0 +1,250 @@
+"""Scenes (ARM.md section 7): the arm's body as capsules, the obstacles, and the clearance between them.
+
+The body: joint centre 0 is the base origin, joint centre ``k`` (k = 1..N n)
+the origin of the frame after ``k`` subsegments; link ``k`` joins centres
+``k`` and ``k + 1`` and the body is a capsule of radius ``link_radius``
+around each link.  The clearance of a configuration is the smallest of
+
+* ``distance(link k, obstacle) - link_radius`` over every link and obstacle
+  (for a halfspace the signed distance, negative inside the solid), and,
+  with ``self_collision``,
+* ``distance(link k, link l) - 2 link_radius`` over every pair ``l - k >= 3``,
+
+where ``distance`` is the Euclidean distance between the sets (0 when they
+meet).  Every distance here is exact, in closed form or over a finite set
+of candidates (a segment against a box: the ends, the parameters where the
+segment crosses a face plane, and the minimiser of each quadratic piece in
+between), vectorised over all pairs with numpy; the tests compare them with
+coal's to 1e-9 m.
+
+Joint centres come from the equivalent arm in closed form
+(:func:`joint_centres`: the position after ``j`` bends of a segment is the
+segment end's closed form with ``j`` in place of ``n``), or, for
+verification, from the 2Nn-axis chain (:func:`chain_joint_centres`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .kinematics.equivalent import compose, segment
+from .kinematics.rotations import NUMPY, qrotate
+
+KINDS = ("sphere", "capsule", "box", "halfspace")
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One obstacle of ARM.md section 7; lengths in [m]."""
+
+    kind: str
+    """``sphere``, ``capsule``, ``box`` or ``halfspace``."""
+    center: tuple = (0.0, 0.0, 0.0)
+    """Sphere and box centre; for a halfspace, a point on its boundary plane."""
+    radius: float = 0.0
+    """Sphere and capsule radius."""
+    a: tuple = (0.0, 0.0, 0.0)
+    """Capsule segment start."""
+    b: tuple = (0.0, 0.0, 0.0)
+    """Capsule segment end."""
+    size: tuple = (0.0, 0.0, 0.0)
+    """Box full edge lengths along its own axes."""
+    rotation: tuple = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    """Box axes in the base frame (columns): ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    normal: tuple = (0.0, 0.0, 1.0)
+    """Halfspace unit normal: the solid is where ``(x - point) . normal < 0``."""
+    name: str = ""
+    """``scene.obstacles[i]`` as in the problem file, for messages."""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """The obstacles and the clearance the body must keep."""
+
+    obstacles: tuple[Obstacle, ...] = ()
+    margin: float = 0.0
+    """Clearance every configuration must keep [m]."""
+    self_collision: bool = True
+    """Links at least 3 apart must keep the margin from each other too."""
+    link_radius: float = 0.0
+    """Radius of the capsule around each link [m] (``[arm] link_radius``)."""
+    extra: dict = field(default_factory=dict, compare=False)
+
+
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """``Rz(yaw) Ry(pitch) Rx(roll)`` [rad]."""
+    cr, sr, cp, sp, cy, sy = (f(v) for v in (roll, pitch, yaw) for f in (math.cos, math.sin))
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1.0]])
+    ry = np.array([[cp, 0, sp], [0, 1.0, 0], [-sp, 0, cp]])
+    rx = np.array([[1.0, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    return rz @ ry @ rx
+
+
+# ------------------------------------------------------------------ the body
+def joint_centres(arm, active) -> np.ndarray:
+    """(..., N n + 1, 3) joint centres of the equivalent arm in closed form for active angles (..., N, 2)."""
+    a = np.asarray(active, dtype=float)
+    n = arm.joints_per_segment
+    pitch, yaw = a[..., 0], a[..., 1]
+    out = [np.zeros(a.shape[:-2] + (3,))]
+    base_q = (np.ones(a.shape[:-2]), *(np.zeros(a.shape[:-2]) for _ in range(3)))
+    base_p = tuple(np.zeros(a.shape[:-2]) for _ in range(3))
+    for i in range(arm.segments):
+        for j in range(1, n + 1):  # after j bends: the segment's closed form with j for n
+            _, p = segment(pitch[..., i], yaw[..., i], j, arm.link_lengths[i], NUMPY)
+            d = qrotate(base_q, p)
+            out.append(np.stack([base_p[k] + d[k] for k in range(3)], axis=-1))
+        base_q, base_p = _advance(base_q, base_p, pitch[..., i], yaw[..., i], n, arm.link_lengths[i])
+    return np.stack(out, axis=-2)
+
+
+def _advance(q, p, pitch, yaw, n, length):
+    """The frame after one more segment."""
+    qs, ps = segment(pitch, yaw, n, length, NUMPY)
+    frames = compose([((q[0], q[1], q[2], q[3]), p), (qs, ps)])
+    return frames[-1]
+
+
+def chain_joint_centres(arm, active) -> np.ndarray:
+    """(N n + 1, 3) joint centres through the 2Nn-axis chain for one configuration (N, 2): for verification."""
+    frames = arm.chain_frames(active)
+    return np.array([np.zeros(3)] + [t[:3, 3] for kind, _, _, t in frames if kind == "link"])
+
+
+# ------------------------------------------------------------- distances
+def _dot(u, v):
+    return np.einsum("...i,...i->...", u, v)
+
+
+def point_segment(x, a, b):
+    """Distance from points ``x`` to segments ``a b`` (..., 3), and the segment parameter of the closest point."""
+    d = b - a
+    dd = _dot(d, d)
+    t = np.where(dd > 0, _dot(x - a, d) / np.where(dd > 0, dd, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    return np.linalg.norm(x - (a + t[..., None] * d), axis=-1), t
+
+
+def segment_segment(p1, q1, p2, q2) -> np.ndarray:
+    """Distance between segments ``p1 q1`` and ``p2 q2`` (..., 3), exact (Ericson's clamped closest points)."""
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    c, b = _dot(d1, r), _dot(d1, d2)
+    denom = a * e - b * b
+    safe = lambda v: np.where(v > 0, v, 1.0)  # noqa: E731
+    s = np.where(denom > 1e-300 * np.maximum(a * e, 1e-300), np.clip((b * f - c * e) / safe(denom), 0, 1), 0.0)
+    s = np.where(a > 0, s, 0.0)
+    t = np.where(e > 0, (b * s + f) / safe(e), 0.0)
+    # t outside [0, 1]: clamp it and recompute s for that t
+    t_lo, t_hi = t < 0, t > 1
+    t = np.clip(t, 0.0, 1.0)
+    s = np.where(t_lo & (a > 0), np.clip(-c / safe(a), 0, 1), s)
+    s = np.where(t_hi & (a > 0), np.clip((b - c) / safe(a), 0, 1), s)
+    gap = (p1 + s[..., None] * d1) - (p2 + t[..., None] * d2)
+    dist = np.linalg.norm(gap, axis=-1)
+    # the end points against the other segment as well: exact also for (near-)parallel segments
+    ends = np.stack(
+        [
+            point_segment(p1, p2, q2)[0],
+            point_segment(q1, p2, q2)[0],
+            point_segment(p2, p1, q1)[0],
+            point_segment(q2, p1, q1)[0],
+        ],
+        axis=-1,
+    )
+    return np.minimum(dist, ends.min(axis=-1))
+
+
+def segment_box(a, b, center, rotation, half) -> np.ndarray:
+    """Distance between segments ``a b`` (P, 3) and a box (its centre, axes (3, 3), half sizes (3,)); 0 inside.
+
+    In the box's frame the squared distance of ``a + t (b - a)`` is the sum of
+    ``max(|x_i(t)| - h_i, 0)^2``: convex and piecewise quadratic in ``t``, its
+    pieces bounded where ``x_i(t) = +/- h_i``.  Its minimum over ``[0, 1]`` is
+    at an end, a bound, or the minimiser of a piece: all are candidates.
+    """
+    rot = np.asarray(rotation, dtype=float)
+    la = (a - center) @ rot  # in the box's axes
+    ld = (b - a) @ rot
+    h = np.asarray(half, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bounds = np.concatenate([(h - la) / ld, (-h - la) / ld], axis=-1)  # (P, 6)
+    bounds = np.where(np.isfinite(bounds) & (bounds > 0) & (bounds < 1), bounds, 0.0)
+    knots = np.sort(np.concatenate([np.zeros((len(la), 1)), bounds, np.ones((len(la), 1))], axis=-1), axis=-1)
+    mids = 0.5 * (knots[:, :-1] + knots[:, 1:])  # (P, 7) one point inside each piece
+    x = la[:, None, :] + mids[..., None] * ld[:, None, :]  # (P, 7, 3)
+    sign = np.where(x > h, 1.0, np.where(x < -h, -1.0, 0.0))  # which face term is active on the piece
+    off = la[:, None, :] - sign * h
+    num = -np.sum(sign**2 * ld[:, None, :] * off, axis=-1)
+    den = np.sum(sign**2 * ld[:, None, :] ** 2, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tstar = np.where(den > 0, num / den, mids)
+    tstar = np.clip(tstar, knots[:, :-1], knots[:, 1:])
+    cand = np.concatenate([knots, tstar], axis=-1)  # (P, 15)
+    pts = la[:, None, :] + cand[..., None] * ld[:, None, :]
+    out = np.maximum(np.abs(pts) - h, 0.0)
+    return np.sqrt(np.sum(out**2, axis=-1)).min(axis=-1)
+
+
+def link_obstacle_distances(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.ndarray:
+    """Distances (L,) between links ``a b`` (L, 3) and one obstacle (signed for a halfspace)."""
+    if ob.kind == "sphere":
+        return np.maximum(point_segment(np.asarray(ob.center), a, b)[0] - ob.radius, 0.0)
+    if ob.kind == "capsule":
+        pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)
+        return np.maximum(segment_segment(a, b, pa, pb) - ob.radius, 0.0)
+    if ob.kind == "box":
+        return segment_box(a, b, np.asarray(ob.center), ob.rotation, 0.5 * np.asarray(ob.size))
+    if ob.kind == "halfspace":
+        n, p = np.asarray(ob.normal), np.asarray(ob.center)
+        return np.minimum((a - p) @ n, (b - p) @ n)
+    raise ValueError(f"unknown obstacle kind {ob.kind!r}")
+
+
+#: Links closer than this in the chain (``l - k < 3``) are not checked against each other.
+SELF_GAP = 3
+
+
+def self_pairs(links: int) -> np.ndarray:
+    """(P, 2) the link pairs ``(k, l)`` with ``l - k >= 3``."""
+    k, l_ = np.triu_indices(links, SELF_GAP)
+    return np.column_stack([k, l_])
+
+
+@dataclass(frozen=True)
+class Nearest:
+    """The clearance of one configuration and the pair that sets it."""
+
+    clearance: float
+    """[m]"""
+    link: int
+    """The link (0-based, base to tip)."""
+    other: str
+    """The obstacle's name (``scene.obstacles[i]``) or ``link l``."""
+
+
+def clearance(scene: Scene, centres: np.ndarray) -> Nearest | None:
+    """The clearance of a body with joint centres (N n + 1, 3), or None when nothing is checked."""
+    a, b = centres[:-1], centres[1:]
+    best = None
+    r = scene.link_radius
+    for ob in scene.obstacles:
+        d = link_obstacle_distances(a, b, ob) - r
+        k = int(np.argmin(d))
+        if best is None or d[k] < best.clearance:
+            best = Nearest(float(d[k]), k, ob.name or ob.kind)
+    if scene.self_collision and len(a) > SELF_GAP:
+        pairs = self_pairs(len(a))
+        d = segment_segment(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]]) - 2 * r
+        k = int(np.argmin(d))
+        if best is None or d[k] < best.clearance:
+            best = Nearest(float(d[k]), int(pairs[k, 0]), f"link {int(pairs[k, 1])}")
+    return best
+
+
+def checks_anything(scene: Scene | None) -> bool:
+    """Whether a scene has anything to measure: obstacles, or self-collision of thick links."""
+    return scene is not None and (bool(scene.obstacles) or (scene.self_collision and scene.link_radius > 0))

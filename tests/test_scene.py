@@ -1,0 +1,195 @@
+"""Scenes (ARM.md section 7): distances against coal, the body in closed form against the chain, problem files.
+
+Tolerances: coal computes the same Euclidean distances in double precision
+(GJK/EPA converges to ~1e-12 on these convex pairs): 1e-9 m, the issue's
+figure.  Joint centres of the closed form and of the chain agree to round-off
+of a 3 m arm (1e-13 m).
+"""
+
+from __future__ import annotations
+
+import math
+
+import coal
+import numpy as np
+import pytest
+
+import eqplan
+from eqplan.cli import main
+from eqplan.scene import (
+    Obstacle,
+    Scene,
+    chain_joint_centres,
+    clearance,
+    joint_centres,
+    link_obstacle_distances,
+    rpy_matrix,
+    segment_segment,
+    self_pairs,
+)
+
+from .conftest import ROOT, random_active
+
+TOL = 1e-9
+
+
+def _frame(rot, pos):
+    return coal.Transform3s(np.asarray(rot, dtype=float), np.asarray(pos, dtype=float))
+
+
+def capsule_of(a, b, r):
+    """A coal capsule around segment a-b (coal's capsules lie along their own z, centred)."""
+    d = b - a
+    length = float(np.linalg.norm(d))
+    z = d / length
+    helper = np.eye(3)[np.argmin(np.abs(z))]
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return coal.Capsule(r, length), _frame(np.column_stack([x, np.cross(z, x), z]), 0.5 * (a + b))
+
+
+def coal_distance(g1, t1, g2, t2) -> float:
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    req.rel_err, req.abs_err = 0.0, 1e-14
+    return coal.distance(g1, t1, g2, t2, req, res)
+
+
+def coal_obstacle(ob: Obstacle):
+    if ob.kind == "sphere":
+        return coal.Sphere(ob.radius), _frame(np.eye(3), ob.center)
+    if ob.kind == "capsule":
+        return capsule_of(np.asarray(ob.a), np.asarray(ob.b), ob.radius)
+    if ob.kind == "box":
+        return coal.Box(*ob.size), _frame(ob.rotation, ob.center)
+    n = np.asarray(ob.normal)
+    return coal.Halfspace(n, float(n @ np.asarray(ob.center))), coal.Transform3s()
+
+
+def random_obstacle(rng, kind) -> Obstacle:
+    c = tuple(rng.uniform([-1, -1, 0], [1, 1, 2.5]))
+    if kind == "sphere":
+        return Obstacle("sphere", center=c, radius=float(rng.uniform(0.02, 0.3)))
+    if kind == "capsule":
+        a = np.asarray(c)
+        return Obstacle("capsule", a=c, b=tuple(a + rng.normal(size=3) * 0.4), radius=float(rng.uniform(0.02, 0.2)))
+    if kind == "box":
+        rot = rpy_matrix(*rng.uniform(-math.pi, math.pi, 3))
+        return Obstacle("box", center=c, size=tuple(rng.uniform(0.02, 0.8, 3)), rotation=tuple(map(tuple, rot)))
+    n = rng.normal(size=3)
+    return Obstacle("halfspace", center=c, normal=tuple(n / np.linalg.norm(n)))
+
+
+@pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])
+def test_link_obstacle_distances_equal_coal(kind):
+    rng = np.random.default_rng({"sphere": 1, "capsule": 2, "box": 3, "halfspace": 4}[kind])
+    arm = eqplan.load_problem().arm
+    r = 0.015
+    compared = 0
+    for q in random_active(rng, arm, 12):
+        centres = chain_joint_centres(arm, q)
+        a, b = centres[:-1], centres[1:]
+        ob = random_obstacle(rng, kind)
+        ours = link_obstacle_distances(a, b, ob) - r
+        g2, t2 = coal_obstacle(ob)
+        for k in range(len(a)):
+            g1, t1 = capsule_of(a[k], b[k], r)
+            theirs = coal_distance(g1, t1, g2, t2)
+            if ours[k] + r > 1e-6 or kind == "halfspace":  # separated (coal's halfspaces are signed too)
+                assert ours[k] == pytest.approx(theirs, abs=TOL), (k, ours[k], theirs)
+                compared += 1
+            else:  # the sets meet: the distance between them is 0, coal reports a penetration
+                assert ours[k] == -r and theirs <= 1e-9
+    assert compared > 100
+
+
+def test_box_distance_on_known_answers():
+    """A segment above a unit box, one crossing it, one beside an edge, in the box's rotated frame."""
+    rot = rpy_matrix(0.3, -0.2, 1.1)
+    box = Obstacle("box", center=(0.5, 0.5, 0.5), size=(1.0, 2.0, 0.5), rotation=tuple(map(tuple, rot)))
+    c, R = np.array(box.center), rot
+
+    def world(p):
+        return c + R @ np.asarray(p, dtype=float)
+
+    seg = np.array(
+        [
+            [world([-2, 0, 0.25 + 0.3]), world([2, 0, 0.25 + 0.3])],  # 0.3 above the top face
+            [world([-2, 0, 0]), world([2, 0.1, 0.1])],  # through the box
+            [world([0.5 + 0.3, 1 + 0.4, -1]), world([0.5 + 0.3, 1 + 0.4, 1])],
+        ]
+    )  # beside an edge
+    d = link_obstacle_distances(seg[:, 0], seg[:, 1], box)
+    np.testing.assert_allclose(d, [0.3, 0.0, 0.5], atol=1e-14)
+
+
+def test_self_distances_equal_coal_on_a_curled_arm():
+    """An arm that curls back near itself: every pair l - k >= 3 against coal."""
+    arm = eqplan.Arm(5, 6, (0.1,) * 5, math.radians(15))
+    q = np.tile([math.radians(15), math.radians(14)], (5, 1))  # every segment bent the same way: a spiral
+    centres = chain_joint_centres(arm, q)
+    a, b = centres[:-1], centres[1:]
+    pairs = self_pairs(len(a))
+    ours = segment_segment(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]])
+    r = 0.02
+    for (k, l_), d in zip(pairs, ours, strict=True):
+        g1, t1 = capsule_of(a[k], b[k], r)
+        g2, t2 = capsule_of(a[l_], b[l_], r)
+        theirs = coal_distance(g1, t1, g2, t2)
+        assert d - 2 * r == pytest.approx(theirs, abs=TOL), (k, l_)
+    near = clearance(Scene(link_radius=r), centres)
+    assert near.clearance == pytest.approx(ours.min() - 2 * r, abs=1e-15)
+    assert near.clearance < 0.1  # the spiral comes back within 10 cm of itself
+
+
+@pytest.mark.parametrize(("segments", "joints"), [(1, 1), (2, 3), (5, 6), (3, 7)])
+def test_joint_centres_closed_form_equal_the_chain(segments, joints):
+    rng = np.random.default_rng(10 * segments + joints)
+    arm = eqplan.Arm(segments, joints, tuple(rng.uniform(0.05, 0.2, segments)), math.radians(15))
+    qs = random_active(rng, arm, 6)
+    closed = joint_centres(arm, qs)
+    for q, c in zip(qs, closed, strict=True):
+        np.testing.assert_allclose(c, chain_joint_centres(arm, q), atol=1e-13, rtol=0)
+
+
+CLUTTER = ROOT / "problems" / "clutter_arc.toml"
+
+
+def test_blind_plan_in_clutter_is_a_collision_exit_1(tmp_path, capsys):
+    out = tmp_path / "qp"
+    assert main(["solve", str(CLUTTER), "--out", str(out)]) == 1
+    import json
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "collision"
+    assert summary["min_clearance_m"] < 0 and "scene.obstacles[" in summary["min_clearance_at"]
+    from eqplan.results import read_trajectory_csv
+
+    cols = read_trajectory_csv(out / "trajectory.csv")
+    assert cols["clearance_m"].min() == summary["min_clearance_nodes_m"]
+
+
+def test_start_in_collision_is_bad_input(tmp_path, capsys):
+    text = CLUTTER.read_text().replace("center = [-0.9035, 0.2758, 0.9435]", "center = [0.05, 0.0, 1.0]")
+    (tmp_path / "p.toml").write_text(text)
+    assert main(["solve", str(tmp_path / "p.toml"), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "[start] active_deg: the start configuration is in collision" in err[0]
+    assert "scene.obstacles[0]" in err[0] and "margin, 0.01 m" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (("radius = 0.07", "radius = -0.07"), r"scene.obstacles\[0\].radius: expected a number > 0"),
+        (('kind = "sphere"', 'kind = "cone"'), r"scene.obstacles\[0\].kind: expected one of"),
+        (("radius = 0.07", "radius = 0.07\nheight = 1"), r"scene.obstacles\[0\].height: unknown key"),
+        (("margin = 0.01", "margin = -0.01"), r"\[scene\] margin: expected a number >= 0"),
+        (("self_collision = true", "self_collision = 1"), r"\[scene\] self_collision: expected true or false"),
+        (("link_radius = 0.015", "link_radius = -1.0"), r"\[arm\] link_radius: expected a number >= 0"),
+    ],
+)
+def test_bad_scene_keys(tmp_path, edit, message):
+    (tmp_path / "p.toml").write_text(CLUTTER.read_text().replace(*edit, 1))
+    with pytest.raises(eqplan.ProblemError, match=message):
+        eqplan.load_problem(tmp_path / "p.toml")
