@@ -93,27 +93,30 @@ def test_forward_check():
 
 
 def test_one_worker_and_two_give_the_same_map_even_when_a_worker_dies():
+    """Bit for bit on 1 and on 2 workers, one of them killed (SIGKILL) once the first chunk is back."""
+    from distributed import Client, LocalCluster
+
+    from eqplan.parallel import WORKER_ENV
+
     spec = small_spec()
     one = _map(spec, 1)
-    import psutil
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", env=WORKER_ENV)
+    client = Client(cluster)
+    try:
+        pids = list(client.run(os.getpid).values())
+        assert len(pids) == 2
+        killed = []
 
-    me = psutil.Process()
-    killed = []
+        def kill_a_worker(i):
+            if not killed:
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
 
-    def kill_a_worker(i):
-        if killed:
-            return
-        workers = [
-            p for p in me.children(recursive=True) if "distributed" in " ".join(p.cmdline()) or p.ppid() != me.pid
-        ]
-        grandchildren = [p for p in me.children(recursive=True) if p.ppid() != me.pid]
-        victims = grandchildren or workers
-        if victims:
-            os.kill(victims[0].pid, signal.SIGKILL)
-            killed.append(victims[0].pid)
-
-    parts = run_chunks(solve_chunk, chunks(spec, 16), workers=2, on_done=kill_a_worker)
-    assert killed, "no worker process was found to kill"
+        parts = run_chunks(solve_chunk, chunks(spec, 16), on_done=kill_a_worker, client=client)
+        assert killed and pids[0] not in client.run(os.getpid).values()  # it died (and was replaced)
+    finally:
+        client.close()
+        cluster.close()
     two = WorkspaceMap.assemble(spec, parts)
     for key in ("reached", "pos_err_m", "dir_err_deg", "iterations", "active"):
         np.testing.assert_array_equal(getattr(two, key), getattr(one, key))
