@@ -237,7 +237,7 @@ def clearance(scene: Scene, centres: np.ndarray) -> Nearest | None:
         if best is None or d[k] < best.clearance:
             best = Nearest(float(d[k]), k, ob.name or ob.kind)
     if scene.self_collision and len(a) > SELF_GAP:
-        pairs = self_pairs(len(a))
+        pairs = near_pairs(a, b, self_pairs(len(a)))
         d = segment_segment(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]]) - 2 * r
         k = int(np.argmin(d))
         if best is None or d[k] < best.clearance:
@@ -245,6 +245,157 @@ def clearance(scene: Scene, centres: np.ndarray) -> Nearest | None:
     return best
 
 
+def _bounds(a, b, pairs):
+    """Lower and upper bounds of the distances of link pairs from their midpoints and half lengths."""
+    mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
+    gap = np.linalg.norm(mid[pairs[:, 0]] - mid[pairs[:, 1]], axis=1)
+    return gap - half[pairs[:, 0]] - half[pairs[:, 1]], gap
+
+
+def near_pairs(a, b, pairs, within: float | None = None) -> np.ndarray:
+    """The broad phase: the pairs that can be the closest (``within=None``) or closer than ``within`` [m].
+
+    A pair's distance lies between its midpoints' distance less both half
+    lengths and its midpoints' distance; pairs whose lower bound exceeds the
+    least upper bound (or ``within``) cannot matter.
+    """
+    lower, upper = _bounds(a, b, pairs)
+    limit = upper.min() if within is None else within
+    return pairs[lower <= limit]
+
+
 def checks_anything(scene: Scene | None) -> bool:
     """Whether a scene has anything to measure: obstacles, or self-collision of thick links."""
     return scene is not None and (bool(scene.obstacles) or (scene.self_collision and scene.link_radius > 0))
+
+
+# ------------------------------------------------------- gradients, for planners
+def _closest_segments(p1, q1, p2, q2):
+    """Distance between segments and the parameters ``(s, t)`` of the closest points, (P,) each.
+
+    The interior solution (Ericson's clamped one) and the four ends against
+    the other segment are candidates; the least distance wins.
+    """
+    d1, d2 = q1 - p1, q2 - p2
+    r = p1 - p2
+    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    c, b = _dot(d1, r), _dot(d1, d2)
+    denom = a * e - b * b
+    safe = lambda v: np.where(v > 0, v, 1.0)  # noqa: E731
+    s = np.where(denom > 1e-300, np.clip((b * f - c * e) / safe(denom), 0, 1), 0.0)
+    t = np.clip(np.where(e > 0, (b * s + f) / safe(e), 0.0), 0, 1)
+    s = np.clip(np.where(a > 0, (b * t - c) / safe(a), 0.0), 0, 1)
+    cands_s = [s, np.zeros_like(s), np.ones_like(s)]
+    cands_t = [t]
+    ds, ts = [], []
+    for ss in cands_s:  # s fixed: the best t
+        w = p1 + ss[..., None] * d1
+        tt = np.clip(np.where(e > 0, _dot(w - p2, d2) / safe(e), 0.0), 0, 1)
+        ds.append(np.linalg.norm(w - (p2 + tt[..., None] * d2), axis=-1))
+        ts.append((ss, tt))
+    for tt in (np.zeros_like(t), np.ones_like(t)):  # t fixed at an end: the best s
+        w = p2 + tt[..., None] * d2
+        ss = np.clip(np.where(a > 0, _dot(w - p1, d1) / safe(a), 0.0), 0, 1)
+        ds.append(np.linalg.norm((p1 + ss[..., None] * d1) - w, axis=-1))
+        ts.append((ss, tt))
+    del cands_t
+    dist = np.stack(ds, axis=-1)
+    k = dist.argmin(axis=-1)
+    idx = np.arange(len(k))
+    s_all = np.stack([x[0] for x in ts], axis=-1)[idx, k]
+    t_all = np.stack([x[1] for x in ts], axis=-1)[idx, k]
+    return dist[idx, k], s_all, t_all
+
+
+def _box_witness(a, b, ob: Obstacle):
+    """For links ``a b`` (L, 3) and a box: signed-free distance, the link parameter and the unit normal."""
+    rot = np.asarray(ob.rotation, dtype=float)
+    h = 0.5 * np.asarray(ob.size)
+    la, ld = (a - np.asarray(ob.center)) @ rot, (b - a) @ rot
+    ts = np.linspace(0.0, 1.0, 3)[None, :].repeat(len(a), 0)
+    # the exact minimiser: refine among the candidates of segment_box
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bounds = np.concatenate([(h - la) / ld, (-h - la) / ld], axis=-1)
+    bounds = np.where(np.isfinite(bounds) & (bounds > 0) & (bounds < 1), bounds, 0.0)
+    knots = np.sort(np.concatenate([np.zeros((len(la), 1)), bounds, np.ones((len(la), 1))], axis=-1), axis=-1)
+    mids = 0.5 * (knots[:, :-1] + knots[:, 1:])
+    x = la[:, None, :] + mids[..., None] * ld[:, None, :]
+    sign = np.where(x > h, 1.0, np.where(x < -h, -1.0, 0.0))
+    off = la[:, None, :] - sign * h
+    num = -np.sum(sign**2 * ld[:, None, :] * off, axis=-1)
+    den = np.sum(sign**2 * ld[:, None, :] ** 2, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tstar = np.where(den > 0, num / den, mids)
+    ts = np.concatenate([knots, np.clip(tstar, knots[:, :-1], knots[:, 1:])], axis=-1)
+    pts = la[:, None, :] + ts[..., None] * ld[:, None, :]
+    gap = pts - np.clip(pts, -h, h)
+    dist = np.linalg.norm(gap, axis=-1)
+    k = dist.argmin(axis=-1)
+    idx = np.arange(len(a))
+    g = gap[idx, k]
+    n = g / np.where(dist[idx, k] > 0, dist[idx, k], 1.0)[:, None]
+    return dist[idx, k], ts[idx, k], n @ rot.T
+
+
+def clearance_rows(scene: Scene, centres: np.ndarray, jac: np.ndarray, within: float):
+    """The pairs whose clearance is below ``within`` [m]: clearances (P,) and their gradients (P, 2N).
+
+    Gradients by the envelope theorem: the derivative of a distance between
+    convex sets is the unit normal at the closest points, applied to the
+    closest point's motion, ``n . ((1 - t) J_k + t J_{k+1})`` for a link (and
+    the difference of two such for a pair of links).  Pairs whose sets meet
+    (no normal) get no row; a planner never lets a configuration get there.
+    """
+    a, b = centres[:-1], centres[1:]
+    ja, jb = jac[:-1], jac[1:]
+    r = scene.link_radius
+    values, grads = [], []
+
+    def add(mask, d, t, n, sign=1.0):
+        for k in np.flatnonzero(mask):
+            jw = (1 - t[k]) * ja[k] + t[k] * jb[k]
+            values.append(d[k])
+            grads.append(sign * (n[k] @ jw))
+
+    for ob in scene.obstacles:
+        if ob.kind == "sphere":
+            c = np.asarray(ob.center)
+            dist, t = point_segment(c, a, b)
+            w = a + t[:, None] * (b - a)
+            n = (w - c) / np.where(dist > 0, dist, 1.0)[:, None]
+            d = dist - ob.radius - r
+            add((d < within) & (dist > 0), d, t, n)
+        elif ob.kind == "capsule":
+            pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)
+            dist, s, t = _closest_segments(a, b, pa, pb)
+            w = a + s[:, None] * (b - a)
+            o = pa + t[:, None] * (pb - pa)
+            n = (w - o) / np.where(dist > 0, dist, 1.0)[:, None]
+            d = dist - ob.radius - r
+            add((d < within) & (dist > 0), d, s, n)
+        elif ob.kind == "box":
+            dist, t, n = _box_witness(a, b, ob)
+            d = dist - r
+            add((d < within) & (dist > 0), d, t, n)
+        else:  # halfspace: the lower end of the link
+            nrm, p = np.asarray(ob.normal), np.asarray(ob.center)
+            ha, hb = (a - p) @ nrm, (b - p) @ nrm
+            t = np.where(hb < ha, 1.0, 0.0)
+            d = np.minimum(ha, hb) - r
+            add(d < within, d, t, np.broadcast_to(nrm, a.shape))
+    if scene.self_collision and len(a) > SELF_GAP:
+        pairs = near_pairs(a, b, self_pairs(len(a)), within + 2 * r)
+        k, l_ = pairs[:, 0], pairs[:, 1]
+        dist, s, t = _closest_segments(a[k], b[k], a[l_], b[l_])
+        d = dist - 2 * r
+        for i in np.flatnonzero((d < within) & (dist > 0)):
+            wk = a[k[i]] + s[i] * (b[k[i]] - a[k[i]])
+            wl = a[l_[i]] + t[i] * (b[l_[i]] - a[l_[i]])
+            n = (wk - wl) / dist[i]
+            jk = (1 - s[i]) * ja[k[i]] + s[i] * jb[k[i]]
+            jl = (1 - t[i]) * ja[l_[i]] + t[i] * jb[l_[i]]
+            values.append(d[i])
+            grads.append(n @ (jk - jl))
+    if not values:
+        return np.zeros(0), np.zeros((0, jac.shape[-1]))
+    return np.array(values), np.array(grads)

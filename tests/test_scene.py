@@ -16,6 +16,7 @@ import pytest
 
 import eqplan
 from eqplan.cli import main
+from eqplan.problem import problem_from_dict
 from eqplan.scene import (
     Obstacle,
     Scene,
@@ -156,7 +157,7 @@ CLUTTER = ROOT / "problems" / "clutter_arc.toml"
 
 def test_blind_plan_in_clutter_is_a_collision_exit_1(tmp_path, capsys):
     out = tmp_path / "qp"
-    assert main(["solve", str(CLUTTER), "--out", str(out)]) == 1
+    assert main(["solve", str(CLUTTER), "--out", str(out), "-o", "scene=false"]) == 1
     import json
 
     summary = json.loads((out / "summary.json").read_text())
@@ -193,3 +194,85 @@ def test_bad_scene_keys(tmp_path, edit, message):
     (tmp_path / "p.toml").write_text(CLUTTER.read_text().replace(*edit, 1))
     with pytest.raises(eqplan.ProblemError, match=message):
         eqplan.load_problem(tmp_path / "p.toml")
+
+
+def test_qp_keeps_the_margin_on_the_clutter_arc():
+    """Every node to 1e-12 m / 1e-10 deg, in the box, every node and motion sample at least the margin
+    from the spheres and from itself (on the chain), where the blind plan runs through them."""
+    problem = eqplan.load_problem(CLUTTER)
+    traj = eqplan.solve(problem, "qp")
+    assert traj.plan.status is eqplan.Status.OK, traj.plan.message
+    s = traj.summary
+    assert s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
+    assert traj.measured.clearance_m.min() >= problem.scene.margin
+    assert traj.motion.clearance_m.min() >= problem.scene.margin
+    assert s["status"] != "collision"
+    blind = eqplan.solve(problem, "qp", scene=False, motion=False)
+    assert blind.measured.clearance_m.min() < 0
+
+
+def _tip_problem(rng, kind):
+    """A reachable single target, and an obstacle of ``kind`` on the body of the scene-blind plan."""
+    arm = eqplan.load_problem().arm
+    base = {"segments": 5, "joints_per_segment": 6, "link_length": 0.1, "joint_limit_deg": 15.0, "link_radius": 0.015}
+    while True:
+        f = arm.fk_chain(rng.uniform(-0.2, 0.2, (5, 2)))
+        task = {"kind": "waypoints", "points": [f[:3, 3].tolist()], "direction": f[:3, 2].tolist(), "node_time": 1.0}
+        blind = eqplan.solve(problem_from_dict({"arm": base, "task": task}), "qp", motion=False)
+        c = joint_centres(arm, blind.active[0])
+        x, tip = c[18], c[-1]
+        tang = (c[19] - c[18]) / np.linalg.norm(c[19] - c[18])
+        side = np.cross(tang, rng.normal(size=3))
+        side /= np.linalg.norm(side)
+        if kind == "sphere":
+            ob = {"kind": "sphere", "center": (x + 0.03 * side).tolist(), "radius": 0.05}
+        elif kind == "capsule":
+            w = np.cross(side, tang)
+            ob = {
+                "kind": "capsule",
+                "a": (x + 0.03 * side - 0.2 * w).tolist(),
+                "b": (x + 0.03 * side + 0.2 * w).tolist(),
+                "radius": 0.03,
+            }
+        elif kind == "box":
+            ob = {
+                "kind": "box",
+                "center": (x + 0.05 * side).tolist(),
+                "size": [0.08, 0.08, 0.08],
+                "rpy_deg": [10, 20, 30],
+            }
+        else:  # a wall through the blind body, the tip on its free side
+            n = (tip - x) / np.linalg.norm(tip - x)
+            ob = {"kind": "halfspace", "point": (x + 0.02 * n).tolist(), "normal": n.tolist()}
+        try:
+            return problem_from_dict({"arm": base, "task": task, "scene": {"margin": 0.01, "obstacles": [ob]}}), blind
+        except eqplan.ProblemError:  # the straight start would be in collision: another draw
+            continue
+
+
+@pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])
+def test_qp_keeps_the_margin_from_each_kind_of_obstacle(kind):
+    rng = np.random.default_rng({"sphere": 11, "capsule": 12, "box": 13, "halfspace": 14}[kind])
+    for _ in range(2):
+        problem, blind = _tip_problem(rng, kind)
+        assert measure_clearance(problem, blind.active[0]) < problem.scene.margin  # the blind plan collides
+        traj = eqplan.solve(problem, "qp", motion=False)
+        assert traj.status is eqplan.Status.OK, traj.plan.message
+        assert traj.summary["max_pos_err_m"] <= 1e-12 and traj.summary["max_dir_err_deg"] <= 1e-10
+        assert traj.measured.clearance_m.min() >= problem.scene.margin
+
+
+def measure_clearance(problem, active) -> float:
+    return clearance(problem.scene, chain_joint_centres(problem.arm, active)).clearance
+
+
+def test_no_way_through_is_unreachable_naming_the_closest_pair(tmp_path, capsys):
+    """A target inside a sphere's shadow: the plan misses, exit 1, the message names the closest pair."""
+    text = CLUTTER.read_text().replace("nodes = 101", "nodes = 3")
+    # a huge sphere around the arc's middle: the tip cannot get there
+    text = text.replace("center = [-0.9161, 0.0817, 1.4035]\nradius = 0.07", "center = [0.35, 0.1, 1.45]\nradius = 0.2")
+    (tmp_path / "p.toml").write_text(text)
+    assert main(["solve", str(tmp_path / "p.toml"), "--out", str(tmp_path / "out")]) == 1
+    out = capsys.readouterr().out
+    assert "unreachable" in out and "closest pair there: link" in out and "scene.obstacles[2]" in out
+    assert (tmp_path / "out" / "summary.json").is_file()

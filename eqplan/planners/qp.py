@@ -76,7 +76,9 @@ from scipy import sparse
 
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
+from ..scene import checks_anything
 from .base import Plan, Status, tip_model
+from .clearance import HALVINGS, ClearanceConstraint
 from .options import at_least, check_types, one_of, positive
 
 log = logging.getLogger(__name__)
@@ -121,6 +123,8 @@ class QPOptions:
     """Start of each node: ``cubic``, ``quadratic`` or ``linear`` extrapolation of the nodes before it."""
     search_budget: int = 1500
     """Gauss-Newton steps at most per node for the search (homotopy and restarts) after its direct try."""
+    scene: bool = True
+    """Keep the body's clearance from the problem's obstacles and from itself (``false``: blind to the scene)."""
 
     def __post_init__(self):
         check_types(self)
@@ -263,6 +267,7 @@ class _NodeSolver:
         self.box_only = self.limits.cmin is None
         self.dir_tol = math.radians(opts.dir_tol_deg)
         self.eye = np.eye(problem.arm.dof)
+        self.clear = ClearanceConstraint(problem) if opts.scene and checks_anything(problem.scene) else None
 
     @property
     def qp_solves(self) -> int:
@@ -288,6 +293,11 @@ class _NodeSolver:
             dlb = np.maximum(lb - q, -opts.max_step)
             dub = np.minimum(ub - q, opts.max_step)
             gin, hin = self.limits.inequalities(q)
+            if self.clear is not None:
+                gc, hc = self.clear.rows(q)
+                if gc is not None:
+                    gin = gc if gin is None else np.vstack([gin, gc])
+                    hin = hc if hin is None else np.concatenate([hin, hc])
             dq = None
             first = posture and it == 1 and opts.posture_weight > 0
             if first:
@@ -296,7 +306,7 @@ class _NodeSolver:
                 a_eq = np.vstack([s.jac[:3], basis @ s.jac[3:]])
                 b_eq = -np.concatenate([s.r[:3], basis @ s.r[3:]])
                 dq = self.qp(self.eye, opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
-            if slow and gin is None:
+            if slow and gin is None and self.clear is None:
                 # near a singular answer DAQP's steps lose accuracy (H's condition ~ |J|^2 / lambda):
                 # the exact unconstrained step, where it keeps the bounds
                 try:
@@ -316,6 +326,18 @@ class _NodeSolver:
             q_new = np.clip(q + dq, lb, ub)
             if not self.box_only:
                 q_new = self.limits.project(q_new)
+            if self.clear is not None and not self.clear.free(q_new):
+                # the rows are first order: shorten a step whose exact clearance falls below the margin
+                for _ in range(HALVINGS):
+                    dq = 0.5 * dq
+                    q_new = np.clip(q + dq, lb, ub) if self.box_only else self.limits.project(np.clip(q + dq, lb, ub))
+                    if self.clear.free(q_new):
+                        break
+                else:
+                    lam = max(lam, floor) * 10  # refused: a smaller, better-damped step next
+                    if lam > _MAX_DAMPING:
+                        return q, False, it, s.pos_err, s.dir_err
+                    continue
             s_new = self.model(q_new, p_t, a_t)
             if s_new.cost <= s.cost or first:
                 step = float(np.abs(q_new - q).max())
@@ -410,11 +432,22 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng, direc
         if total >= budget:
             break
         q0 = solver.limits.project(rng.uniform(lb, ub))
+        if solver.clear is not None:  # restarts from collision-free configurations only
+            for _ in range(RESTART_DRAWS):
+                if solver.clear.free(q0):
+                    break
+                q0 = solver.limits.project(rng.uniform(lb, ub))
+            else:
+                continue
         q1, ok, it, ep, ed = run(q0, p_t, a_t, 3 * opts.max_iter, **tol)
         if ok:
             return q1, True, total, ep, ed
         best = min(best, (ep + ed * length, q1, ep, ed), key=lambda b: b[0])
     return best[1], False, total, best[2], best[3]
+
+
+#: Random draws for one collision-free restart before that restart is skipped.
+RESTART_DRAWS = 50
 
 
 def _extrapolate(history: list, k: int, degree: int):
@@ -474,6 +507,8 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
             guess = np.clip(guess, lb, ub)
         else:
             guess = solver.limits.project(np.clip(guess, lb, ub))
+        if solver.clear is not None and guess is not q and not solver.clear.free(guess):
+            guess = q  # a predicted start in collision: from the last node reached, which is free
         posture = k > 0 and opts.posture_weight > 0
         q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=posture, max_iter=opts.max_iter, **tol)
         if ok:
@@ -485,6 +520,8 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
             strategies["search"] += 1
         out[k] = q1
         node_it[k] = it
+        if ok and solver.clear is not None and not solver.clear.free(q1):
+            ok = False  # never: every accepted step is free; a guard for the message below
         if ok:
             q = q1
             history.append((k, q1))
@@ -496,6 +533,9 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
     if unreachable:
         first = unreachable[0]
         why = refused.get(first, "no configuration found within the search budget")
+        if first not in refused and solver.clear is not None:
+            near = solver.clear.nearest(out[first])
+            why += f"; closest pair there: link {near.link} and {near.other}, {near.clearance:.4g} m"
         msg = (
             f"{len(unreachable)} node(s) not reached within the {opts.limits} limits: {unreachable[:10]}"
             f"; node {first}: {why}"
@@ -514,10 +554,15 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
             "qp_solves": solver.qp_solves,
             "node_strategies": strategies,
             "refused_nodes": {str(k): v for k, v in sorted(refused.items())},
+            **({} if solver.clear is None else {"clearance_checks": solver.clear.checks}),
         },
     )
 
 
 def prepare_qp(problem: Problem, opts: QPOptions) -> None:
-    """Build the tip model of ``problem.arm`` (compiled once per arm and process)."""
+    """Build the tip model of ``problem.arm`` (and its body model, with a scene), once per arm and process."""
     tip_model(problem.arm)
+    if opts.scene and checks_anything(problem.scene):
+        from ..kinematics.body import body_model
+
+        body_model(problem.arm)

@@ -1,0 +1,68 @@
+"""The scene as a constraint of ``qp``'s steps: the body keeps its clearance from obstacles and from itself.
+
+At each Gauss-Newton step, every pair (link and obstacle, or two links at
+least 3 apart) whose clearance is below ``margin + influence`` gives a hard
+row of the step's QP, the clearance linearised by the envelope theorem
+(:func:`eqplan.scene.clearance_rows`):
+
+    -g_i . dq <= damper * (c_i(q) - margin)
+
+(the velocity damper of the collision-avoidance literature: a step may close
+at most the fraction ``damper`` of the gap to the margin, so the body slows
+as it nears an obstacle and the redundancy moves it aside over several steps
+and nodes, instead of running into the obstacle and stalling there).
+
+First-order rows do not bound a large step (a link may cross a thin
+obstacle between two configurations), so the *exact* clearance of the new
+configuration is computed after the step, and a step that would go below the
+margin is halved until it does not (or refused).  A configuration is
+accepted only with its exact clearance at least the margin; the closed-form
+joint centres used here equal the chain's to 1e-15 m, and every plan is
+measured again on the chain afterwards.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..kinematics.body import body_model
+from ..scene import clearance, clearance_rows
+
+#: Pairs closer than margin + this [m] get a row in each step's QP.
+INFLUENCE = 0.1
+#: Fraction of the gap to the margin that one step may close.
+DAMPER = 0.3
+#: Halvings of a step that would end below the margin before it is refused.
+HALVINGS = 12
+
+
+class ClearanceConstraint:
+    """The rows of one step and the exact check of a configuration, for one problem's scene."""
+
+    def __init__(self, problem):
+        self.scene = problem.scene
+        self.margin = problem.scene.margin
+        self.body = body_model(problem.arm)
+        self.checks = 0
+
+    def value(self, q) -> float:
+        """The exact clearance of the flat configuration ``q`` [m]."""
+        self.checks += 1
+        centres, _ = self.body(q)
+        return clearance(self.scene, centres).clearance
+
+    def free(self, q) -> bool:
+        return self.value(q) >= self.margin
+
+    def rows(self, q) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(G, h)`` with ``G dq <= h`` for the pairs near contact, or ``(None, None)``."""
+        centres, jac = self.body(q)
+        values, grads = clearance_rows(self.scene, centres, jac, self.margin + INFLUENCE)
+        if not len(values):
+            return None, None
+        return -grads, DAMPER * (values - self.margin)
+
+    def nearest(self, q):
+        """The :class:`eqplan.scene.Nearest` pair of ``q``."""
+        centres, _ = self.body(q)
+        return clearance(self.scene, centres)
