@@ -83,6 +83,43 @@ def _equal_axes_3d(ax, points: np.ndarray) -> None:
     ax.set_zlabel("z [m]")
 
 
+def draw_obstacles(ax, scene) -> list[np.ndarray]:
+    """Draw a scene's obstacles on a 3D axis (spheres and capsules as surfaces, boxes as edges, halfspaces
+    as a patch of their plane); returns points that bound them (for equal axes)."""
+    if scene is None:
+        return []
+    pts = []
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 16), np.linspace(0, np.pi, 9))
+    sphere = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)
+    for ob in scene.obstacles:
+        if ob.kind in ("sphere", "capsule"):
+            centres = [np.asarray(ob.center)] if ob.kind == "sphere" else [np.asarray(ob.a), np.asarray(ob.b)]
+            for c in centres:
+                x = c + ob.radius * sphere
+                ax.plot_surface(x[..., 0], x[..., 1], x[..., 2], color="tab:gray", alpha=0.35, lw=0)
+                pts.append(c)
+            if ob.kind == "capsule":
+                ax.plot(*np.array(centres).T, "-", color="tab:gray", lw=4, alpha=0.6)
+        elif ob.kind == "box":
+            rot, h = np.asarray(ob.rotation), 0.5 * np.asarray(ob.size)
+            corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+            world = np.asarray(ob.center) + corners @ rot.T
+            for i in range(8):
+                for j in range(i + 1, 8):
+                    if np.sum(corners[i] != corners[j]) == 1:
+                        ax.plot(*world[[i, j]].T, "-", color="tab:gray", lw=1.2)
+            pts.extend(world)
+        else:
+            n = np.asarray(ob.normal)
+            e1 = np.cross(n, np.eye(3)[np.argmin(np.abs(n))])
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(n, e1)
+            a, b = np.meshgrid(np.linspace(-0.5, 0.5, 2), np.linspace(-0.5, 0.5, 2))
+            x = np.asarray(ob.center) + a[..., None] * e1 + b[..., None] * e2
+            ax.plot_surface(x[..., 0], x[..., 1], x[..., 2], color="tab:brown", alpha=0.2, lw=0)
+    return pts
+
+
 def configurations_figure(traj: Trajectory, count: int = 6):
     tg = traj.problem.targets
     nodes = np.unique(np.linspace(0, tg.nodes - 1, min(count, tg.nodes)).round().astype(int))
@@ -102,7 +139,8 @@ def configurations_figure(traj: Trajectory, count: int = 6):
     sel = tg.positions[nodes]
     ax.quiver(*sel.T, *(tg.directions[nodes] * scale).T, color="tab:red", lw=1.5, label="target direction a_t")
     ax.plot([0], [0], [0], "ks", ms=6, label="base")
-    _equal_axes_3d(ax, np.vstack(every + [tg.positions]))
+    obstacles = draw_obstacles(ax, traj.problem.scene)
+    _equal_axes_3d(ax, np.vstack(every + [tg.positions] + ([np.array(obstacles)] if obstacles else [])))
     ax.set_title(f"{traj.problem.name}: configurations along the path ({traj.planner})")
     ax.legend(loc="upper left", fontsize=8)
     ax.view_init(elev=20, azim=-60)
@@ -138,7 +176,7 @@ def motion_figure(traj: Trajectory):
     """The timed motion of ``traj`` (``traj.motion``) against time."""
     m = traj.motion
     arm = traj.problem.arm
-    panels = 2 + (2 if m.cables is not None else 0)
+    panels = 2 + (2 if m.cables is not None else 0) + (1 if m.clearance_m is not None else 0)
     fig, axes = plt.subplots(panels, 1, figsize=(8, 2.3 * panels + 0.6), sharex=True, constrained_layout=True)
     t = m.t
     approach_end = float(t[m.node_rows[0]])
@@ -166,6 +204,12 @@ def motion_figure(traj: Trajectory):
         if m.cable_speed_limit is not None:
             for sign in (1, -1):
                 axes[3].axhline(sign * m.cable_speed_limit * 1e3, color="k", lw=1.1)
+    if m.clearance_m is not None:
+        ax = axes[-1]
+        ax.plot(t, m.clearance_m * 1e3, "-", color="tab:purple", lw=1.2, label="clearance (chain)")
+        ax.axhline(traj.problem.scene.margin * 1e3, color="k", lw=1.1, ls="--", label="margin")
+        ax.set_ylabel("clearance [mm]")
+        ax.legend(loc="upper right", fontsize=7)
     for ax in axes:
         ax.axvspan(0, approach_end, color="tab:orange", alpha=0.12, lw=0)
         ax.grid(True, alpha=0.3)
@@ -256,7 +300,8 @@ def animation_gif(
     (seg_pts,) = ax.plot([], [], [], "o", color="tab:blue", ms=3)
     (tip_line,) = ax.plot([], [], [], "-", color="tab:orange", lw=1.5, label="tip path")
     ax.plot([0], [0], [0], "ks", ms=5)
-    _equal_axes_3d(ax, np.vstack([pts.reshape(-1, 3), tg.positions]))
+    obstacles = draw_obstacles(ax, problem.scene)
+    _equal_axes_3d(ax, np.vstack([pts.reshape(-1, 3), tg.positions] + ([np.array(obstacles)] if obstacles else [])))
     ax.legend(loc="upper left", fontsize=8)
     ax.view_init(elev=20, azim=-60)
     title = ax.set_title("")
