@@ -129,47 +129,18 @@ def point_segment(x, a, b):
 
 
 def segment_segment(p1, q1, p2, q2) -> np.ndarray:
-    """Distance between segments ``p1 q1`` and ``p2 q2`` (..., 3), exact (Ericson's clamped closest points)."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
-    c, b = _dot(d1, r), _dot(d1, d2)
-    denom = a * e - b * b
-    safe = lambda v: np.where(v > 0, v, 1.0)  # noqa: E731
-    s = np.where(denom > 1e-300 * np.maximum(a * e, 1e-300), np.clip((b * f - c * e) / safe(denom), 0, 1), 0.0)
-    s = np.where(a > 0, s, 0.0)
-    t = np.where(e > 0, (b * s + f) / safe(e), 0.0)
-    # t outside [0, 1]: clamp it and recompute s for that t
-    t_lo, t_hi = t < 0, t > 1
-    t = np.clip(t, 0.0, 1.0)
-    s = np.where(t_lo & (a > 0), np.clip(-c / safe(a), 0, 1), s)
-    s = np.where(t_hi & (a > 0), np.clip((b - c) / safe(a), 0, 1), s)
-    gap = (p1 + s[..., None] * d1) - (p2 + t[..., None] * d2)
-    dist = np.linalg.norm(gap, axis=-1)
-    # the end points against the other segment as well: exact also for (near-)parallel segments
-    ends = np.stack(
-        [
-            point_segment(p1, p2, q2)[0],
-            point_segment(q1, p2, q2)[0],
-            point_segment(p2, p1, q1)[0],
-            point_segment(q2, p1, q1)[0],
-        ],
-        axis=-1,
-    )
-    return np.minimum(dist, ends.min(axis=-1))
+    """Distance between segments ``p1 q1`` and ``p2 q2`` (P, 3), exact (see :func:`closest_segments`)."""
+    return closest_segments(p1, q1, p2, q2)[0]
 
 
-def segment_box(a, b, center, rotation, half) -> np.ndarray:
-    """Distance between segments ``a b`` (P, 3) and a box (its centre, axes (3, 3), half sizes (3,)); 0 inside.
+def _box_candidates(la: np.ndarray, ld: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """(P, 15) segment parameters among which the closest point to a box lies (box frame, half sizes ``h``).
 
-    In the box's frame the squared distance of ``a + t (b - a)`` is the sum of
+    The squared distance of ``la + t ld`` to the box is the sum of
     ``max(|x_i(t)| - h_i, 0)^2``: convex and piecewise quadratic in ``t``, its
     pieces bounded where ``x_i(t) = +/- h_i``.  Its minimum over ``[0, 1]`` is
-    at an end, a bound, or the minimiser of a piece: all are candidates.
+    at an end, a bound, or the minimiser of a piece.
     """
-    rot = np.asarray(rotation, dtype=float)
-    la = (a - center) @ rot  # in the box's axes
-    ld = (b - a) @ rot
-    h = np.asarray(half, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         bounds = np.concatenate([(h - la) / ld, (-h - la) / ld], axis=-1)  # (P, 6)
     bounds = np.where(np.isfinite(bounds) & (bounds > 0) & (bounds < 1), bounds, 0.0)
@@ -182,11 +153,27 @@ def segment_box(a, b, center, rotation, half) -> np.ndarray:
     den = np.sum(sign**2 * ld[:, None, :] ** 2, axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
         tstar = np.where(den > 0, num / den, mids)
-    tstar = np.clip(tstar, knots[:, :-1], knots[:, 1:])
-    cand = np.concatenate([knots, tstar], axis=-1)  # (P, 15)
-    pts = la[:, None, :] + cand[..., None] * ld[:, None, :]
-    out = np.maximum(np.abs(pts) - h, 0.0)
-    return np.sqrt(np.sum(out**2, axis=-1)).min(axis=-1)
+    return np.concatenate([knots, np.clip(tstar, knots[:, :-1], knots[:, 1:])], axis=-1)
+
+
+def _box_closest(a, b, ob: Obstacle):
+    """For links ``a b`` (L, 3) and a box: the distance, the link parameter and the gap vector (box frame)."""
+    rot = np.asarray(ob.rotation, dtype=float)
+    h = 0.5 * np.asarray(ob.size)
+    la, ld = (a - np.asarray(ob.center)) @ rot, (b - a) @ rot  # in the box's axes
+    ts = _box_candidates(la, ld, h)
+    pts = la[:, None, :] + ts[..., None] * ld[:, None, :]
+    gap = pts - np.clip(pts, -h, h)
+    dist = np.linalg.norm(gap, axis=-1)
+    k = dist.argmin(axis=-1)
+    idx = np.arange(len(a))
+    return dist[idx, k], ts[idx, k], gap[idx, k]
+
+
+def segment_box(a, b, center, rotation, half) -> np.ndarray:
+    """Distance between segments ``a b`` (P, 3) and a box (its centre, axes (3, 3), half sizes (3,)); 0 inside."""
+    ob = Obstacle("box", center=tuple(center), size=tuple(2 * np.asarray(half)), rotation=rotation)
+    return _box_closest(a, b, ob)[0]
 
 
 def link_obstacle_distances(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.ndarray:
@@ -270,7 +257,7 @@ def checks_anything(scene: Scene | None) -> bool:
 
 
 # ------------------------------------------------------- gradients, for planners
-def _closest_segments(p1, q1, p2, q2):
+def closest_segments(p1, q1, p2, q2):
     """Distance between segments and the parameters ``(s, t)`` of the closest points, (P,) each.
 
     The interior solution (Ericson's clamped one) and the four ends against
@@ -285,10 +272,8 @@ def _closest_segments(p1, q1, p2, q2):
     s = np.where(denom > 1e-300, np.clip((b * f - c * e) / safe(denom), 0, 1), 0.0)
     t = np.clip(np.where(e > 0, (b * s + f) / safe(e), 0.0), 0, 1)
     s = np.clip(np.where(a > 0, (b * t - c) / safe(a), 0.0), 0, 1)
-    cands_s = [s, np.zeros_like(s), np.ones_like(s)]
-    cands_t = [t]
     ds, ts = [], []
-    for ss in cands_s:  # s fixed: the best t
+    for ss in (s, np.zeros_like(s), np.ones_like(s)):  # s fixed: the best t
         w = p1 + ss[..., None] * d1
         tt = np.clip(np.where(e > 0, _dot(w - p2, d2) / safe(e), 0.0), 0, 1)
         ds.append(np.linalg.norm(w - (p2 + tt[..., None] * d2), axis=-1))
@@ -298,7 +283,6 @@ def _closest_segments(p1, q1, p2, q2):
         ss = np.clip(np.where(a > 0, _dot(w - p1, d1) / safe(a), 0.0), 0, 1)
         ds.append(np.linalg.norm((p1 + ss[..., None] * d1) - w, axis=-1))
         ts.append((ss, tt))
-    del cands_t
     dist = np.stack(ds, axis=-1)
     k = dist.argmin(axis=-1)
     idx = np.arange(len(k))
@@ -308,33 +292,10 @@ def _closest_segments(p1, q1, p2, q2):
 
 
 def _box_witness(a, b, ob: Obstacle):
-    """For links ``a b`` (L, 3) and a box: signed-free distance, the link parameter and the unit normal."""
-    rot = np.asarray(ob.rotation, dtype=float)
-    h = 0.5 * np.asarray(ob.size)
-    la, ld = (a - np.asarray(ob.center)) @ rot, (b - a) @ rot
-    ts = np.linspace(0.0, 1.0, 3)[None, :].repeat(len(a), 0)
-    # the exact minimiser: refine among the candidates of segment_box
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bounds = np.concatenate([(h - la) / ld, (-h - la) / ld], axis=-1)
-    bounds = np.where(np.isfinite(bounds) & (bounds > 0) & (bounds < 1), bounds, 0.0)
-    knots = np.sort(np.concatenate([np.zeros((len(la), 1)), bounds, np.ones((len(la), 1))], axis=-1), axis=-1)
-    mids = 0.5 * (knots[:, :-1] + knots[:, 1:])
-    x = la[:, None, :] + mids[..., None] * ld[:, None, :]
-    sign = np.where(x > h, 1.0, np.where(x < -h, -1.0, 0.0))
-    off = la[:, None, :] - sign * h
-    num = -np.sum(sign**2 * ld[:, None, :] * off, axis=-1)
-    den = np.sum(sign**2 * ld[:, None, :] ** 2, axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tstar = np.where(den > 0, num / den, mids)
-    ts = np.concatenate([knots, np.clip(tstar, knots[:, :-1], knots[:, 1:])], axis=-1)
-    pts = la[:, None, :] + ts[..., None] * ld[:, None, :]
-    gap = pts - np.clip(pts, -h, h)
-    dist = np.linalg.norm(gap, axis=-1)
-    k = dist.argmin(axis=-1)
-    idx = np.arange(len(a))
-    g = gap[idx, k]
-    n = g / np.where(dist[idx, k] > 0, dist[idx, k], 1.0)[:, None]
-    return dist[idx, k], ts[idx, k], n @ rot.T
+    """For links ``a b`` (L, 3) and a box: the distance, the link parameter and the unit normal (base frame)."""
+    dist, t, gap = _box_closest(a, b, ob)
+    n = gap / np.where(dist > 0, dist, 1.0)[:, None]
+    return dist, t, n @ np.asarray(ob.rotation, dtype=float).T
 
 
 def clearance_rows(scene: Scene, centres: np.ndarray, jac: np.ndarray, within: float):
@@ -367,7 +328,7 @@ def clearance_rows(scene: Scene, centres: np.ndarray, jac: np.ndarray, within: f
             add((d < within) & (dist > 0), d, t, n)
         elif ob.kind == "capsule":
             pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)
-            dist, s, t = _closest_segments(a, b, pa, pb)
+            dist, s, t = closest_segments(a, b, pa, pb)
             w = a + s[:, None] * (b - a)
             o = pa + t[:, None] * (pb - pa)
             n = (w - o) / np.where(dist > 0, dist, 1.0)[:, None]
@@ -386,7 +347,7 @@ def clearance_rows(scene: Scene, centres: np.ndarray, jac: np.ndarray, within: f
     if scene.self_collision and len(a) > SELF_GAP:
         pairs = near_pairs(a, b, self_pairs(len(a)), within + 2 * r)
         k, l_ = pairs[:, 0], pairs[:, 1]
-        dist, s, t = _closest_segments(a[k], b[k], a[l_], b[l_])
+        dist, s, t = closest_segments(a[k], b[k], a[l_], b[l_])
         d = dist - 2 * r
         for i in np.flatnonzero((d < within) & (dist > 0)):
             wk = a[k[i]] + s[i] * (b[k[i]] - a[k[i]])
