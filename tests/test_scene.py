@@ -276,3 +276,48 @@ def test_no_way_through_is_unreachable_naming_the_closest_pair(tmp_path, capsys)
     out = capsys.readouterr().out
     assert "unreachable" in out and "closest pair there: link" in out and "scene.obstacles[2]" in out
     assert (tmp_path / "out" / "summary.json").is_file()
+
+
+@pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace", "self"])
+def test_clearance_gradients_against_finite_differences(kind):
+    """The envelope-theorem rows of qp against central differences of the exact clearances.
+
+    Step 1e-6 rad: the error is ~ h^2 |c'''| ~ 1e-12 plus round-off 1e-16 / h ~ 1e-10 m/rad; bound 1e-8.
+    """
+    from eqplan.kinematics.body import body_model
+    from eqplan.scene import clearance_rows
+
+    arm = eqplan.load_problem().arm
+    body = body_model(arm)
+    rng = np.random.default_rng({"sphere": 1, "capsule": 2, "box": 3, "halfspace": 4, "self": 5}[kind])
+    checked = 0
+    for _ in range(6):
+        q = rng.uniform(-0.12, 0.12, arm.dof)
+        scene = (
+            Scene((), 0.0, True, 0.02) if kind == "self" else Scene((random_obstacle(rng, kind),), 0.0, False, 0.015)
+        )
+
+        def rows(x, scene=scene):
+            return clearance_rows(scene, *body(x), 1e9)
+
+        values, grads = rows(q)
+        h = 1e-6
+        fd = [(rows(q + h * e)[0] - rows(q - h * e)[0]) / (2 * h) for e in np.eye(arm.dof)]
+        if any(f.shape != values.shape for f in fd):  # a pair touched or parted within h: draw again
+            continue
+        np.testing.assert_allclose(grads, np.stack(fd, axis=-1), atol=1e-8, rtol=0)
+        checked += len(values)
+    assert checked > 20
+
+
+def test_body_model_against_the_chain_and_differences():
+    from eqplan.kinematics.body import body_model
+
+    arm = eqplan.Arm(3, 4, (0.1, 0.07, 0.12), math.radians(15))
+    body = body_model(arm)
+    q = np.random.default_rng(8).uniform(-0.26, 0.26, arm.dof)
+    centres, jac = body(q)
+    np.testing.assert_allclose(centres, chain_joint_centres(arm, q.reshape(3, 2)), atol=1e-14, rtol=0)
+    h = 1e-6
+    fd = np.stack([(body(q + h * e)[0] - body(q - h * e)[0]) / (2 * h) for e in np.eye(arm.dof)], axis=-1)
+    np.testing.assert_allclose(jac, fd, atol=1e-8, rtol=0)  # ~ h^2 |x'''| + 1e-16 / h
