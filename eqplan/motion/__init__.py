@@ -91,14 +91,17 @@ def _sample_times(total: float, period: float, nodes: np.ndarray) -> tuple[np.nd
     grid = np.arange(count + 1) * period
     if total - grid[-1] > MERGE * period:
         grid = np.append(grid, total)
-    else:
-        grid[-1] = max(grid[-1], total) if count else total
+    elif count:
+        grid[-1] = total  # the last grid row, within 5 % of a period of the end, becomes the end
+    elif total > 0:
+        grid = np.array([0.0, total])
     keep = np.ones(len(grid), dtype=bool)
     pos = np.clip(np.searchsorted(grid, nodes), 1, len(grid) - 1)
     for p, tn in zip(pos, nodes, strict=True):
         for j in (p - 1, p):
             if abs(grid[j] - tn) < MERGE * period:
                 keep[j] = False
+    keep[0] = True  # the motion starts at t = 0 whatever the first node's time
     times = np.union1d(grid[keep], nodes)
     return times, np.searchsorted(times, nodes)
 
