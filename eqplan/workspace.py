@@ -50,7 +50,7 @@ MAP_OPTIONS = {"restarts": 0, "search_budget": 100}
 #: A target left closer than this [m, rad] gets :data:`NEAR_RESTARTS` random restarts (within
 #: :data:`NEAR_BUDGET` steps): measured on the paper's arm, the targets a map missed but a long
 #: search reached had been left 1e-11 to 1e-7 m short, stalled on the box.
-POLISH_BELOW = 1e-4
+NEAR_MISS = 1e-4
 NEAR_RESTARTS = 8
 NEAR_BUDGET = 600
 
@@ -175,13 +175,21 @@ def seed_configurations(spec: MapSpec) -> np.ndarray:
 
 
 def chunks(spec: MapSpec, size: int) -> list[dict]:
-    """The map's problems cut into chunks of ``size``: ``{"spec", "first", "count", "seeds"}``."""
+    """The map's problems cut into chunks of ``size``:
+    ``{"spec", "first", "count", "points", "directions", "seeds"}`` (the chunk's own targets and seeds)."""
     seeds = seed_configurations(spec)
-    total = len(seeds)
+    pts, dirs = spec.targets()
     desc = dataclasses.asdict(spec)
     return [
-        {"spec": desc, "first": i, "count": min(size, total - i), "seeds": seeds[i : i + size]}
-        for i in range(0, total, size)
+        {
+            "spec": desc,
+            "first": i,
+            "count": min(size, len(seeds) - i),
+            "points": pts[i : i + size],
+            "directions": dirs[i : i + size],
+            "seeds": seeds[i : i + size],
+        }
+        for i in range(0, len(seeds), size)
     ]
 
 
@@ -198,8 +206,7 @@ def solve_chunk(chunk: dict) -> dict[str, Any]:
     spec = MapSpec(**chunk["spec"])
     arm = spec.build_arm()
     first, count = chunk["first"], chunk["count"]
-    pts, dirs = spec.targets()
-    pts, dirs = pts[first : first + count], dirs[first : first + count]
+    pts, dirs = np.asarray(chunk["points"], dtype=float), np.asarray(chunk["directions"], dtype=float)
     opts = QPOptions(**spec.options)
     start = np.asarray(spec.start, dtype=float)
     problem = problem_from_dict(
@@ -236,7 +243,7 @@ def solve_chunk(chunk: dict) -> dict[str, Any]:
             rng = np.random.default_rng((opts.seed, first + k))  # the problem's own stream
             q1, ok, it2, ep, ed = _reach(solver, origin, pts[k], dirs[k], (lb, ub), opts, rng, (q1, ep, ed))
             it += it2
-        if not ok and ep < POLISH_BELOW and ed < POLISH_BELOW:
+        if not ok and ep < NEAR_MISS and ed < NEAR_MISS:
             # nearly there but stalled (on the box, near a singular pose): seeded random restarts,
             # which the long searches that reached such targets needed
             rng = np.random.default_rng((opts.seed, first + k, 1))
