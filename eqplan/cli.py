@@ -379,7 +379,7 @@ def cmd_workspace(args) -> int:
 
     from . import workspace as ws
     from .parallel import run_chunks
-    from .problem import load_problem
+    from .problem import load_problem, unit_vector
     from .results import write_atomically
 
     problem = load_problem(args.problem)
@@ -398,7 +398,7 @@ def cmd_workspace(args) -> int:
             d = np.zeros(0)
         if d.shape != (3,) or not np.all(np.isfinite(d)) or not np.abs(d).max() > 0:
             raise UsageError(f"--direction {args.direction!r}: expected three numbers x,y,z, not all zero")
-        directions = (d / np.abs(d).max() / np.linalg.norm(d / np.abs(d).max()))[None]
+        directions = unit_vector(d)[None]
     else:
         if args.directions < 1:
             raise UsageError(f"--directions {args.directions}: expected a whole number >= 1")

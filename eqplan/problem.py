@@ -180,7 +180,7 @@ class _Reader:
         return out
 
 
-def _unit(v):
+def unit_vector(v):
     """``v / |v|``, scaled first so that no square overflows or underflows."""
     v = v / np.abs(v).max()
     return v / np.linalg.norm(v)
@@ -235,8 +235,8 @@ def _start(path, data, arm: Arm) -> np.ndarray:
 def _arc(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
     center = r.vector("center")
     radius = r.vector("radius_vector", nonzero=True)
-    normal = _unit(r.vector("normal", nonzero=True))
-    if np.linalg.norm(np.cross(normal, _unit(radius))) < 1e-9:
+    normal = unit_vector(r.vector("normal", nonzero=True))
+    if np.linalg.norm(np.cross(normal, unit_vector(radius))) < 1e-9:
         r.fail("radius_vector", f"must not be parallel to normal {list(normal)}, found {list(radius)}")
     ang = r.get("angle_deg")
     if not isinstance(ang, list) or len(ang) != 2:
@@ -250,7 +250,7 @@ def _arc(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
     # Rodrigues, paper eq. 26:  exp(eta [n]x) = I + sin(eta) [n]x + (1 - cos(eta)) [n]x^2
     kr, kkr = k @ radius, k @ (k @ radius)
     pos = center + radius + np.sin(eta)[:, None] * kr + (1 - np.cos(eta))[:, None] * kkr
-    direction = _unit(r.vector("direction", nonzero=True))
+    direction = unit_vector(r.vector("direction", nonzero=True))
     return pos, np.tile(direction, (nodes, 1)), nodes
 
 
@@ -266,12 +266,12 @@ def _waypoints(r: _Reader) -> tuple[np.ndarray, np.ndarray, int]:
     if has_one == has_many:
         r.fail("direction", "give exactly one of `direction` (for all points) or `directions` (one per point)")
     if has_one:
-        d = np.tile(_unit(r.vector("direction", nonzero=True)), (nodes, 1))
+        d = np.tile(unit_vector(r.vector("direction", nonzero=True)), (nodes, 1))
     else:
         ds = r.get("directions")
         if not isinstance(ds, list) or len(ds) != nodes:
             r.fail("directions", f"expected a list of {nodes} directions (one per point), found {ds!r}")
-        d = np.array([_unit(r.vector("directions", x, nonzero=True)) for x in ds])
+        d = np.array([unit_vector(r.vector("directions", x, nonzero=True)) for x in ds])
     return pos, d, nodes
 
 
@@ -379,7 +379,7 @@ def _obstacle(path, t, i: int) -> Obstacle:
             kind, center=tuple(r.vector("center")), size=tuple(size), rotation=tuple(map(tuple, rot)), name=name
         )
     return Obstacle(
-        kind, center=tuple(r.vector("point")), normal=tuple(_unit(r.vector("normal", nonzero=True))), name=name
+        kind, center=tuple(r.vector("point")), normal=tuple(unit_vector(r.vector("normal", nonzero=True))), name=name
     )
 
 
