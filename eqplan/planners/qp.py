@@ -520,8 +520,6 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
             strategies["search"] += 1
         out[k] = q1
         node_it[k] = it
-        if ok and solver.clear is not None and not solver.clear.free(q1):
-            ok = False  # never: every accepted step is free; a guard for the message below
         if ok:
             q = q1
             history.append((k, q1))
