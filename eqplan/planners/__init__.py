@@ -112,7 +112,7 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     plan = _sanitised(plan, problem)
     measured = measure(problem.arm, plan.active, problem.targets, problem.scene)
     tol = _tolerance(opts)
-    outside = _outside_limits(problem, plan, measured, getattr(opts, "limits", "box"))
+    outside = _outside_limits(measured, getattr(opts, "limits", "box"))
     if outside and plan.status is not Status.FAILED:
         plan.status, plan.message = Status.FAILED, outside
     if plan.status is Status.OK:
@@ -147,7 +147,7 @@ def retime(traj: Trajectory, settings=None, **motion) -> Trajectory:
     return dataclasses.replace(traj, motion=timed, motion_time_s=time.perf_counter() - t0)
 
 
-def _outside_limits(problem: Problem, plan: Plan, measured, mode: str) -> str:
+def _outside_limits(measured, mode: str) -> str:
     """A message naming the nodes outside the planner's limits, or ''."""
     if mode == "box":
         excess = measured.box_violation_deg
