@@ -170,12 +170,6 @@ def _box_closest(a, b, ob: Obstacle):
     return dist[idx, k], ts[idx, k], gap[idx, k]
 
 
-def segment_box(a, b, center, rotation, half) -> np.ndarray:
-    """Distance between segments ``a b`` (P, 3) and a box (its centre, axes (3, 3), half sizes (3,)); 0 inside."""
-    ob = Obstacle("box", center=tuple(center), size=tuple(2 * np.asarray(half)), rotation=rotation)
-    return _box_closest(a, b, ob)[0]
-
-
 def link_obstacle_distances(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.ndarray:
     """Distances (L,) between links ``a b`` (L, 3) and one obstacle (signed for a halfspace)."""
     if ob.kind == "sphere":
@@ -184,7 +178,7 @@ def link_obstacle_distances(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.nd
         pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)
         return np.maximum(segment_segment(a, b, pa, pb) - ob.radius, 0.0)
     if ob.kind == "box":
-        return segment_box(a, b, np.asarray(ob.center), ob.rotation, 0.5 * np.asarray(ob.size))
+        return _box_closest(a, b, ob)[0]
     if ob.kind == "halfspace":
         n, p = np.asarray(ob.normal), np.asarray(ob.center)
         return np.minimum((a - p) @ n, (b - p) @ n)
