@@ -26,7 +26,7 @@ verification, from the 2Nn-axis chain (:func:`chain_joint_centres`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -71,7 +71,6 @@ class Scene:
     """Links at least 3 apart must keep the margin from each other too."""
     link_radius: float = 0.0
     """Radius of the capsule around each link [m] (``[arm] link_radius``)."""
-    extra: dict = field(default_factory=dict, compare=False)
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
