@@ -17,7 +17,7 @@ obstacle between two configurations), so the *exact* clearance of the new
 configuration is computed after the step, and a step that would go below the
 margin is halved until it does not (or refused).  A configuration is
 accepted only with its exact clearance at least the margin; the closed-form
-joint centres used here equal the chain's to 1e-15 m, and every plan is
+joint centres used here equal the chain's to 1e-13 m, and every plan is
 measured again on the chain afterwards.
 """
 
@@ -25,8 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kinematics.body import body_model
-from ..scene import clearance, clearance_rows
+from ..constraints.clearance import BodyClearance
 
 #: Pairs closer than margin + this [m] get a row in each step's QP.
 INFLUENCE = 0.1
@@ -40,29 +39,38 @@ class ClearanceConstraint:
     """The rows of one step and the exact check of a configuration, for one problem's scene."""
 
     def __init__(self, problem):
-        self.scene = problem.scene
+        self.body = BodyClearance(problem)
         self.margin = problem.scene.margin
-        self.body = body_model(problem.arm)
-        self.checks = 0
+        self._last = (None, None)  # (q, (clearances, gradients)): a step's end is checked, then linearised
+
+    def _near(self, q):
+        """The clearances below ``margin + INFLUENCE`` at ``q`` and their gradients (cached for the last ``q``)."""
+        last, near = self._last
+        if last is None or not np.array_equal(last, q):
+            self.body.checks += 1
+            near = self.body.linearise(q, self.margin + INFLUENCE)
+            self._last = (np.array(q, dtype=float), near)
+        return near
+
+    @property
+    def checks(self) -> int:
+        return self.body.checks
 
     def value(self, q) -> float:
         """The exact clearance of the flat configuration ``q`` [m]."""
-        self.checks += 1
-        centres, _ = self.body(q)
-        return clearance(self.scene, centres).clearance
+        return self.body.minimum(q).clearance
 
     def free(self, q) -> bool:
-        return self.value(q) >= self.margin
+        values, _ = self._near(q)
+        return not len(values) or values.min() >= self.margin
 
     def rows(self, q) -> tuple[np.ndarray | None, np.ndarray | None]:
         """``(G, h)`` with ``G dq <= h`` for the pairs near contact, or ``(None, None)``."""
-        centres, jac = self.body(q)
-        values, grads = clearance_rows(self.scene, centres, jac, self.margin + INFLUENCE)
+        values, grads = self._near(q)
         if not len(values):
             return None, None
         return -grads, DAMPER * (values - self.margin)
 
     def nearest(self, q):
         """The :class:`eqplan.scene.Nearest` pair of ``q``."""
-        centres, _ = self.body(q)
-        return clearance(self.scene, centres)
+        return self.body.minimum(q)

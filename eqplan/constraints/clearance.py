@@ -1,0 +1,226 @@
+"""The body's clearance (ARM.md section 7) as a constraint: ``clearance_i(q) >= margin`` for every pair.
+
+A pair is a link and an obstacle, or two links at least 3 apart (with
+``self_collision``).  Its clearance is the distance of :mod:`.distance`
+less the radii (``link_radius``, and a sphere's or capsule's radius).  A
+broad phase keeps only the pairs that can matter: from each link's
+midpoint and half length and each obstacle's bounding sphere, a lower and
+an upper bound of the pair's clearance; pairs whose lower bound is above
+the threshold asked for (or above the least upper bound, for the exact
+minimum) are skipped.
+
+``qp`` linearises the pairs near contact into rows of its step
+(:meth:`BodyClearance.linearise`); ``nlp`` constrains the same expressions
+symbolically (:meth:`BodyClearance.symbolic`); both check configurations
+with :meth:`BodyClearance.minimum`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..kinematics.body import body_model, centres_sym
+from ..scene import SELF_GAP, Nearest, self_pairs
+from .distance import KERNELS, pair_kernel
+
+
+@dataclass
+class Pairs:
+    """Pairs of one kernel: the link, the other link or obstacle, their rows and clearance offsets."""
+
+    kernel: str
+    link: np.ndarray
+    """(P,) link index k (the link is joint centres k, k + 1)."""
+    other: np.ndarray
+    """(P,) the other link l, or the obstacle's index."""
+    rows: np.ndarray
+    """(P, width) kernel inputs."""
+    offset: np.ndarray
+    """(P,) subtracted from the distance: the radii."""
+    self: bool = False
+
+
+class BodyClearance:
+    """The clearance pairs of one problem's scene; all lengths in [m], angles in [rad].
+
+    Thread-safe: it holds no state between calls but a check counter.
+    """
+
+    def __init__(self, problem):
+        self.arm = problem.arm
+        self.scene = problem.scene
+        self.margin = self.scene.margin
+        self.r = self.scene.link_radius
+        self.body = body_model(problem.arm)
+        self.links = self.arm.segments * self.arm.joints_per_segment
+        self.checks = 0
+        groups: dict[str, list] = {"segment_segment": [], "segment_box": [], "segment_halfspace": []}
+        self.names = []
+        # per obstacle: its kernel, the kernel's parameters after the link's points, the radius to
+        # subtract, and a bounding sphere (centre, extent) of its core; a halfspace: point and normal
+        for j, ob in enumerate(self.scene.obstacles):
+            self.names.append(ob.name or ob.kind)
+            if ob.kind == "sphere":
+                c = np.asarray(ob.center, dtype=float)
+                groups["segment_segment"].append((j, np.concatenate([c, c]), ob.radius, c, 0.0))
+            elif ob.kind == "capsule":
+                a, b = np.asarray(ob.a, dtype=float), np.asarray(ob.b, dtype=float)
+                par, mid = np.concatenate([a, b]), 0.5 * (a + b)
+                groups["segment_segment"].append((j, par, ob.radius, mid, 0.5 * np.linalg.norm(b - a)))
+            elif ob.kind == "box":
+                rot = np.asarray(ob.rotation, dtype=float)
+                half = 0.5 * np.asarray(ob.size, dtype=float)
+                par = np.concatenate([ob.center, rot.reshape(-1, order="F"), half])
+                groups["segment_box"].append((j, par, 0.0, np.asarray(ob.center, dtype=float), np.linalg.norm(half)))
+            else:
+                par = np.concatenate([ob.center, ob.normal]).astype(float)
+                groups["segment_halfspace"].append((j, par, 0.0, par[:3], par[3:]))
+        self.groups = []
+        for kernel, obs in groups.items():
+            if obs:
+                index, par, radius, centre, extent = (np.array(v, dtype=float) for v in zip(*obs, strict=True))
+                self.groups.append((kernel, index.astype(int), par, radius, centre, extent))
+        self.self_pairs = self_pairs(self.links) if self.scene.self_collision and self.links > SELF_GAP else None
+        if self.self_pairs is not None:  # flat index into the links' distance matrix; half lengths' sum
+            k, l_ = self.self_pairs.T
+            self._self_flat = k * self.links + l_
+            self._self_sum = np.zeros((len(k), self.links))
+            self._self_sum[np.arange(len(k)), k] = 1.0
+            self._self_sum[np.arange(len(k)), l_] = 1.0
+
+    # ---------------------------------------------------------------- pairs
+    def pairs(self, centres: np.ndarray, within: float | None) -> list[Pairs]:
+        """The pairs of the body with joint centres (K, 3) whose clearance may be below ``within``.
+
+        ``within=None``: the pairs that may set the least clearance.
+        """
+        a, b = centres[:-1], centres[1:]
+        mid = 0.5 * (a + b)
+        d = b - a
+        half = 0.5 * np.sqrt(np.einsum("li,li->l", d, d))
+        bounds = []  # per group: lower and upper bounds (L, O) of the clearances
+        for kernel, _, _, radius, centre, extent in self.groups:
+            if kernel == "segment_halfspace":  # the midpoint's signed distance, less the half length
+                upper = mid @ extent.T - np.einsum("oi,oi->o", centre, extent) - self.r
+                lower = upper - half[:, None]
+            else:
+                g = mid[:, None, :] - centre[None]
+                upper = np.sqrt(np.einsum("loi,loi->lo", g, g)) - (radius + self.r)
+                lower = upper - half[:, None] - extent
+            bounds.append((lower, upper))
+        sp = self.self_pairs
+        if sp is not None:
+            g = mid[:, None, :] - mid[None]
+            gap = np.sqrt(np.einsum("kli,kli->kl", g, g)).ravel()[self._self_flat] - 2 * self.r
+            s_lower = gap - self._self_sum @ half
+        limit = within
+        if limit is None:
+            limit = min([u.min() for _, u in bounds] + ([gap.min()] if sp is not None else []))
+        out = []
+        for (kernel, index, par, radius, _, _), (lower, _) in zip(self.groups, bounds, strict=True):
+            k, o = np.nonzero(lower <= limit)
+            if len(k):
+                rows = np.hstack([a[k], b[k], par[o]])
+                out.append(Pairs(kernel, k, index[o], rows, radius[o] + self.r))
+        if sp is not None:
+            keep = sp[s_lower <= limit]
+            if len(keep):
+                k, l_ = keep[:, 0], keep[:, 1]
+                rows = np.hstack([a[k], b[k], a[l_], b[l_]])
+                out.append(Pairs("segment_segment", k, l_, rows, np.full(len(k), 2 * self.r), self=True))
+        return out
+
+    def evaluate(self, centres, within):
+        """``[(pairs, clearances, gradients w.r.t. the points)]`` for the pairs of :meth:`pairs`."""
+        out = []
+        for p in self.pairs(centres, within):
+            res = pair_kernel(p.kernel)(p.rows)
+            out.append((p, res[:, 0] - p.offset, res[:, 1:]))
+        return out
+
+    # ------------------------------------------------------------ checks
+    def minimum(self, q) -> Nearest:
+        """The exact least clearance of the flat configuration ``q`` and its pair."""
+        self.checks += 1
+        centres, _ = self.body(q)
+        return self._nearest(centres, None)
+
+    def _nearest(self, centres, within) -> Nearest | None:
+        best = None
+        for p, c, _ in self.evaluate(centres, within):
+            i = int(np.argmin(c))
+            if best is None or c[i] < best.clearance:
+                other = f"link {int(p.other[i])}" if p.self else self.names[int(p.other[i])]
+                best = Nearest(float(c[i]), int(p.link[i]), other)
+        return best
+
+    def free(self, q) -> bool:
+        """Whether ``q`` keeps the margin (only the pairs that could break it are computed)."""
+        self.checks += 1
+        centres, _ = self.body(q)
+        return all(c.min() >= self.margin for _, c, _ in self.evaluate(centres, self.margin))
+
+    # ------------------------------------------------------------ for qp
+    def linearise(self, q, within: float):
+        """``(c, G)``: clearances (P,) below ``within`` and their gradients (P, 2N) at ``q``."""
+        centres, jac = self.body(q)
+        values, grads = [], []
+        for p, c, g in self.evaluate(centres, within):
+            near = c < within
+            if not near.any():
+                continue
+            k, g = p.link[near], g[near]
+            gq = np.einsum("pi,pij->pj", g[:, 0:3], jac[k]) + np.einsum("pi,pij->pj", g[:, 3:6], jac[k + 1])
+            if p.self:
+                l_ = p.other[near]
+                gq += np.einsum("pi,pij->pj", g[:, 6:9], jac[l_]) + np.einsum("pi,pij->pj", g[:, 9:12], jac[l_ + 1])
+            values.append(c[near])
+            grads.append(gq)
+        if not values:
+            return np.zeros(0), np.zeros((0, self.arm.dof))
+        return np.concatenate(values), np.vstack(grads)
+
+    # ------------------------------------------------------------ for nlp
+    def near(self, q, within: float) -> list[Pairs]:
+        """The pairs of ``q`` whose clearance is below ``within`` (for the NLP's constraints)."""
+        centres, _ = self.body(q)
+        out = []
+        for p, c, _ in self.evaluate(centres, within):
+            keep = c < within
+            if keep.any():
+                out.append(Pairs(p.kernel, p.link[keep], p.other[keep], p.rows[keep], p.offset[keep], p.self))
+        return out
+
+    def symbolic(self, q: ca.MX, pairs: list[Pairs]) -> ca.MX:
+        """The clearances of ``pairs`` as an expression of one node's flat angles ``q`` (the same
+        kernels as :meth:`linearise`, with the joint centres of the equivalent arm)."""
+        centres = _centres_function(self.arm)(q)  # (K, 3)
+        out = []
+        for p in pairs:
+            build, points, _ = KERNELS[p.kernel]
+            f = build()
+            dist = ca.Function(p.kernel + "_value", [f.sx_in(0)], [f(f.sx_in(0))[0]])
+            for i in range(len(p.link)):
+                k = int(p.link[i])
+                pts = [centres[k, :].T, centres[k + 1, :].T]
+                if p.self:
+                    l_ = int(p.other[i])
+                    pts += [centres[l_, :].T, centres[l_ + 1, :].T]
+                    rest = []
+                else:
+                    rest = [ca.DM(p.rows[i, 6:])]
+                out.append(dist(ca.vertcat(*pts, *rest)) - p.offset[i])
+        return ca.vertcat(*out) if out else ca.MX(0, 1)
+
+
+_centres_functions: dict = {}
+
+
+def _centres_function(arm) -> ca.Function:
+    if arm not in _centres_functions:
+        q = arm.q_sym
+        _centres_functions[arm] = ca.Function("centres", [q], [centres_sym(arm, q)])
+    return _centres_functions[arm]
