@@ -15,7 +15,10 @@ meet).  Every distance here is exact, in closed form or over a finite set
 of candidates (a segment against a box: the ends, the parameters where the
 segment crosses a face plane, and the minimiser of each quadratic piece in
 between), vectorised over all pairs with numpy; the tests compare them with
-coal's to 1e-9 m.
+coal's to 1e-9 m.  This is the verifier's implementation (every plan and
+motion is measured with it on the chain's joint centres); the planners use
+the same distances written in CasADi (:mod:`eqplan.constraints.distance`),
+an independent implementation checked against coal too.
 
 Joint centres come from the equivalent arm in closed form
 (:func:`joint_centres`: the position after ``j`` bends of a segment is the
@@ -249,7 +252,7 @@ def checks_anything(scene: Scene | None) -> bool:
     return scene is not None and (bool(scene.obstacles) or (scene.self_collision and scene.link_radius > 0))
 
 
-# ------------------------------------------------------- gradients, for planners
+# ------------------------------------------------------- closest points of two segments
 def closest_segments(p1, q1, p2, q2):
     """Distance between segments and the parameters ``(s, t)`` of the closest points, (P,) each.
 
@@ -282,74 +285,3 @@ def closest_segments(p1, q1, p2, q2):
     s_all = np.stack([x[0] for x in ts], axis=-1)[idx, k]
     t_all = np.stack([x[1] for x in ts], axis=-1)[idx, k]
     return dist[idx, k], s_all, t_all
-
-
-def _box_witness(a, b, ob: Obstacle):
-    """For links ``a b`` (L, 3) and a box: the distance, the link parameter and the unit normal (base frame)."""
-    dist, t, gap = _box_closest(a, b, ob)
-    n = gap / np.where(dist > 0, dist, 1.0)[:, None]
-    return dist, t, n @ np.asarray(ob.rotation, dtype=float).T
-
-
-def clearance_rows(scene: Scene, centres: np.ndarray, jac: np.ndarray, within: float):
-    """The pairs whose clearance is below ``within`` [m]: clearances (P,) and their gradients (P, 2N).
-
-    Gradients by the envelope theorem: the derivative of a distance between
-    convex sets is the unit normal at the closest points, applied to the
-    closest point's motion, ``n . ((1 - t) J_k + t J_{k+1})`` for a link (and
-    the difference of two such for a pair of links).  Pairs whose sets meet
-    (no normal) get no row; a planner never lets a configuration get there.
-    """
-    a, b = centres[:-1], centres[1:]
-    ja, jb = jac[:-1], jac[1:]
-    r = scene.link_radius
-    values, grads = [], []
-
-    def add(mask, d, t, n, sign=1.0):
-        for k in np.flatnonzero(mask):
-            jw = (1 - t[k]) * ja[k] + t[k] * jb[k]
-            values.append(d[k])
-            grads.append(sign * (n[k] @ jw))
-
-    for ob in scene.obstacles:
-        if ob.kind == "sphere":
-            c = np.asarray(ob.center)
-            dist, t = point_segment(c, a, b)
-            w = a + t[:, None] * (b - a)
-            n = (w - c) / np.where(dist > 0, dist, 1.0)[:, None]
-            d = dist - ob.radius - r
-            add((d < within) & (dist > 0), d, t, n)
-        elif ob.kind == "capsule":
-            pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)
-            dist, s, t = closest_segments(a, b, pa, pb)
-            w = a + s[:, None] * (b - a)
-            o = pa + t[:, None] * (pb - pa)
-            n = (w - o) / np.where(dist > 0, dist, 1.0)[:, None]
-            d = dist - ob.radius - r
-            add((d < within) & (dist > 0), d, s, n)
-        elif ob.kind == "box":
-            dist, t, n = _box_witness(a, b, ob)
-            d = dist - r
-            add((d < within) & (dist > 0), d, t, n)
-        else:  # halfspace: the lower end of the link
-            nrm, p = np.asarray(ob.normal), np.asarray(ob.center)
-            ha, hb = (a - p) @ nrm, (b - p) @ nrm
-            t = np.where(hb < ha, 1.0, 0.0)
-            d = np.minimum(ha, hb) - r
-            add(d < within, d, t, np.broadcast_to(nrm, a.shape))
-    if scene.self_collision and len(a) > SELF_GAP:
-        pairs = near_pairs(a, b, self_pairs(len(a)), within + 2 * r)
-        k, l_ = pairs[:, 0], pairs[:, 1]
-        dist, s, t = closest_segments(a[k], b[k], a[l_], b[l_])
-        d = dist - 2 * r
-        for i in np.flatnonzero((d < within) & (dist > 0)):
-            wk = a[k[i]] + s[i] * (b[k[i]] - a[k[i]])
-            wl = a[l_[i]] + t[i] * (b[l_[i]] - a[l_[i]])
-            n = (wk - wl) / dist[i]
-            jk = (1 - s[i]) * ja[k[i]] + s[i] * jb[k[i]]
-            jl = (1 - t[i]) * ja[l_[i]] + t[i] * jb[l_[i]]
-            values.append(d[i])
-            grads.append(n @ (jk - jl))
-    if not values:
-        return np.zeros(0), np.zeros((0, jac.shape[-1]))
-    return np.array(values), np.array(grads)

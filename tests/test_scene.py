@@ -9,6 +9,7 @@ of a 3 m arm (1e-13 m).
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import coal
 import numpy as np
@@ -80,8 +81,29 @@ def random_obstacle(rng, kind) -> Obstacle:
     return Obstacle("halfspace", center=c, normal=tuple(n / np.linalg.norm(n)))
 
 
+def planner_clearances(arm, scene, centres) -> np.ndarray:
+    """(L,) or (P,) clearances of every link (or link pair) from the planners' CasADi kernels, in link order."""
+    from eqplan.constraints.clearance import BodyClearance
+
+    body = BodyClearance(SimpleNamespace(arm=arm, scene=scene))
+    (pairs, values, _), *rest = body.evaluate(centres, 1e9)  # every pair: one kernel here
+    assert not rest
+    order = np.lexsort((pairs.other, pairs.link))
+    return values[order]
+
+
+def numpy_distances(arm, a, b, ob, r):
+    return link_obstacle_distances(a, b, ob) - r
+
+
+def kernel_distances(arm, a, b, ob, r):
+    return planner_clearances(arm, Scene((ob,), 0.0, False, r), np.vstack([a, b[-1:]]))
+
+
+@pytest.mark.parametrize("ours_of", [numpy_distances, kernel_distances], ids=["numpy", "casadi"])
 @pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])
-def test_link_obstacle_distances_equal_coal(kind):
+def test_link_obstacle_distances_equal_coal(kind, ours_of):
+    """Both implementations: the verifier's (numpy) and the planners' (CasADi kernels)."""
     rng = np.random.default_rng({"sphere": 1, "capsule": 2, "box": 3, "halfspace": 4}[kind])
     arm = eqplan.load_problem().arm
     r = 0.015
@@ -90,7 +112,7 @@ def test_link_obstacle_distances_equal_coal(kind):
         centres = chain_joint_centres(arm, q)
         a, b = centres[:-1], centres[1:]
         ob = random_obstacle(rng, kind)
-        ours = link_obstacle_distances(a, b, ob) - r
+        ours = ours_of(arm, a, b, ob, r)
         g2, t2 = coal_obstacle(ob)
         for k in range(len(a)):
             g1, t1 = capsule_of(a[k], b[k], r)
@@ -98,8 +120,8 @@ def test_link_obstacle_distances_equal_coal(kind):
             if ours[k] + r > 1e-6 or kind == "halfspace":  # separated (coal's halfspaces are signed too)
                 assert ours[k] == pytest.approx(theirs, abs=TOL), (k, ours[k], theirs)
                 compared += 1
-            else:  # the sets meet: the distance between them is 0, coal reports a penetration
-                assert ours[k] == -r and theirs <= 1e-9
+            else:  # the sets meet: the distance between them is 0 (to 1e-150 m), coal reports a penetration
+                assert ours[k] == pytest.approx(-r, abs=1e-15) and theirs <= 1e-9
     assert compared > 100
 
 
@@ -139,6 +161,8 @@ def test_self_distances_equal_coal_on_a_curled_arm():
         assert d - 2 * r == pytest.approx(theirs, abs=TOL), (k, l_)
     near = clearance(Scene(link_radius=r), centres)
     assert near.clearance == pytest.approx(ours.min() - 2 * r, abs=1e-15)
+    kernels = planner_clearances(arm, Scene(link_radius=r), centres)  # the planners' kernels: the same pairs
+    np.testing.assert_allclose(kernels, ours - 2 * r, atol=1e-14, rtol=0)
     assert near.clearance < 0.1  # the spiral comes back within 10 cm of itself
 
 
@@ -280,15 +304,14 @@ def test_no_way_through_is_unreachable_naming_the_closest_pair(tmp_path, capsys)
 
 @pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace", "self"])
 def test_clearance_gradients_against_finite_differences(kind):
-    """The envelope-theorem rows of qp against central differences of the exact clearances.
+    """The planners' clearance gradients (the kernels' derivatives carried through the body's Jacobian)
+    against central differences of the verifier's exact clearances (numpy, joint centres of the chain).
 
     Step 1e-6 rad: the error is ~ h^2 |c'''| ~ 1e-12 plus round-off 1e-16 / h ~ 1e-10 m/rad; bound 1e-8.
     """
-    from eqplan.kinematics.body import body_model
-    from eqplan.scene import clearance_rows
+    from eqplan.constraints.clearance import BodyClearance
 
     arm = eqplan.load_problem().arm
-    body = body_model(arm)
     rng = np.random.default_rng({"sphere": 1, "capsule": 2, "box": 3, "halfspace": 4, "self": 5}[kind])
     checked = 0
     for _ in range(6):
@@ -297,16 +320,22 @@ def test_clearance_gradients_against_finite_differences(kind):
             Scene((), 0.0, True, 0.02) if kind == "self" else Scene((random_obstacle(rng, kind),), 0.0, False, 0.015)
         )
 
-        def rows(x, scene=scene):
-            return clearance_rows(scene, *body(x), 1e9)
+        values, grads = BodyClearance(SimpleNamespace(arm=arm, scene=scene)).linearise(q, 1e9)
 
-        values, grads = rows(q)
+        def exact(x, scene=scene):  # every pair's clearance, in the order of the planners' pairs
+            centres = chain_joint_centres(arm, x.reshape(-1, 2))
+            a, b = centres[:-1], centres[1:]
+            if kind == "self":
+                p = self_pairs(len(a))
+                return segment_segment(a[p[:, 0]], b[p[:, 0]], a[p[:, 1]], b[p[:, 1]]) - 2 * scene.link_radius
+            return link_obstacle_distances(a, b, scene.obstacles[0]) - scene.link_radius
+
+        np.testing.assert_allclose(values, exact(q), atol=1e-13, rtol=0)
         h = 1e-6
-        fd = [(rows(q + h * e)[0] - rows(q - h * e)[0]) / (2 * h) for e in np.eye(arm.dof)]
-        if any(f.shape != values.shape for f in fd):  # a pair touched or parted within h: draw again
-            continue
-        np.testing.assert_allclose(grads, np.stack(fd, axis=-1), atol=1e-8, rtol=0)
-        checked += len(values)
+        fd = np.stack([(exact(q + h * e) - exact(q - h * e)) / (2 * h) for e in np.eye(arm.dof)], axis=-1)
+        apart = exact(q) > 1e-3  # pairs in contact have no gradient (and no planner goes there)
+        np.testing.assert_allclose(grads[apart], fd[apart], atol=1e-8, rtol=0)
+        checked += int(apart.sum())
     assert checked > 20
 
 

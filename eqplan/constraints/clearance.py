@@ -41,6 +41,9 @@ class Pairs:
     offset: np.ndarray
     """(P,) subtracted from the distance: the radii."""
     self: bool = False
+    """Pairs of links (``other`` is a link), else link and obstacle."""
+    sample: np.ndarray | None = None
+    """(P,) the body (configuration) each pair belongs to."""
 
 
 class BodyClearance:
@@ -93,53 +96,76 @@ class BodyClearance:
 
     # ---------------------------------------------------------------- pairs
     def pairs(self, centres: np.ndarray, within: float | None) -> list[Pairs]:
-        """The pairs of the body with joint centres (K, 3) whose clearance may be below ``within``.
+        """The pairs of bodies with joint centres (..., K, 3) whose clearance may be below ``within``.
 
-        ``within=None``: the pairs that may set the least clearance.
+        ``within=None``: the pairs that may set each body's least clearance.
+        Every pair's :attr:`Pairs.sample` is the index of its body in the
+        flattened leading axes (0 for one body).
         """
-        a, b = centres[:-1], centres[1:]
+        c = centres.reshape(-1, *centres.shape[-2:])
+        a, b = c[:, :-1], c[:, 1:]  # (S, L, 3)
         mid = 0.5 * (a + b)
         d = b - a
-        half = 0.5 * np.sqrt(np.einsum("li,li->l", d, d))
-        bounds = []  # per group: lower and upper bounds (L, O) of the clearances
+        half = 0.5 * np.sqrt(np.einsum("sli,sli->sl", d, d))
+        bounds = []  # per group: lower and upper bounds (S, L, O) of the clearances
         for kernel, _, _, radius, centre, extent in self.groups:
             if kernel == "segment_halfspace":  # the midpoint's signed distance, less the half length
                 upper = mid @ extent.T - np.einsum("oi,oi->o", centre, extent) - self.r
-                lower = upper - half[:, None]
+                lower = upper - half[..., None]
             else:
-                g = mid[:, None, :] - centre[None]
-                upper = np.sqrt(np.einsum("loi,loi->lo", g, g)) - (radius + self.r)
-                lower = upper - half[:, None] - extent
+                g = mid[:, :, None, :] - centre
+                upper = np.sqrt(np.einsum("sloi,sloi->slo", g, g)) - (radius + self.r)
+                lower = upper - half[..., None] - extent
             bounds.append((lower, upper))
         sp = self.self_pairs
         if sp is not None:
-            g = mid[:, None, :] - mid[None]
-            gap = np.sqrt(np.einsum("kli,kli->kl", g, g)).ravel()[self._self_flat] - 2 * self.r
-            s_lower = gap - self._self_sum @ half
-        limit = within
-        if limit is None:
-            limit = min([u.min() for _, u in bounds] + ([gap.min()] if sp is not None else []))
+            g = mid[:, :, None, :] - mid[:, None]
+            flat = np.sqrt(np.einsum("skli,skli->skl", g, g)).reshape(len(c), -1)
+            gap = flat[:, self._self_flat] - 2 * self.r  # (S, P)
+            s_lower = gap - half @ self._self_sum.T
+        if within is None:
+            ups = [u.min(axis=(1, 2)) for _, u in bounds] + ([gap.min(axis=1)] if sp is not None else [])
+            limit = np.min(ups, axis=0)
+        else:
+            limit = np.full(len(c), float(within))
         out = []
         for (kernel, index, par, radius, _, _), (lower, _) in zip(self.groups, bounds, strict=True):
-            k, o = np.nonzero(lower <= limit)
+            s_, k, o = np.nonzero(lower <= limit[:, None, None])
             if len(k):
-                rows = np.hstack([a[k], b[k], par[o]])
-                out.append(Pairs(kernel, k, index[o], rows, radius[o] + self.r))
+                rows = np.hstack([a[s_, k], b[s_, k], par[o]])
+                out.append(Pairs(kernel, k, index[o], rows, radius[o] + self.r, sample=s_))
         if sp is not None:
-            keep = sp[s_lower <= limit]
-            if len(keep):
-                k, l_ = keep[:, 0], keep[:, 1]
-                rows = np.hstack([a[k], b[k], a[l_], b[l_]])
-                out.append(Pairs("segment_segment", k, l_, rows, np.full(len(k), 2 * self.r), self=True))
+            s_, i = np.nonzero(s_lower <= limit[:, None])
+            if len(i):
+                k, l_ = sp[i, 0], sp[i, 1]
+                rows = np.hstack([a[s_, k], b[s_, k], a[s_, l_], b[s_, l_]])
+                out.append(Pairs("segment_segment", k, l_, rows, np.full(len(k), 2 * self.r), True, s_))
         return out
 
     def evaluate(self, centres, within):
-        """``[(pairs, clearances, gradients w.r.t. the points)]`` for the pairs of :meth:`pairs`."""
+        """``[(pairs, clearances, gradients w.r.t. the points)]`` for the pairs of :meth:`pairs`.
+
+        A clearance is the distance between the sets less the link radius
+        (ARM.md section 7): where a link's axis enters a sphere or a capsule
+        the sets meet, and the clearance is ``-link_radius`` with a zero
+        gradient (no planner lets a configuration get there); a halfspace's
+        is signed.
+        """
         out = []
         for p in self.pairs(centres, within):
             res = pair_kernel(p.kernel)(p.rows)
-            out.append((p, res[:, 0] - p.offset, res[:, 1:]))
+            core = res[:, 0] - (p.offset - self._own(p))  # distance between the link's axis and the set
+            meet = core < 0 if p.kernel == "segment_segment" else np.zeros(len(core), dtype=bool)
+            grads = res[:, 1:]
+            if meet.any():
+                core = np.maximum(core, 0.0)
+                grads = np.where(meet[:, None], 0.0, grads)
+            out.append((p, core - self._own(p), grads))
         return out
+
+    def _own(self, p: Pairs) -> float:
+        """The radius of the link's (or the links') own capsule in ``p.offset``."""
+        return 2 * self.r if p.self else self.r
 
     # ------------------------------------------------------------ checks
     def minimum(self, q) -> Nearest:
@@ -162,6 +188,13 @@ class BodyClearance:
         self.checks += 1
         centres, _ = self.body(q)
         return all(c.min() >= self.margin for _, c, _ in self.evaluate(centres, self.margin))
+
+    def free_along(self, centres: np.ndarray) -> np.ndarray:
+        """(S,) whether each body of joint centres (S, K, 3) keeps the margin."""
+        ok = np.ones(len(centres), dtype=bool)
+        for p, c, _ in self.evaluate(centres, self.margin):
+            ok[p.sample[c < self.margin]] = False
+        return ok
 
     # ------------------------------------------------------------ for qp
     def linearise(self, q, within: float):
@@ -191,7 +224,9 @@ class BodyClearance:
         for p, c, _ in self.evaluate(centres, within):
             keep = c < within
             if keep.any():
-                out.append(Pairs(p.kernel, p.link[keep], p.other[keep], p.rows[keep], p.offset[keep], p.self))
+                out.append(
+                    Pairs(p.kernel, p.link[keep], p.other[keep], p.rows[keep], p.offset[keep], p.self, p.sample[keep])
+                )
         return out
 
     def symbolic(self, q: ca.MX, pairs: list[Pairs]) -> ca.MX:

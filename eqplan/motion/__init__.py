@@ -111,7 +111,9 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
 
     settings: the limits and timing (default: the problem's ``[motion]``);
     approach: waypoints (K, N, 2) of a geometric path from the start to the
-    first node (default: the straight line between them).
+    first node, joined by straight lines (default: the straight line between
+    them); each line is timed from rest to rest, so that the motion stays on
+    the lines that were checked for collisions.
     """
     settings = settings or problem.motion
     arm = problem.arm
@@ -122,7 +124,7 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
     period = settings.control_period
 
     # --- timing: the approach (as fast as the limits allow), then the task
-    app = time_optimal(way, settings, cables, arm.joint_limit)
+    app = time_optimal(way, settings, cables, arm.joint_limit, stops=approach is not None)
     t_app, stretch = app.duration, 1.0
     if settings.timing == "task" and app.duration > 0:
         # onto the sample grid, so that with a node time that is a multiple of the period every

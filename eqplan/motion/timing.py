@@ -105,14 +105,15 @@ def rate_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings,
     return rv, ra, rc
 
 
-def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None = None) -> Timed:
+def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None = None, stops: bool = False) -> Timed:
     """The fastest rest-to-rest motion through ``waypoints`` (M+1, 2N) along their path.
 
     The path is the C2 spline through the waypoints where it stays within
     ``box`` (|angle| <= box [rad]), else the shape-preserving curve (see
     :class:`.path.HermitePath`).  Where every coordinate turns back at a
     waypoint, the path stops there: the parts on either side are timed apart,
-    each from rest to rest.
+    each from rest to rest.  ``stops``: stop at every waypoint (the path is
+    then the straight lines between them, exactly).
     """
     w = np.asarray(waypoints, dtype=float)
     keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
@@ -120,7 +121,10 @@ def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None
     if len(w) < 2:
         return Timed(0.0, np.zeros(len(keep)), lambda t: _rest(w[0], len(t)))
     slopes = HermitePath(w).curve.d
-    stops = [0, *[k for k in range(1, len(w) - 1) if not np.any(slopes[k])], len(w) - 1]
+    if stops:
+        stops = list(range(len(w)))
+    else:
+        stops = [0, *[k for k in range(1, len(w) - 1) if not np.any(slopes[k])], len(w) - 1]
     parts = [
         _time_optimal_part(w[a : b + 1], settings, cables, box) for a, b in zip(stops[:-1], stops[1:], strict=True)
     ]

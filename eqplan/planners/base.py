@@ -55,6 +55,9 @@ class Plan:
     unreachable_nodes: list[int] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
     """Planner-specific facts for the summary (options used, solver status...)."""
+    approach: np.ndarray | None = None
+    """(K, N, 2) waypoints [rad] of the collision-free path from the start to the first node
+    (straight lines between them), or None: the straight line (no scene to avoid)."""
 
 
 @dataclass
@@ -94,6 +97,14 @@ class Trajectory:
         if motion is not None and motion.status == "too_fast":
             return Status.TOO_FAST
         return self.plan.status
+
+    @property
+    def approach(self) -> np.ndarray:
+        """(K, N, 2) waypoints [rad] of the path from the start to the first node, joined by straight
+        lines in the active angles: the start, then the first node last (ARM.md section 8's approach)."""
+        if self.plan.approach is not None:
+            return self.plan.approach
+        return np.stack([self.problem.start, self.active[0]])
 
     @property
     def cables(self) -> np.ndarray | None:

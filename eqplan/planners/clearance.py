@@ -3,7 +3,7 @@
 At each Gauss-Newton step, every pair (link and obstacle, or two links at
 least 3 apart) whose clearance is below ``margin + influence`` gives a hard
 row of the step's QP, the clearance linearised by the envelope theorem
-(:func:`eqplan.scene.clearance_rows`):
+(:meth:`eqplan.constraints.clearance.BodyClearance.linearise`):
 
     -g_i . dq <= damper * (c_i(q) - margin)
 

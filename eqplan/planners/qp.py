@@ -77,6 +77,7 @@ from scipy import sparse
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
+from .approach import failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .clearance import HALVINGS, ClearanceConstraint
 from .options import at_least, check_types, one_of, positive
@@ -527,10 +528,27 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
         else:
             unreachable.append(k)
             log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
-    status = Status.UNREACHABLE if unreachable else Status.OK
+    info: dict = {}
+    approach = None
+    if solver.clear is not None and 0 not in unreachable:
+        app = plan_approach(problem, solver.clear.body, out[0], solver.limits)
+        approach = app.waypoints
+        info["approach"] = {"method": app.method, "waypoints": len(app.waypoints), **app.info}
+        if not app.ok:
+            unreachable.insert(0, 0)
+            info["approach"]["why"] = f"no collision-free approach from the start found ({app.method})"
+    crossing = []
+    if solver.clear is not None:  # the lines between consecutive nodes, checked densely too
+        missed = set(unreachable)
+        lines = failing_lines(solver.clear.body, problem.arm, out)
+        crossing = [k for k in lines if k not in missed and k + 1 not in missed]
+        info["node_lines_below_margin"] = crossing
+    status = Status.UNREACHABLE if unreachable else Status.COLLISION if crossing else Status.OK
     if unreachable:
         first = unreachable[0]
         why = refused.get(first, "no configuration found within the search budget")
+        if approach is not None and first == 0 and "why" in info["approach"]:
+            why = info["approach"]["why"]
         if first not in refused and solver.clear is not None:
             near = solver.clear.nearest(out[first])
             why += f"; closest pair there: link {near.link} and {near.other}, {near.clearance:.4g} m"
@@ -538,6 +556,8 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
             f"{len(unreachable)} node(s) not reached within the {opts.limits} limits: {unreachable[:10]}"
             f"; node {first}: {why}"
         )
+    elif crossing:
+        msg = f"every node converged, but the line from node {crossing[0]} to the next breaks the margin"
     else:
         msg = "every node converged"
     return Plan(
@@ -553,7 +573,9 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
             "node_strategies": strategies,
             "refused_nodes": {str(k): v for k, v in sorted(refused.items())},
             **({} if solver.clear is None else {"clearance_checks": solver.clear.checks}),
+            **info,
         },
+        approach=approach,
     )
 
 

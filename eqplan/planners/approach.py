@@ -1,0 +1,188 @@
+"""The approach from the start configuration to the first node: a collision-free path in active angles.
+
+The path is a list of waypoints joined by straight lines in the active
+angles (the motion times each line from rest to rest, so the robot moves
+exactly along it).  When the straight line from the start to the first
+node's configuration keeps the margin, that line is the path.  Otherwise a
+sampling-based planner from OMPL (``RRTConnect`` in the 2N-dimensional box,
+eqplan's exact clearance as the validity check) finds one, OMPL's path
+simplifier shortens and smooths it, and every line of the result is checked
+again densely (:func:`line_free`); a path that fails that check is planned
+again with a finer validity resolution.
+
+Dense checks.  Between two checked configurations of a line no joint centre
+moves more than half the margin (at least :data:`MIN_STEP`): the samples are
+refined until the largest displacement of any joint centre between
+consecutive samples, measured, is within that step.  Every point of a link
+moves at most as far as its two end centres (it is their convex
+combination), so no point of the body moves more than half the margin
+between checks, and the clearance (1-Lipschitz in the body's points against
+an obstacle, 2-Lipschitz against itself) falls at most by that much between
+two samples that keep it.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..scene import joint_centres
+
+log = logging.getLogger(__name__)
+
+#: Smallest check step [m] when the margin is 0 (or tiny).
+MIN_STEP = 1e-3
+#: Samples of one line at most (a longer line is refused as not checkable).
+MAX_SAMPLES = 200_000
+#: OMPL's planning time per attempt [s], and the attempts (each with a 4x finer validity resolution).
+PLAN_TIME = 5.0
+ATTEMPTS = 3
+#: OMPL's validity checking resolution of the first attempt, as a fraction of the box's extent.
+RESOLUTION = 0.01
+#: OMPL's global seed.  OMPL accepts a seed once per process, before its first sample: the
+#: first approach planned in a process is reproducible, later ones continue the same stream.
+OMPL_SEED = 1
+_seeded = False
+_seed_lock = threading.Lock()
+
+
+@dataclass
+class Approach:
+    """A path from the start to the first node."""
+
+    waypoints: np.ndarray
+    """(K, N, 2) configurations [rad], the start first and the first node last; straight lines between."""
+    method: str
+    """``straight`` or the OMPL planner's name."""
+    ok: bool = True
+    """Every line keeps the margin (checked densely)."""
+    info: dict = field(default_factory=dict)
+
+
+def check_step(margin: float) -> float:
+    """Largest joint-centre displacement between two dense checks [m]: half the margin, at least :data:`MIN_STEP`."""
+    return max(0.5 * margin, MIN_STEP)
+
+
+def failing_lines(clear, arm, waypoints: np.ndarray) -> list[int]:
+    """The lines ``i`` (waypoint ``i`` to ``i + 1``) of a path (M, ...) that break the margin at a dense sample.
+
+    All lines are sampled and checked together: per line, the samples are
+    refined until no joint centre moves more than :func:`check_step` between
+    consecutive ones (measured), then every sample's clearance is checked.
+    """
+    w = np.asarray(waypoints, dtype=float).reshape(len(waypoints), -1)
+    if len(w) < 2:
+        return []
+    step = check_step(clear.margin)
+    ends = joint_centres(arm, w.reshape(len(w), -1, 2))
+    need = np.maximum(1, np.ceil(np.linalg.norm(np.diff(ends, axis=0), axis=2).max(axis=1) / step)).astype(int)
+    while True:
+        line = np.repeat(np.arange(len(w) - 1), need + 1)
+        frac = np.concatenate([np.linspace(0.0, 1.0, n + 1) for n in need])
+        q = w[line] + frac[:, None] * (w[line + 1] - w[line])
+        c = joint_centres(arm, q.reshape(len(q), -1, 2))
+        moved = np.linalg.norm(np.diff(c, axis=0), axis=2).max(axis=1)
+        moved[np.cumsum(need + 1)[:-1] - 1] = 0.0  # from the end of one line to the start of the next
+        worst = np.zeros(len(w) - 1)
+        np.maximum.at(worst, line[1:], moved)
+        over = worst > step
+        if not over.any():
+            break
+        if need.max() >= MAX_SAMPLES:
+            raise ValueError(f"a line of the path needs more than {MAX_SAMPLES} checks")
+        need[over] = np.minimum(MAX_SAMPLES, np.ceil(need[over] * worst[over] / step * 1.05).astype(int) + 1)
+    bad = ~clear.free_along(c)
+    return sorted({int(i) for i in line[bad]})
+
+
+def line_free(clear, arm, qa, qb) -> bool:
+    """Whether the line ``qa -> qb`` keeps the margin at dense samples (see the module docstring)."""
+    return not failing_lines(clear, arm, np.stack([np.ravel(qa), np.ravel(qb)]))
+
+
+def path_free(clear, arm, waypoints: np.ndarray) -> bool:
+    return not failing_lines(clear, arm, waypoints)
+
+
+def plan_approach(problem, clear, goal: np.ndarray, limits) -> Approach:
+    """The approach from ``problem.start`` to the flat configuration ``goal`` within ``limits``.
+
+    clear: the problem's :class:`eqplan.constraints.clearance.BodyClearance`;
+    limits: the planner's limits (``lb``, ``ub`` and ``project``: a state is
+    inside when the projection leaves it where it is).
+    """
+    arm = problem.arm
+    start = problem.start.reshape(-1).astype(float)
+    goal = np.asarray(goal, dtype=float).reshape(-1)
+    line = np.stack([start, goal])
+    if line_free(clear, arm, start, goal):
+        return Approach(line.reshape(2, -1, 2), "straight")
+    info: dict = {"attempts": []}
+    resolution = RESOLUTION
+    for _ in range(ATTEMPTS):
+        path, stats = _rrt_connect(clear, start, goal, limits, resolution)
+        info["attempts"].append(stats)
+        if path is not None and path_free(clear, arm, path):
+            info["waypoints"] = len(path)
+            return Approach(path.reshape(len(path), -1, 2), "RRTConnect", True, info)
+        resolution /= 4
+    log.info("no collision-free approach found: %s", info)
+    return Approach(line.reshape(2, -1, 2), "RRTConnect", False, info)
+
+
+def _rrt_connect(clear, start, goal, limits, resolution: float):
+    """OMPL's RRTConnect then its simplifier; ``(waypoints (K, 2N) or None, stats)``."""
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    global _seeded
+    ou.noOutputHandler()  # OMPL's own messages stay off the terminal; what matters is logged here
+    with _seed_lock:
+        if not _seeded:  # OMPL takes its seed once per process, before its first sample
+            ou.RNG.setSeed(OMPL_SEED)
+            _seeded = True
+    dof = len(start)
+    lb, ub = limits.lb, limits.ub
+    space = ob.RealVectorStateSpace(dof)
+    bounds = ob.RealVectorBounds(dof)
+    for i in range(dof):
+        bounds.setLow(i, float(lb[i]))
+        bounds.setHigh(i, float(ub[i]))
+    space.setBounds(bounds)
+    setup = og.SimpleSetup(space)
+    checks = [0]
+
+    def valid(state) -> bool:
+        checks[0] += 1
+        q = np.fromiter((state[i] for i in range(dof)), float, dof)
+        return bool(np.array_equal(limits.project(q), q)) and clear.free(q)
+
+    setup.setStateValidityChecker(valid)
+    si = setup.getSpaceInformation()
+    si.setStateValidityCheckingResolution(resolution)
+    s, g = space.allocState(), space.allocState()
+    for i in range(dof):
+        s[i], g[i] = float(start[i]), float(goal[i])
+    setup.setStartAndGoalStates(s, g)
+    setup.setPlanner(og.RRTConnect(si))
+    try:
+        solved = setup.solve(PLAN_TIME)
+        exact = bool(solved) and str(solved) == "Exact solution"
+        path = None
+        if exact:
+            setup.simplifySolution(PLAN_TIME / 5)
+            p = setup.getSolutionPath()
+            path = np.array([[p.getState(k)[i] for i in range(dof)] for k in range(p.getStateCount())])
+            path[0], path[-1] = start, goal
+        stats = {"status": str(solved), "validity_checks": checks[0], "resolution": resolution}
+    finally:
+        setup.setStateValidityChecker(lambda _s: True)  # drop the callback (nanobind's leak warnings)
+        del setup, si, space, bounds, s, g
+        gc.collect()
+    return path, stats
