@@ -235,14 +235,14 @@ def test_qp_keeps_the_margin_on_the_clutter_arc():
     assert blind.measured.clearance_m.min() < 0
 
 
-def _tip_problem(rng, kind):
-    """A reachable single target, and an obstacle of ``kind`` on the body of the scene-blind plan."""
+def _tip_problem(rng, kind, planner="qp"):
+    """A reachable single target, and an obstacle of ``kind`` on the body of ``planner``'s scene-blind plan."""
     arm = eqplan.load_problem().arm
     base = {"segments": 5, "joints_per_segment": 6, "link_length": 0.1, "joint_limit_deg": 15.0, "link_radius": 0.015}
     while True:
         f = arm.fk_chain(rng.uniform(-0.2, 0.2, (5, 2)))
         task = {"kind": "waypoints", "points": [f[:3, 3].tolist()], "direction": f[:3, 2].tolist(), "node_time": 1.0}
-        blind = eqplan.solve(problem_from_dict({"arm": base, "task": task}), "qp", motion=False)
+        blind = eqplan.solve(problem_from_dict({"arm": base, "task": task}), planner, motion=False)
         c = joint_centres(arm, blind.active[0])
         x, tip = c[18], c[-1]
         tang = (c[19] - c[18]) / np.linalg.norm(c[19] - c[18])
@@ -350,3 +350,102 @@ def test_body_model_against_the_chain_and_differences():
     h = 1e-6
     fd = np.stack([(body(q + h * e)[0] - body(q - h * e)[0]) / (2 * h) for e in np.eye(arm.dof)], axis=-1)
     np.testing.assert_allclose(jac, fd, atol=1e-8, rtol=0)  # ~ h^2 |x'''| + 1e-16 / h
+
+
+def _distance_to_polyline(q: np.ndarray, way: np.ndarray) -> np.ndarray:
+    """(S,) distance in active angles of each row of q (S, 2N) to the polyline through way (K, 2N)."""
+    best = np.full(len(q), np.inf)
+    for a, b in zip(way[:-1], way[1:], strict=True):
+        d = b - a
+        t = np.clip((q - a) @ d / max(d @ d, 1e-300), 0, 1)
+        best = np.minimum(best, np.linalg.norm(q - (a + t[:, None] * d), axis=1))
+    return best
+
+
+def test_the_approach_goes_around_an_obstacle_on_the_straight_line():
+    """A sphere on the body halfway along the straight line from the straight start to the first node:
+    the approach (OMPL) goes around it; the motion keeps the margin at every row (measured on the chain)
+    and moves exactly along the approach's lines (1e-9 rad: the motion's interpolation of a line)."""
+    rng = np.random.default_rng(21)
+    base = {"segments": 5, "joints_per_segment": 6, "link_length": 0.1, "joint_limit_deg": 15.0, "link_radius": 0.015}
+    arm = eqplan.load_problem().arm
+    around = 0
+    for _ in range(6):
+        f = arm.fk_chain(rng.uniform(-0.25, 0.25, (5, 2)))
+        task = {"kind": "waypoints", "points": [f[:3, 3].tolist()], "direction": f[:3, 2].tolist(), "node_time": 1.0}
+        blind = eqplan.solve(problem_from_dict({"arm": base, "task": task}), "qp", motion=False)
+        mid = joint_centres(arm, 0.5 * blind.active[0])
+        ob = {"kind": "sphere", "center": mid[int(rng.integers(15, 28))].tolist(), "radius": 0.04}
+        try:
+            problem = problem_from_dict({"arm": base, "task": task, "scene": {"margin": 0.01, "obstacles": [ob]}})
+        except eqplan.ProblemError:  # the start itself is too close: another draw
+            continue
+        traj = eqplan.solve(problem, "qp")
+        line = np.linspace(0, 1, 200)[:, None] * (traj.active[0].reshape(-1) - problem.start.reshape(-1))
+        if min(measure_clearance(problem, q.reshape(5, 2)) for q in line) >= problem.scene.margin:
+            continue  # the plan's first node has a free straight line: nothing to go around
+        assert traj.status is eqplan.Status.OK, traj.plan.message
+        assert traj.summary["approach"]["method"] == "RRTConnect" and len(traj.approach) > 2
+        assert traj.motion.clearance_m.min() >= problem.scene.margin
+        assert traj.summary["min_clearance_m"] >= problem.scene.margin
+        rows = traj.motion.active[traj.motion.phase == "approach"].reshape(-1, arm.dof)
+        way = traj.approach.reshape(len(traj.approach), -1)
+        assert _distance_to_polyline(rows, way).max() <= 1e-9
+        around += 1
+    assert around >= 2
+
+
+def test_qp_keeps_the_self_margin_on_an_arm_that_curls_back():
+    """Targets of a 4 x 4 arm with 40 deg joints curled one way: the scene-blind plan brings links
+    within the margin of each other (or through each other); with ``self_collision`` the plan keeps
+    the margin at every node and motion sample (on the chain)."""
+    base = {"segments": 4, "joints_per_segment": 4, "link_length": 0.1, "joint_limit_deg": 40.0, "link_radius": 0.02}
+    rng = np.random.default_rng(3)
+    lim = math.radians(40)
+    checked = 0
+    for _ in range(12):
+        q = rng.uniform(-lim, lim, (4, 2))
+        q[:, 0] = np.minimum(np.abs(q[:, 0]) + 0.3, lim)  # every pitch the same way: the arm curls
+        task = {"kind": "waypoints", "points": [[0, 0, 1.0]], "direction": [0, 0, 1], "node_time": 1.0}
+        arm = problem_from_dict({"arm": base, "task": task}).arm
+        f = arm.fk_chain(q)
+        task.update(points=[f[:3, 3].tolist()], direction=f[:3, 2].tolist())
+        problem = problem_from_dict({"arm": base, "task": task, "scene": {"margin": 0.01}})
+        blind = eqplan.solve(problem, "qp", scene=False, motion=False)
+        if blind.plan.status is not eqplan.Status.OK or blind.measured.clearance_m.min() >= 0.01:
+            continue
+        traj = eqplan.solve(problem, "qp")
+        assert traj.plan.status is eqplan.Status.OK, traj.plan.message
+        assert traj.summary["max_pos_err_m"] <= 1e-12 and traj.summary["max_dir_err_deg"] <= 1e-10
+        assert traj.summary["min_clearance_m"] >= 0.01 and "link" in traj.summary["min_clearance_at"]
+        checked += 1
+    assert checked >= 2
+
+
+def test_nlp_keeps_the_margin_on_the_clutter_arc():
+    """nlp with a constraint per node and near pair: every node to 1e-12 m / 1e-10 deg, in the box,
+    every node and motion sample at least the margin (on the chain)."""
+    problem = eqplan.load_problem(CLUTTER)
+    traj = eqplan.solve(problem, "nlp")
+    assert traj.plan.status is eqplan.Status.OK, traj.plan.message
+    s = traj.summary
+    assert s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
+    assert s["min_clearance_m"] >= problem.scene.margin
+    assert s["attempts"][-1]["clearance_constraints"] > 0
+
+
+@pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])
+def test_nlp_keeps_the_margin_where_its_blind_answer_collides(kind):
+    """A single target with an obstacle on the body of the least-motion answer: the scene-blind nlp
+    collides, nlp with the scene keeps the margin (its constraints, not luck, hold the body off)."""
+    rng = np.random.default_rng({"sphere": 31, "capsule": 32, "box": 33, "halfspace": 34}[kind])
+    checked = 0
+    for _ in range(2):
+        problem, blind = _tip_problem(rng, kind, "nlp")
+        assert measure_clearance(problem, blind.active[0]) < problem.scene.margin  # the blind answer collides
+        traj = eqplan.solve(problem, "nlp")
+        assert traj.plan.status is eqplan.Status.OK, traj.plan.message
+        assert traj.summary["max_pos_err_m"] <= 1e-12 and traj.summary["max_dir_err_deg"] <= 1e-10
+        assert traj.summary["min_clearance_m"] >= problem.scene.margin
+        checked += 1
+    assert checked >= 2

@@ -251,6 +251,22 @@ class BodyClearance:
         return ca.vertcat(*out) if out else ca.MX(0, 1)
 
 
+def merge_pairs(first: list[Pairs], second: list[Pairs]) -> list[Pairs]:
+    """The pairs of both lists, each once."""
+    seen, out = set(), []
+    for p in first + second:
+        keep = []
+        for i in range(len(p.link)):
+            key = (p.kernel, p.self, int(p.link[i]), int(p.other[i]))
+            if key not in seen:
+                seen.add(key)
+                keep.append(i)
+        if keep:
+            parts = (p.link, p.other, p.rows, p.offset)
+            out.append(Pairs(p.kernel, *(v[keep] for v in parts), p.self, None if p.sample is None else p.sample[keep]))
+    return out
+
+
 _centres_functions: dict = {}
 
 

@@ -186,3 +186,38 @@ def _rrt_connect(clear, start, goal, limits, resolution: float):
         del setup, si, space, bounds, s, g
         gc.collect()
     return path, stats
+
+
+@dataclass
+class PathCheck:
+    """What a planner adds to its plan in a scene: the approach and the dense checks of its lines."""
+
+    approach: np.ndarray | None
+    """(K, N, 2) approach waypoints, or None when the first node was not reached."""
+    crossing: list[int]
+    """Nodes ``k`` (both ends reached) whose line to node ``k + 1`` breaks the margin."""
+    info: dict
+    """For the plan's summary: ``approach`` (method, waypoints, OMPL's attempts) and ``node_lines_below_margin``."""
+    no_approach: str = ""
+    """Why the first node has no collision-free approach, or ''."""
+
+
+def check_path(problem, clear, nodes: np.ndarray, unreachable, limits) -> PathCheck:
+    """The approach to the first node (when reached) and the dense checks of the lines between nodes.
+
+    nodes: the planned configurations (nodes, 2N); unreachable: the nodes
+    not reached (their lines are not judged).
+    """
+    nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
+    info: dict = {}
+    approach, why = None, ""
+    if 0 not in unreachable:
+        app = plan_approach(problem, clear, nodes[0], limits)
+        approach = app.waypoints
+        info["approach"] = {"method": app.method, "waypoints": len(app.waypoints), **app.info}
+        if not app.ok:
+            why = f"no collision-free approach from the start found ({app.method})"
+    missed = set(unreachable)
+    crossing = [k for k in failing_lines(clear, problem.arm, nodes) if k not in missed and k + 1 not in missed]
+    info["node_lines_below_margin"] = crossing
+    return PathCheck(approach, crossing, info, why)

@@ -19,6 +19,16 @@ Sections, in the order of the code:
 * limits: the hardware box as bounds on ``Q`` (``limits="box"``, default), or
   the paper's relaxed limit ``cos(p_i) cos(y_i) >= cos(alpha_max)``
   (``limits="relaxed"``);
+* clearance (with a scene, ``scene=true``): ``clearance(pair) >= margin`` at
+  each node for each pair (link and obstacle, or two links) whose clearance
+  at the guess is below ``margin + INFLUENCE``, the same CasADi distances as
+  ``qp``'s rows (:mod:`eqplan.constraints.distance`).  Every node of the
+  answer is then checked exactly; where one is below the margin (a pair
+  that was far at the guess came near), its near pairs join and IPOPT runs
+  again (at most ``CLEAR_ROUNDS`` solves).  The NLP of a scene is built for
+  its problem (its pairs are its own), so its build counts in the planning
+  time; the approach to the first node and the lines between nodes are
+  checked as ``qp``'s (:mod:`.approach`);
 * initial guess: the ``qp`` planner's result (``init="qp"``, default), the
   same with a posture pull towards the straight arm (``init="qp-posture"``),
   or the start configuration at every node (``init="start"``, from scratch);
@@ -28,8 +38,8 @@ Sections, in the order of the code:
 * solve: IPOPT with exact Hessians from CasADi; its status and iteration
   count go into the summary.
 
-The solver is built once per arm, node count and limit mode, and reused with
-the targets as parameters.
+Without a scene the solver is built once per arm, node count and limit
+mode, and reused with the targets as parameters.
 """
 
 from __future__ import annotations
@@ -43,12 +53,15 @@ from dataclasses import asdict, dataclass
 import casadi as ca
 import numpy as np
 
+from ..constraints.clearance import BodyClearance, merge_pairs
 from ..interrupt import interruptible
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem, Targets
+from ..scene import checks_anything
+from .approach import check_path
 from .base import Plan, Status, tip_model
 from .options import at_least, check_types, one_of, positive
-from .qp import QPOptions, _NodeSolver, _tangent_basis, plan_qp, prepare_qp
+from .qp import QPOptions, _Limits, _NodeSolver, _tangent_basis, plan_qp, prepare_qp
 
 log = logging.getLogger(__name__)
 
@@ -79,6 +92,8 @@ class NLPOptions:
     """IPOPT iterations at most."""
     ipopt_tol: float = 1e-10
     """IPOPT's overall (scaled) optimality tolerance."""
+    scene: bool = True
+    """Keep the body's clearance from the problem's obstacles and from itself (``false``: blind to the scene)."""
 
     def __post_init__(self):
         check_types(self)
@@ -87,6 +102,14 @@ class NLPOptions:
         positive(self, "pos_tol", "dir_tol_deg", "ipopt_tol")
         at_least(self, "max_iter", 1)
 
+
+#: Pairs whose clearance at the guess (or at the last answer) is below margin + this [m]
+#: get a constraint at their node.
+INFLUENCE = 0.05
+#: Clearance constraints ask for this much more than the margin [m] (IPOPT's constraint tolerance).
+CLEAR_SLACK = 1e-9
+#: Solves with more pairs, when an answer leaves a node below the margin, before giving up.
+CLEAR_ROUNDS = 3
 
 _solvers: dict[tuple, tuple[ca.Function, dict, dict]] = {}
 #: Builds of NLPs are serialised; each built solver has its own lock (see :func:`_build`).
@@ -110,7 +133,9 @@ def _build(problem: Problem, opts: NLPOptions):
         return _solvers[key]
 
 
-def _make(problem: Problem, opts: NLPOptions):
+def _make(problem: Problem, opts: NLPOptions, clearance=None):
+    """The NLP of ``problem``; ``clearance``: ``(body, pairs per node)`` adds ``clearance >= margin``
+    for each pair (:class:`eqplan.constraints.clearance.BodyClearance`)."""
     arm = problem.arm
     nodes, dof = problem.targets.nodes, arm.dof
 
@@ -137,8 +162,16 @@ def _make(problem: Problem, opts: NLPOptions):
     g_all, res_all = all_nodes(x, par[0:3, :], par[3:6, :], par[6:12, :])
     # fewer angles than task rows: the task is the objective (least squares), not a constraint
     f = ca.sum2(res_all) if least_squares else ca.sumsqr(diffs)
-    # --- constraints
+    # --- constraints: the task's, then the clearance of each node's pairs near contact
     g = ca.vec(g_all)
+    clear_rows = 0
+    if clearance is not None:
+        body, per_node = clearance
+        xs = ca.SX.sym("Q", dof, nodes)
+        extra = [body.symbolic(xs[:, k], pairs) for k, pairs in enumerate(per_node) if pairs]
+        if extra:
+            g = ca.vertcat(g, ca.Function("clearance", [xs], [ca.vertcat(*extra)])(x))
+            clear_rows = sum(e.shape[0] for e in extra)
     nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
     ipopt = {
         "expand": True,  # evaluate as SX: about 1.7x faster than MX here
@@ -164,9 +197,12 @@ def _make(problem: Problem, opts: NLPOptions):
         lo += [cmin] * arm.segments
         hi += [ca.inf] * arm.segments
     bounds = {"lbg": np.tile(lo, nodes), "ubg": np.tile(hi, nodes)}
+    if clear_rows:  # a hair above the margin: IPOPT meets its constraints to its own tolerance
+        bounds["lbg"] = np.concatenate([bounds["lbg"], np.full(clear_rows, problem.scene.margin + CLEAR_SLACK)])
+        bounds["ubg"] = np.concatenate([bounds["ubg"], np.full(clear_rows, np.inf)])
     lb, ub = (arm.box if opts.limits == "box" else arm.relaxed).bounds(arm.segments)
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
-    form = {"least_squares": least_squares, "lock": threading.Lock()}
+    form = {"least_squares": least_squares, "lock": threading.Lock(), "clearance_rows": clear_rows}
     return solver, bounds, form
 
 
@@ -240,7 +276,24 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
         plan.message = prefix + (f"; the NLP over the other {len(keep)}: {plan.message}" if keep else "")
         if plan.status is Status.OK:
             plan.status = Status.UNREACHABLE
+    body = _scene_body(problem, opts)
+    if body is not None and plan.status in (Status.OK, Status.UNREACHABLE):
+        _check_path(problem, opts, body, plan)
     return plan
+
+
+def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan) -> None:
+    """The approach to the first node and the dense checks of the lines between nodes, into ``plan``."""
+    checked = check_path(problem, body, plan.active, plan.unreachable_nodes, _Limits(problem, opts.limits))
+    plan.approach = checked.approach
+    plan.info.update(checked.info)
+    if checked.no_approach:
+        plan.unreachable_nodes = sorted({0, *plan.unreachable_nodes})
+        plan.status = Status.UNREACHABLE
+        plan.message = f"node 0: {checked.no_approach}; " + plan.message
+    elif checked.crossing and plan.status is Status.OK:
+        plan.status = Status.COLLISION
+        plan.message = f"the line from node {checked.crossing[0]} to the next breaks the margin; " + plan.message
 
 
 def _subproblem(problem: Problem, keep: list[int]) -> Problem:
@@ -272,23 +325,36 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
     lbx, ubx = bounds["lbx"].reshape(nodes, dof), bounds["ubx"].reshape(nodes, dof)
     model = tip_model(arm)
     total_iters, last = 0, None
+    body = _scene_body(problem, opts)
     for guess in seeds:
         x0 = guesses.get(guess)
         if x0 is None:
             x0 = _initial_guess(problem, opts, guess)
         x0 = np.clip(x0, lbx, ubx)
-        with form["lock"], interruptible():
-            log.debug("IPOPT: %d nodes from the %r guess", nodes, guess)
-            try:
-                sol = solver(x0=x0.reshape(-1), p=par.reshape(-1, order="F"), **bounds)
-                stats = dict(solver.stats())
-            except RuntimeError as exc:
-                sol, stats = None, {"return_status": f"error: {exc}"}
+        near = None if body is None else [body.near(x0[k], problem.scene.margin + INFLUENCE) for k in range(nodes)]
+        for round_ in range(CLEAR_ROUNDS if body is not None else 1):
+            if body is not None:  # the pairs near contact at the guess and at the answers so far
+                solver, bounds, form = _make(problem, opts, (body, near))
+            with form["lock"], interruptible():
+                log.debug("IPOPT: %d nodes from the %r guess", nodes, guess)
+                try:
+                    sol = solver(x0=x0.reshape(-1), p=par.reshape(-1, order="F"), **bounds)
+                    stats = dict(solver.stats())
+                except RuntimeError as exc:
+                    sol, stats = None, {"return_status": f"error: {exc}"}
+            if sol is None:
+                break
+            # IPOPT returns bounds to the last bit (bound_relax_factor = 0); clip guards round-off.
+            x = np.clip(np.asarray(sol["x"]).reshape(nodes, dof), lbx, ubx)
+            below = [] if body is None else [k for k in range(nodes) if not body.free(x[k])]
+            if not below or round_ == CLEAR_ROUNDS - 1:
+                break
+            log.debug("IPOPT's answer leaves %d node(s) below the margin: more pairs", len(below))
+            for k in below:
+                near[k] = merge_pairs(near[k], body.near(x[k], problem.scene.margin + INFLUENCE))
         if sol is None:
             info["attempts"].append({"init": guess, "ipopt_status": stats["return_status"], "iterations": 0})
             continue
-        # IPOPT returns bounds to the last bit (bound_relax_factor = 0); clip guards round-off.
-        x = np.clip(np.asarray(sol["x"]).reshape(nodes, dof), lbx, ubx)
         if form["least_squares"]:
             x = _polish(problem, opts, x, bounds)
         errs = np.array(
@@ -297,7 +363,11 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
         bad = np.flatnonzero((errs[:, 0] > opts.pos_tol) | (errs[:, 1] > math.radians(opts.dir_tol_deg)))
         status_text, iters = stats.get("return_status", "unknown"), int(stats.get("iter_count", 0))
         total_iters += iters
-        info["attempts"].append({"init": guess, "ipopt_status": status_text, "iterations": iters})
+        attempt = {"init": guess, "ipopt_status": status_text, "iterations": iters}
+        if body is not None:
+            attempt.update(clearance_constraints=form["clearance_rows"], rounds=round_ + 1)
+            bad = np.union1d(bad, below).astype(int)
+        info["attempts"].append(attempt)
         last = (guess, x, bool(stats.get("success")), bad, status_text, iters, float(sol["f"]))
         if last[2] and len(bad) == 0:
             break
@@ -323,12 +393,26 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
     )
 
 
+def _scene_body(problem: Problem, opts: NLPOptions):
+    """The problem's :class:`BodyClearance` when the NLP keeps clearance, else None."""
+    if not (opts.scene and checks_anything(problem.scene)):
+        return None
+    return BodyClearance(problem)
+
+
 def _qp_seed(problem: Problem, opts: NLPOptions, guess: str) -> Plan:
     """The ``qp`` plan behind the guesses ``qp`` and ``qp-posture``."""
     posture = 0.5 if guess == "qp-posture" else 0.0
     return plan_qp(
         problem,
-        QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg, posture_weight=posture),
+        QPOptions(
+            limits=opts.limits,
+            pos_tol=opts.pos_tol,
+            dir_tol_deg=opts.dir_tol_deg,
+            posture_weight=posture,
+            scene=opts.scene,
+        ),
+        with_path=False,  # the NLP's own first node gets the approach
     )
 
 

@@ -77,7 +77,7 @@ from scipy import sparse
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
-from .approach import failing_lines, plan_approach
+from .approach import check_path
 from .base import Plan, Status, tip_model
 from .clearance import HALVINGS, ClearanceConstraint
 from .options import at_least, check_types, one_of, positive
@@ -472,8 +472,13 @@ def _extrapolate(history: list, k: int, degree: int):
     return out
 
 
-def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
-    """Plan every node of ``problem`` with the QP differential IK."""
+def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool = True) -> Plan:
+    """Plan every node of ``problem`` with the QP differential IK.
+
+    With a scene, the plan also gets its approach and the dense checks of the
+    lines between nodes (:func:`.approach.check_path`); ``with_path=False``
+    skips them (for ``nlp``'s seed, whose answer gets its own).
+    """
     opts = opts or QPOptions()
     solver = _NodeSolver(problem, opts)
     tg = problem.targets
@@ -529,26 +534,19 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None) -> Plan:
             unreachable.append(k)
             log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
     info: dict = {}
-    approach = None
-    if solver.clear is not None and 0 not in unreachable:
-        app = plan_approach(problem, solver.clear.body, out[0], solver.limits)
-        approach = app.waypoints
-        info["approach"] = {"method": app.method, "waypoints": len(app.waypoints), **app.info}
-        if not app.ok:
+    approach, crossing, no_approach = None, [], ""
+    if solver.clear is not None and with_path:
+        checked = check_path(problem, solver.clear.body, out, unreachable, solver.limits)
+        approach, crossing, no_approach = checked.approach, checked.crossing, checked.no_approach
+        info.update(checked.info)
+        if no_approach:
             unreachable.insert(0, 0)
-            info["approach"]["why"] = f"no collision-free approach from the start found ({app.method})"
-    crossing = []
-    if solver.clear is not None:  # the lines between consecutive nodes, checked densely too
-        missed = set(unreachable)
-        lines = failing_lines(solver.clear.body, problem.arm, out)
-        crossing = [k for k in lines if k not in missed and k + 1 not in missed]
-        info["node_lines_below_margin"] = crossing
     status = Status.UNREACHABLE if unreachable else Status.COLLISION if crossing else Status.OK
     if unreachable:
         first = unreachable[0]
         why = refused.get(first, "no configuration found within the search budget")
-        if approach is not None and first == 0 and "why" in info["approach"]:
-            why = info["approach"]["why"]
+        if first == 0 and no_approach:
+            why = no_approach
         if first not in refused and solver.clear is not None:
             near = solver.clear.nearest(out[first])
             why += f"; closest pair there: link {near.link} and {near.other}, {near.clearance:.4g} m"
