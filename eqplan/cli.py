@@ -114,7 +114,7 @@ def summary_table(trajs) -> str:
         s = t.summary  # computed on each access: once per row
         rows.append(
             [
-                t.planner,
+                t.name,
                 t.status.value,
                 _fmt(s["max_pos_err_m"]),
                 _fmt(s["max_dir_err_deg"]),
@@ -200,17 +200,17 @@ class Progress:
 
 
 def cmd_compare(args) -> int:
-    from .compare import DEFAULT_PLANNERS, comparison_rows, markdown_table, run_all
+    from .compare import VARIANTS, comparison_rows, default_planners, markdown_table, run_all
     from .planners import PLANNERS
     from .planners.base import Status
     from .problem import load_problem
     from .results import result_files, to_json, write_atomically
 
     problem = load_problem(args.problem)
-    planners = args.planners.split(",") if args.planners else list(DEFAULT_PLANNERS)
+    planners = args.planners.split(",") if args.planners else list(default_planners(problem))
     for name in planners:
-        if name not in PLANNERS:
-            raise UsageError(f"unknown planner {name!r}; choose from {', '.join(PLANNERS)}")
+        if name not in PLANNERS and name not in VARIANTS:
+            raise UsageError(f"unknown planner {name!r}; choose from {', '.join([*PLANNERS, *VARIANTS])}")
     out = Path(args.out) if args.out else Path("results") / problem.name
     check_writable(out)
     steps = len(planners) + (0 if args.no_plots else 4)
@@ -220,7 +220,7 @@ def cmd_compare(args) -> int:
     table_md = markdown_table(rows)
     files: dict[Path, str | bytes] = {}
     for t in trajs:
-        files.update(result_files(t, out / t.planner))
+        files.update(result_files(t, out / t.name))
     files[out / "comparison.json"] = to_json(
         {"problem": str(problem.path), "arm": problem.arm.describe(), "planners": rows}
     )
@@ -230,7 +230,7 @@ def cmd_compare(args) -> int:
 
         files[out / "errors.png"] = plots.png_bytes(plots.errors_figure(trajs))
         bar.step("errors.png")
-        shown = next((t for t in trajs if t.planner == "qp"), trajs[-1])
+        shown = next((t for t in trajs if t.name == "qp"), trajs[-1])
         files[out / "configurations.png"] = plots.png_bytes(plots.configurations_figure(shown))
         bar.step("configurations.png")
         files[out / "joints.png"] = plots.png_bytes(plots.joints_figure(trajs))
@@ -242,9 +242,11 @@ def cmd_compare(args) -> int:
     print(summary_table(trajs))
     for t in trajs:
         if t.plan.message:
-            print(f"{t.planner}: {t.plan.message}")
+            print(f"{t.name}: {t.plan.message}")
     print(f"wrote {len(files)} files under {out}/")
-    return EXIT_OK if all(t.status is Status.OK for t in trajs) else EXIT_PLAN
+    # a run blind to the scene is there to show the collision it makes: it does not fail the comparison
+    judged = [t for t in trajs if not t.label.endswith("-blind")]
+    return EXIT_OK if all(t.status is Status.OK for t in judged) else EXIT_PLAN
 
 
 def cmd_export_urdf(args) -> int:
@@ -565,7 +567,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="run every planner on a problem: table, figures and files")
     p.add_argument("problem", nargs="?", help=problem_help)
     p.add_argument("--out", help="output folder; default results/<problem>/")
-    p.add_argument("--planners", help="comma-separated planners (default: rr,qp,nlp)")
+    p.add_argument(
+        "--planners",
+        help="comma-separated planners (default: rr,qp,nlp; with a scene also qp-blind: qp with -o scene=false)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=cmd_compare)
 

@@ -16,6 +16,18 @@ from .planners.base import Trajectory
 from .problem import Problem
 
 DEFAULT_PLANNERS = ("rr", "qp", "nlp")
+#: With a scene, the comparison also shows ``qp`` blind to it (where the scene-blind plan runs).
+SCENE_PLANNERS = ("rr", "qp-blind", "qp", "nlp")
+#: Runs that are a planner with options: name -> (planner, options).
+VARIANTS = {"qp-blind": ("qp", {"scene": False}), "nlp-blind": ("nlp", {"scene": False})}
+
+
+def default_planners(problem: Problem) -> tuple[str, ...]:
+    """The runs of ``eqplan compare``: with a scene, ``qp`` blind to it as well."""
+    from .scene import checks_anything
+
+    return SCENE_PLANNERS if checks_anything(problem.scene) else DEFAULT_PLANNERS
+
 
 #: Columns of the comparison: (key in the summary, header, kind); kind
 #: ``time`` marks columns that vary from run to run.
@@ -30,6 +42,7 @@ COLUMNS = [
     ("max_relaxed_violation_deg", "eq. 29 excess [deg]", "violation"),
     ("joint_path_length_rad", "joint path [rad]", "value"),
     ("max_joint_step_deg", "largest step [deg]", "value"),
+    ("min_clearance_m", "min clearance [m]", "value"),
     ("iterations", "iterations", "int"),
     ("solve_time_s", "time [s]", "time"),
 ]
@@ -41,10 +54,13 @@ def run_all(
     on_done: Callable[[str, Trajectory], None] | None = None,
     options: dict[str, dict[str, Any]] | None = None,
 ) -> list[Trajectory]:
-    """Solve ``problem`` with each planner (``options[planner]`` passed on); ``on_done`` after each."""
+    """Solve ``problem`` with each planner or :data:`VARIANTS` name (``options[name]`` passed on);
+    ``on_done`` after each."""
     out = []
     for name in planners:
-        traj = solve(problem, name, **(options or {}).get(name, {}))
+        planner, extra = VARIANTS.get(name, (name, {}))
+        traj = solve(problem, planner, **extra, **(options or {}).get(name, {}))
+        traj.label = name if name != planner else ""
         out.append(traj)
         if on_done is not None:
             on_done(name, traj)
@@ -56,7 +72,8 @@ def comparison_rows(trajs: Sequence[Trajectory]) -> list[dict[str, Any]]:
     rows = []
     for t in trajs:
         s = t.summary
-        row = {key: s[key] for key, _, _ in COLUMNS}
+        row = {key: s.get(key) for key, _, _ in COLUMNS}
+        row["planner"] = t.name
         row["tolerance_pos_m"], row["tolerance_dir_deg"] = t.tolerance
         row["message"] = s["message"]
         rows.append(row)
@@ -76,6 +93,8 @@ def format_cell(value, kind: str, tolerance: float | None = None) -> str:
     """
     if kind == "text":
         return str(value)
+    if value is None:
+        return "-"
     if kind == "int":
         return str(int(value))
     if kind == "time":

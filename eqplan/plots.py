@@ -40,7 +40,7 @@ def errors_figure(trajs: Sequence[Trajectory]):
     for k, t in enumerate(trajs):
         time = t.problem.targets.times
         ax_p.semilogy(
-            time, np.maximum(t.measured.pos_err_m, FLOOR), ".-", ms=3, lw=1, color=_color(t.planner, k), label=t.planner
+            time, np.maximum(t.measured.pos_err_m, FLOOR), ".-", ms=3, lw=1, color=_color(t.name, k), label=t.name
         )
         ax_d.semilogy(
             time,
@@ -48,8 +48,8 @@ def errors_figure(trajs: Sequence[Trajectory]):
             ".-",
             ms=3,
             lw=1,
-            color=_color(t.planner, k),
-            label=t.planner,
+            color=_color(t.name, k),
+            label=t.name,
         )
     ax_p.axhline(PAPER_POS_BOUND_M, color="k", ls="--", lw=1, label="paper's bound (0.01 mm)")
     ax_d.axhline(PAPER_DIR_BOUND_DEG, color="k", ls="--", lw=1, label="paper's bound (0.001 deg)")
@@ -165,7 +165,7 @@ def joints_figure(trajs: Sequence[Trajectory]):
         ax.axhline(lim, color="k", lw=1.2, label=f"box +/-{lim:g} deg")
         ax.axhline(-lim, color="k", lw=1.2)
         ax.set_ylabel("angle [deg]")
-        ax.set_title(f"{t.planner}: active angles (largest {np.abs(deg).max():.2f} deg)", fontsize=10)
+        ax.set_title(f"{t.name}: active angles (largest {np.abs(deg).max():.2f} deg)", fontsize=10)
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7)
     axes[-1, 0].set_xlabel("time [s]")

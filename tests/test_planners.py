@@ -241,16 +241,21 @@ def test_planner_option_errors(paper):
         eqplan.solve(paper, "qp", limits="soft")
 
 
-def test_qp_rate_limit_holds_between_nodes(paper):
-    """With max_rate, no angle moves more than max_rate * node_time between consecutive nodes."""
-    rate = 0.005  # rad/s: 5e-4 rad per node, below the 6.5e-4 rad that the unconstrained plan moves at most
-    free = eqplan.solve(paper, "qp")
+@pytest.mark.parametrize("planner", ["qp", "nlp"])
+def test_rate_limit_holds_between_nodes(paper, planner):
+    """With max_rate, no angle moves more than max_rate * node_time between consecutive nodes
+    (one definition of the limit, :mod:`eqplan.constraints.rate`, in both planners; nlp holds its
+    constraints to IPOPT's tolerance, 1e-13 here)."""
+    rate = 0.005  # rad/s: 5e-4 rad per node, below what the unconstrained plan moves at most
+    free = eqplan.solve(paper, planner)
     assert np.abs(np.diff(free.active, axis=0)).max() > rate * paper.node_time  # the limit binds
-    limited = eqplan.solve(paper, "qp", max_rate=rate)
+    limited = eqplan.solve(paper, planner, max_rate=rate)
     assert limited.status is eqplan.Status.OK, limited.plan.message
     assert_within(limited)
     steps = np.abs(np.diff(limited.active, axis=0))
-    assert steps.max() <= rate * paper.node_time + 1e-15
+    assert steps.max() <= rate * paper.node_time + (1e-15 if planner == "qp" else 1e-12)
+    if planner == "nlp":
+        return
     # a rate limit below what the arc needs makes nodes unreachable, reported as such
     slow = eqplan.solve(paper, "qp", max_rate=1e-4)
     assert slow.status is eqplan.Status.UNREACHABLE

@@ -94,6 +94,13 @@ class BodyClearance:
             self._self_sum[np.arange(len(k)), k] = 1.0
             self._self_sum[np.arange(len(k)), l_] = 1.0
 
+    def prepare(self) -> None:
+        """Build (and compile) the body model and the kernels this scene needs, once per process."""
+        for kernel, *_ in self.groups:
+            pair_kernel(kernel)
+        if self.self_pairs is not None:
+            pair_kernel("segment_segment")
+
     # ---------------------------------------------------------------- pairs
     def pairs(self, centres: np.ndarray, within: float | None) -> list[Pairs]:
         """The pairs of bodies with joint centres (..., K, 3) whose clearance may be below ``within``.

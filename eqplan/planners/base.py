@@ -76,6 +76,13 @@ class Trajectory:
     """The timed motion (:class:`eqplan.motion.Motion`): what the robot executes."""
     motion_time_s: float = 0.0
     """Wall time of computing the motion in [s]."""
+    label: str = ""
+    """What a comparison calls this run (e.g. ``qp-blind``); the planner's name when empty."""
+
+    @property
+    def name(self) -> str:
+        """:attr:`label`, or the planner's name."""
+        return self.label or self.planner
 
     @property
     def active(self) -> np.ndarray:

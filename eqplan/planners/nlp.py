@@ -53,6 +53,7 @@ from dataclasses import asdict, dataclass
 import casadi as ca
 import numpy as np
 
+from ..constraints import node_constraints
 from ..constraints.clearance import BodyClearance, merge_pairs
 from ..interrupt import interruptible
 from ..kinematics.reach import ReachBounds
@@ -94,12 +95,14 @@ class NLPOptions:
     """IPOPT's overall (scaled) optimality tolerance."""
     scene: bool = True
     """Keep the body's clearance from the problem's obstacles and from itself (``false``: blind to the scene)."""
+    max_rate: float | None = None
+    """Optional joint-rate limit in [rad/s] between consecutive nodes (as ``qp``'s)."""
 
     def __post_init__(self):
         check_types(self)
         one_of(self, "init", GUESSES)
         one_of(self, "limits", LIMIT_MODES)
-        positive(self, "pos_tol", "dir_tol_deg", "ipopt_tol")
+        positive(self, "pos_tol", "dir_tol_deg", "ipopt_tol", "max_rate")
         at_least(self, "max_iter", 1)
 
 
@@ -126,7 +129,7 @@ def _build(problem: Problem, opts: NLPOptions):
     """
     arm = problem.arm
     nodes = problem.targets.nodes
-    key = (arm, nodes, opts.limits, opts.max_iter, opts.ipopt_tol, opts.pos_tol)
+    key = (arm, nodes, opts.limits, opts.max_iter, opts.ipopt_tol, opts.pos_tol, opts.max_rate, problem.node_time)
     with _build_lock:
         if key not in _solvers:
             _solvers[key] = _make(problem, opts)
@@ -147,8 +150,9 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     # direction: tan(phi/2) times the error direction (2 rows); 0 only at a = a_t, unbounded near -a_t
     rows = [] if least_squares else [t[:3, 3] - p_t, (basis @ t[:3, 2]) / (1 + ca.dot(t[:3, 2], a_t))]
     rows.append(ca.dot(t[:3, 2], a_t))
-    if opts.limits == "relaxed":
-        rows += [ca.cos(q[2 * i]) * ca.cos(q[2 * i + 1]) for i in range(arm.segments)]
+    constraints = node_constraints(arm, opts.limits, opts.max_rate, problem.node_time)
+    node_rows = [c for c in constraints if not c.simple]  # rows of one node (the relaxed limit)
+    rows += [c.symbolic(q) for c in node_rows]
     residual = ca.sumsqr(ca.vertcat(t[:3, 3] - p_t, t[:3, 2] - a_t))
     node = ca.Function("node", [q, p_t, a_t, ca.vec(basis)], [ca.vertcat(*rows), residual])
     all_nodes = node.map(nodes, "serial")
@@ -162,13 +166,16 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     g_all, res_all = all_nodes(x, par[0:3, :], par[3:6, :], par[6:12, :])
     # fewer angles than task rows: the task is the objective (least squares), not a constraint
     f = ca.sum2(res_all) if least_squares else ca.sumsqr(diffs)
-    # --- constraints: the task's, then the clearance of each node's pairs near contact
+    # --- constraints: the task's, the rate limit between nodes, the clearance of each node's near pairs
     g = ca.vec(g_all)
+    coupled = [c for c in constraints if c.coupled]
+    for c in coupled:
+        g = ca.vertcat(g, *(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes)))
     clear_rows = 0
     if clearance is not None:
-        body, per_node = clearance
+        body, near = clearance
         xs = ca.SX.sym("Q", dof, nodes)
-        extra = [body.symbolic(xs[:, k], pairs) for k, pairs in enumerate(per_node) if pairs]
+        extra = [body.symbolic(xs[:, k], pairs) for k, pairs in enumerate(near) if pairs]
         if extra:
             g = ca.vertcat(g, ca.Function("clearance", [xs], [ca.vertcat(*extra)])(x))
             clear_rows = sum(e.shape[0] for e in extra)
@@ -192,15 +199,18 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     eq = 0 if least_squares else TASK_ROWS
     lo = [0.0] * eq + [0.0]
     hi = [0.0] * eq + [ca.inf]
-    if opts.limits == "relaxed":
-        cmin = arm.relaxed.cos_bound()
-        lo += [cmin] * arm.segments
-        hi += [ca.inf] * arm.segments
+    for c in node_rows:
+        lo += list(c.lower)
+        hi += list(c.upper)
     bounds = {"lbg": np.tile(lo, nodes), "ubg": np.tile(hi, nodes)}
+    for c in coupled:
+        bounds["lbg"] = np.concatenate([bounds["lbg"], np.tile(c.lower, nodes - 1)])
+        bounds["ubg"] = np.concatenate([bounds["ubg"], np.tile(c.upper, nodes - 1)])
     if clear_rows:  # a hair above the margin: IPOPT meets its constraints to its own tolerance
         bounds["lbg"] = np.concatenate([bounds["lbg"], np.full(clear_rows, problem.scene.margin + CLEAR_SLACK)])
         bounds["ubg"] = np.concatenate([bounds["ubg"], np.full(clear_rows, np.inf)])
-    lb, ub = (arm.box if opts.limits == "box" else arm.relaxed).bounds(arm.segments)
+    box = next(c for c in constraints if c.simple and not c.coupled)
+    lb, ub = box.bounds()
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
     form = {"least_squares": least_squares, "lock": threading.Lock(), "clearance_rows": clear_rows}
     return solver, bounds, form
@@ -411,6 +421,7 @@ def _qp_seed(problem: Problem, opts: NLPOptions, guess: str) -> Plan:
             dir_tol_deg=opts.dir_tol_deg,
             posture_weight=posture,
             scene=opts.scene,
+            max_rate=opts.max_rate,
         ),
         with_path=False,  # the NLP's own first node gets the approach
     )
@@ -434,9 +445,9 @@ def _reachable(problem: Problem, opts: NLPOptions) -> tuple[dict[int, str], list
 
 def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
     """Build the NLP of the nodes within the reachability bounds (once per arm, node count and
-    options) and the qp seed's model."""
+    options; with a scene the NLP is the problem's own, built when planning) and the qp seed's models."""
     _, keep = _reachable(problem, opts)
-    if keep:
+    if keep and _scene_body(problem, opts) is None:
         _build(problem if len(keep) == problem.targets.nodes else _subproblem(problem, keep), opts)
     tip_model(problem.arm)
-    prepare_qp(problem, QPOptions(limits=opts.limits))
+    prepare_qp(problem, QPOptions(limits=opts.limits, scene=opts.scene))

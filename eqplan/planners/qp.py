@@ -74,6 +74,7 @@ import numpy as np
 import qpsolvers
 from scipy import sparse
 
+from ..constraints import node_constraints
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
@@ -153,16 +154,28 @@ _SOLVER_SETTINGS = {
 
 
 class _Limits:
-    """The feasible set of the active angles and its projection."""
+    """The feasible set of the active angles (:func:`eqplan.constraints.node_constraints`) and its projection."""
 
-    def __init__(self, problem: Problem, mode: str):
+    def __init__(self, problem: Problem, mode: str, max_rate: float | None = None):
         arm = problem.arm
         self.mode = mode
-        limit = arm.box if mode == "box" else arm.relaxed
-        self.lb, self.ub = limit.bounds(arm.segments)
+        self.constraints = node_constraints(arm, mode, max_rate, problem.node_time)
+        self.simple = [c for c in self.constraints if c.simple and not c.coupled]
+        self.coupled = [c for c in self.constraints if c.simple and c.coupled]
+        self.rows_of = [c for c in self.constraints if not c.simple]
+        self.lb, self.ub = self.node_bounds(None)
         self.cmin = None if mode == "box" else arm.relaxed.cos_bound()
 
+    def node_bounds(self, q_prev) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on a node's angles: the box, and the rate limit from the previous node ``q_prev``."""
+        lb, ub = self.simple[0].bounds()
+        for c in self.simple[1:] + (self.coupled if q_prev is not None else []):
+            lo, hi = c.bounds(q_prev)
+            lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
+        return lb, ub
+
     def project(self, q: np.ndarray) -> np.ndarray:
+        """Onto the box, then radially onto the relaxed limit (so that the iterate holds it to the last bit)."""
         q = np.clip(q, self.lb, self.ub)
         if self.cmin is not None:
             pairs = q.reshape(-1, 2)
@@ -180,17 +193,11 @@ class _Limits:
         return q
 
     def inequalities(self, q: np.ndarray):
-        """(G, h) of the linearised relaxed limit ``G dq <= h``, or (None, None) in box mode."""
-        if self.cmin is None:
+        """(G, h) of the constraints that are not bounds, linearised at ``q`` (``G dq <= h``), or (None, None)."""
+        if not self.rows_of:
             return None, None
-        pairs = q.reshape(-1, 2)
-        cp, sp = np.cos(pairs[:, 0]), np.sin(pairs[:, 0])
-        cy, sy = np.cos(pairs[:, 1]), np.sin(pairs[:, 1])
-        n = len(pairs)
-        g = np.zeros((n, 2 * n))
-        g[np.arange(n), 2 * np.arange(n)] = sp * cy  # -d(cp cy)/dp
-        g[np.arange(n), 2 * np.arange(n) + 1] = cp * sy  # -d(cp cy)/dy
-        return g, cp * cy - self.cmin
+        rows = [c.rows(q) for c in self.rows_of]
+        return np.vstack([g for g, _ in rows]), np.concatenate([h for _, h in rows])
 
 
 class QPBackend:
@@ -263,7 +270,7 @@ class _NodeSolver:
     def __init__(self, problem: Problem, opts: QPOptions):
         self.problem, self.opts = problem, opts
         self.model = tip_model(problem.arm)
-        self.limits = _Limits(problem, opts.limits)
+        self.limits = _Limits(problem, opts.limits, opts.max_rate)
         self.qp = QPBackend(opts.solver, problem.arm.dof)
         self.box_only = self.limits.cmin is None
         self.dir_tol = math.radians(opts.dir_tol_deg)
@@ -499,12 +506,11 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
             log.info("node %d refused: %s", k, refused[k])
             continue
         lb, ub = solver.limits.lb, solver.limits.ub
-        if opts.max_rate is not None and k > 0:
+        if solver.limits.coupled and k > 0:
             # a rate limit couples each node to the one before it as planned (reached or not):
             # the robot passes through both
             q = out[k - 1]
-            reach = opts.max_rate * problem.node_time
-            lb, ub = np.maximum(lb, q - reach), np.minimum(ub, q + reach)
+            lb, ub = solver.limits.node_bounds(q)
         p_t, a_t = tg.positions[k], tg.directions[k]
         guess = _extrapolate(history, k, degree)
         if guess is None:
@@ -581,6 +587,6 @@ def prepare_qp(problem: Problem, opts: QPOptions) -> None:
     """Build the tip model of ``problem.arm`` (and its body model, with a scene), once per arm and process."""
     tip_model(problem.arm)
     if opts.scene and checks_anything(problem.scene):
-        from ..kinematics.body import body_model
+        from ..constraints.clearance import BodyClearance
 
-        body_model(problem.arm)
+        BodyClearance(problem).prepare()
