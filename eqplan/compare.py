@@ -109,20 +109,21 @@ def format_cell(value, kind: str, tolerance: float | None = None) -> str:
     return f"{v:.3g}"
 
 
+def shown_columns(rows: Sequence[dict[str, Any]]) -> list[tuple[str, str, str]]:
+    """The :data:`COLUMNS` that some row has (``min_clearance_m`` only with a scene)."""
+    return [c for c in COLUMNS if any(r.get(c[0]) is not None for r in rows)]
+
+
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     """The comparison as a Markdown table."""
-    head = "| " + " | ".join(h for _, h, _ in COLUMNS) + " |"
-    rule = "|" + "|".join("---" if kind == "text" else "---:" for _, _, kind in COLUMNS) + "|"
+    columns = shown_columns(rows)
+    head = "| " + " | ".join(h for _, h, _ in columns) + " |"
+    rule = "|" + "|".join("---" if kind == "text" else "---:" for _, _, kind in columns) + "|"
     lines = [head, rule]
     for r in rows:
         cells = []
-        for key, _, kind in COLUMNS:
+        for key, _, kind in columns:
             tol = r["tolerance_dir_deg"] if "dir" in key else r["tolerance_pos_m"]
             cells.append(format_cell(r[key], kind, tol))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
-
-
-def timing_columns() -> list[int]:
-    """Indices of the columns that vary from run to run."""
-    return [i for i, (_, _, kind) in enumerate(COLUMNS) if kind == "time"]

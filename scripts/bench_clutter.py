@@ -106,12 +106,16 @@ def main() -> int:
         for p in (clutter, free):
             eqplan.solve(p, planner, motion=False)
         times = {"clutter": [], "free": []}
-        for _ in range(args.repeats):
+        for _ in range(args.repeats):  # interleaved
             times["clutter"].append(eqplan.solve(clutter, planner, motion=False).solve_time_s)
             times["free"].append(eqplan.solve(free, planner, motion=False).solve_time_s)
         full = eqplan.solve(clutter, planner)
         s = full.summary
+        blind = eqplan.solve(clutter, planner, scene=False)
         out["arc"][planner] = {
+            "blind_min_clearance_m": blind.summary["min_clearance_m"],
+            "blind_status": blind.summary["status"],
+            "approach": s.get("approach", {}).get("method"),
             "clutter_time_s": statistics.median(times["clutter"]),
             "free_time_s": statistics.median(times["free"]),
             "ratio": statistics.median(times["clutter"]) / statistics.median(times["free"]),
@@ -128,11 +132,14 @@ def main() -> int:
         if p is not None:
             problems.append(p)
     for planner in ("qp", "nlp"):
-        t, ok, why = [], 0, {}
+        t, wall, ok, why, approach = [], [], 0, {}, {}
         for p in problems:
             t0 = time.perf_counter()
             traj = eqplan.solve(p, planner)
-            t.append(time.perf_counter() - t0)
+            wall.append(time.perf_counter() - t0)
+            t.append(traj.solve_time_s)
+            method = traj.summary.get("approach", {}).get("method", "none")
+            approach[method] = approach.get(method, 0) + 1
             if success(traj):
                 ok += 1
             else:
@@ -152,6 +159,8 @@ def main() -> int:
             "solved": ok,
             "median_time_s": statistics.median(t),
             "p95_time_s": float(np.percentile(t, 95)),
+            "median_wall_s": statistics.median(wall),
+            "approach": approach,
             "failures": why,
         }
     path = write_json("bench_clutter.json", out)
@@ -164,21 +173,26 @@ def main() -> int:
             v["status"],
             f"{v['min_clearance_nodes_m']:.4f}",
             f"{v['min_clearance_motion_m']:.4f}",
+            f"{v['blind_min_clearance_m']:.4f} ({v['blind_status']})",
         ]
         for k, v in out["arc"].items()
     ]
-    print(table(["planner", "clutter [ms]", "free [ms]", "ratio", "status", "min clear. nodes", "motion"], rows))
+    head = ["planner", "clutter [ms]", "free [ms]", "ratio", "status", "min clear. nodes", "motion", "blind"]
+    print(table(head, rows))
     rows = [
         [
             k,
             f"{v['solved']}/{v['count']}",
             f"{v['median_time_s'] * 1e3:.1f}",
             f"{v['p95_time_s'] * 1e3:.1f}",
+            f"{v['median_wall_s'] * 1e3:.1f}",
+            str(v["approach"]),
             str(v["failures"]),
         ]
         for k, v in out["random"].items()
     ]
-    print(table(["planner", "solved", "median [ms]", "p95 [ms]", "failures"], rows))
+    head = ["planner", "solved", "median [ms]", "p95 [ms]", "with motion [ms]", "approach", "failures"]
+    print(table(head, rows))
     print(f"wrote {path}")
     return 0
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from eqplan.cli import main
-from eqplan.compare import COLUMNS, comparison_rows, format_cell, markdown_table, run_all, timing_columns
+from eqplan.compare import COLUMNS, comparison_rows, format_cell, markdown_table, run_all
 
 from .conftest import make_problem, write_waypoints
 
@@ -34,12 +34,28 @@ def test_comparison_numbers_are_each_planners_summary():
     assert [r["planner"] for r in rows] == ["rr", "qp", "nlp"]
     for t, r in zip(trajs, rows, strict=True):
         for key, _, _ in COLUMNS:
-            assert r[key] == t.summary[key], key
+            assert r[key] == t.summary.get(key), key  # absent (no scene): None, shown as "-"
         # and the summary's figures are those of the measured errors
         assert r["max_pos_err_m"] == t.measured.pos_err_m.max()
         assert r["median_dir_err_deg"] == np.median(t.measured.dir_err_deg)
         steps = np.degrees(np.abs(np.diff(t.active, axis=0))).max()
         assert r["max_joint_step_deg"] == pytest.approx(steps, rel=1e-15)
+
+
+def test_compare_in_clutter_shows_the_blind_plan_colliding(tmp_path):
+    """With a scene, compare adds qp blind to it: negative clearance, status collision; qp and nlp with
+    the scene keep the margin (measured on the chain).  Exit 1 only for the runs with the scene."""
+    text = (ROOT / "problems" / "clutter_arc.toml").read_text().replace("nodes = 101", "nodes = 41")
+    (tmp_path / "c.toml").write_text(text)
+    code = main(["compare", str(tmp_path / "c.toml"), "--out", str(tmp_path / "out"), "--no-plots"])
+    rows = {r["planner"]: r for r in json.loads((tmp_path / "out" / "comparison.json").read_text())["planners"]}
+    assert list(rows) == ["rr", "qp-blind", "qp", "nlp"]
+    assert rows["qp-blind"]["status"] == "collision" and rows["qp-blind"]["min_clearance_m"] < 0
+    for name in ("qp", "nlp"):
+        assert rows[name]["min_clearance_m"] >= 0.01 and rows[name]["status"] in ("ok", "too_fast")
+    assert code == (0 if all(rows[n]["status"] == "ok" for n in ("rr", "qp", "nlp")) else 1)
+    summary = json.loads((tmp_path / "out" / "qp-blind" / "summary.json").read_text())
+    assert summary["planner"] == "qp" and summary["options"]["scene"] is False
 
 
 def test_cli_compare_writes_everything(tmp_path):
@@ -71,9 +87,11 @@ def test_format_cell():
 
 
 def _cells(markdown: str) -> list[list[str]]:
-    rows = [line for line in markdown.splitlines() if line.startswith("|")][2:]
-    skip = set(timing_columns())
-    return [[c.strip() for i, c in enumerate(r.strip("|").split("|")) if i not in skip] for r in rows]
+    lines = [line for line in markdown.splitlines() if line.startswith("|")]
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    timed = {h for _, h, kind in COLUMNS if kind == "time"}
+    skip = {i for i, h in enumerate(head) if h in timed}
+    return [[c.strip() for i, c in enumerate(r.strip("|").split("|")) if i not in skip] for r in lines[2:]]
 
 
 def test_committed_paper_table_is_current(paper):
