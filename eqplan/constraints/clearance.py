@@ -196,12 +196,18 @@ class BodyClearance:
         centres, _ = self.body(q)
         return all(c.min() >= self.margin for _, c, _ in self.evaluate(centres, self.margin))
 
-    def free_along(self, centres: np.ndarray) -> np.ndarray:
-        """(S,) whether each body of joint centres (S, K, 3) keeps the margin."""
-        ok = np.ones(len(centres), dtype=bool)
-        for p, c, _ in self.evaluate(centres, self.margin):
-            ok[p.sample[c < self.margin]] = False
-        return ok
+    def along(self, centres: np.ndarray, within: float) -> np.ndarray:
+        """(S,) the least clearance of each body of joint centres (S, K, 3), ``inf`` where it is above ``within``."""
+        out = np.full(len(centres), np.inf)
+        for p, c, _ in self.evaluate(centres, within):
+            np.minimum.at(out, p.sample, c)
+        return out
+
+    @property
+    def lipschitz(self) -> float:
+        """How much the clearance can fall per metre that any point of the body moves: 1 against
+        obstacles, 2 between two links (both may move towards each other)."""
+        return 2.0 if self.self_pairs is not None else 1.0
 
     # ------------------------------------------------------------ for qp
     def linearise(self, q, within: float):

@@ -11,14 +11,17 @@ again densely (:func:`line_free`); a path that fails that check is planned
 again with a finer validity resolution.
 
 Dense checks.  Between two checked configurations of a line no joint centre
-moves more than half the margin (at least :data:`MIN_STEP`): the samples are
-refined until the largest displacement of any joint centre between
-consecutive samples, measured, is within that step.  Every point of a link
-moves at most as far as its two end centres (it is their convex
-combination), so no point of the body moves more than half the margin
-between checks, and the clearance (1-Lipschitz in the body's points against
-an obstacle, 2-Lipschitz against itself) falls at most by that much between
-two samples that keep it.
+moves more than half the margin (within :data:`MIN_STEP` and
+:data:`MAX_STEP`): the samples are refined until the largest displacement
+of any joint centre between consecutive samples, measured, is within that
+step.  Every point of a link moves at most as far as its two end centres
+(it is their convex combination), so no point of the body moves more than
+half the margin between checks.  The clearance is 1-Lipschitz in the
+body's points against an obstacle and 2-Lipschitz against itself, so
+between two samples it is at least the larger of theirs less the Lipschitz
+constant times the displacement; intervals where that bound is below the
+margin are halved until it is not (:func:`_certify`).  A line passes
+only when its clearance is certified at least the margin all along.
 """
 
 from __future__ import annotations
@@ -38,6 +41,13 @@ log = logging.getLogger(__name__)
 MIN_STEP = 1e-3
 #: Samples of one line at most (a longer line is refused as not checkable).
 MAX_SAMPLES = 200_000
+#: Largest check step [m] (so that the arc a joint centre travels between two samples stays within
+#: :data:`ARC` times the chord: for a curve of radius >= 0.05 m the excess is below 2e-3).
+MAX_STEP = 0.01
+#: Bound on a joint centre's path length between two close samples over their distance.
+ARC = 1.05
+#: Halvings of an interval between two samples before its line is given up as not certified.
+MAX_HALVINGS = 40
 #: OMPL's planning time per attempt [s], and the attempts (each with a 4x finer validity resolution).
 PLAN_TIME = 5.0
 ATTEMPTS = 3
@@ -64,8 +74,9 @@ class Approach:
 
 
 def check_step(margin: float) -> float:
-    """Largest joint-centre displacement between two dense checks [m]: half the margin, at least :data:`MIN_STEP`."""
-    return max(0.5 * margin, MIN_STEP)
+    """Largest joint-centre displacement between two dense checks [m]: half the margin, within
+    :data:`MIN_STEP` and :data:`MAX_STEP`."""
+    return min(max(0.5 * margin, MIN_STEP), MAX_STEP)
 
 
 def failing_lines(clear, arm, waypoints: np.ndarray) -> list[int]:
@@ -96,8 +107,43 @@ def failing_lines(clear, arm, waypoints: np.ndarray) -> list[int]:
         if need.max() >= MAX_SAMPLES:
             raise ValueError(f"a line of the path needs more than {MAX_SAMPLES} checks")
         need[over] = np.minimum(MAX_SAMPLES, np.ceil(need[over] * worst[over] / step * 1.05).astype(int) + 1)
-    bad = ~clear.free_along(c)
-    return sorted({int(i) for i in line[bad]})
+    return _certify(clear, arm, q, c, line, moved, step)
+
+
+def _certify(clear, arm, q, c, line, moved, step) -> list[int]:
+    """The lines whose clearance is not certified at least the margin between their samples.
+
+    Between two samples whose joint centres move at most ``d`` (the chord,
+    times :data:`ARC` for the arc), no point of the body is farther than ``d``
+    from where it is at either sample, so the clearance is at least
+    ``max(c_a, c_b) - L d`` (``L``: :attr:`BodyClearance.lipschitz`).  Intervals whose
+    bound is below the margin are halved (at most :data:`MAX_HALVINGS`
+    times); a line fails where a sample is below the margin or an interval
+    stays uncertified.
+    """
+    margin, lip = clear.margin, clear.lipschitz
+    cap = margin + lip * ARC * step  # clearances above this certify any interval of the grid
+    val = np.minimum(clear.along(c, cap), cap)
+    failed = set(line[val < margin].tolist())
+    j = np.flatnonzero((line[:-1] == line[1:]) & (np.maximum(val[:-1], val[1:]) - lip * ARC * moved < margin))
+    j = j[~np.isin(line[j], list(failed))]
+    qa, qb, ca, cb, va, vb, lines = q[j], q[j + 1], c[j], c[j + 1], val[j], val[j + 1], line[j]
+    for _ in range(MAX_HALVINGS):
+        if not len(lines):
+            return sorted(int(i) for i in failed)
+        qm = 0.5 * (qa + qb)
+        cm = joint_centres(arm, qm.reshape(len(qm), -1, 2))
+        vm = np.minimum(clear.along(cm, cap), cap)
+        failed |= set(lines[vm < margin].tolist())
+        d1 = np.linalg.norm(cm - ca, axis=2).max(axis=1)
+        d2 = np.linalg.norm(cb - cm, axis=2).max(axis=1)
+        parts = []
+        for a_, b_, c1, c2, v1, v2, d in ((qa, qm, ca, cm, va, vm, d1), (qm, qb, cm, cb, vm, vb, d2)):
+            keep = (np.maximum(v1, v2) - lip * ARC * d < margin) & ~np.isin(lines, list(failed))
+            parts.append((a_[keep], b_[keep], c1[keep], c2[keep], v1[keep], v2[keep], lines[keep]))
+        qa, qb, ca, cb, va, vb, lines = (np.concatenate([p1, p2]) for p1, p2 in zip(*parts, strict=True))
+    failed |= set(lines.tolist())
+    return sorted(int(i) for i in failed)
 
 
 def line_free(clear, arm, qa, qb) -> bool:
