@@ -26,6 +26,9 @@ from ..kinematics.body import body_model, centres_sym
 from ..scene import SELF_GAP, Nearest, self_pairs
 from .distance import KERNELS, pair_kernel
 
+#: A batch large enough to build the compiled map of the body's joint centres.
+MANY = 65
+
 
 @dataclass
 class Pairs:
@@ -87,12 +90,6 @@ class BodyClearance:
                 index, par, radius, centre, extent = (np.array(v, dtype=float) for v in zip(*obs, strict=True))
                 self.groups.append((kernel, index.astype(int), par, radius, centre, extent))
         self.self_pairs = self_pairs(self.links) if self.scene.self_collision and self.links > SELF_GAP else None
-        if self.self_pairs is not None:  # flat index into the links' distance matrix; half lengths' sum
-            k, l_ = self.self_pairs.T
-            self._self_flat = k * self.links + l_
-            self._self_sum = np.zeros((len(k), self.links))
-            self._self_sum[np.arange(len(k)), k] = 1.0
-            self._self_sum[np.arange(len(k)), l_] = 1.0
 
     def prepare(self) -> None:
         """Build (and compile) the body model and the kernels this scene needs, once per process."""
@@ -100,6 +97,7 @@ class BodyClearance:
             pair_kernel(kernel)
         if self.self_pairs is not None:
             pair_kernel("segment_segment")
+        self.body.centres(np.zeros((MANY, self.arm.dof)))  # compiles the map of the dense checks
 
     # ---------------------------------------------------------------- pairs
     def pairs(self, centres: np.ndarray, within: float | None) -> list[Pairs]:
@@ -126,10 +124,9 @@ class BodyClearance:
             bounds.append((lower, upper))
         sp = self.self_pairs
         if sp is not None:
-            g = mid[:, :, None, :] - mid[:, None]
-            flat = np.sqrt(np.einsum("skli,skli->skl", g, g)).reshape(len(c), -1)
-            gap = flat[:, self._self_flat] - 2 * self.r  # (S, P)
-            s_lower = gap - half @ self._self_sum.T
+            g = mid[:, sp[:, 0]] - mid[:, sp[:, 1]]
+            gap = np.sqrt(np.einsum("spi,spi->sp", g, g)) - 2 * self.r  # (S, P)
+            s_lower = gap - half[:, sp[:, 0]] - half[:, sp[:, 1]]
         if within is None:
             ups = [u.min(axis=(1, 2)) for _, u in bounds] + ([gap.min(axis=1)] if sp is not None else [])
             limit = np.min(ups, axis=0)

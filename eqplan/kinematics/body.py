@@ -14,8 +14,11 @@ import numpy as np
 
 from .arm import Arm, shared
 from .equivalent import compose, segment
-from .evaluate import FastFunction, compiled
+from .evaluate import BatchFunction, FastFunction, compiled
 from .rotations import CASADI, qrotate
+
+#: Configurations per call of the compiled map of :meth:`BodyModel.centres` (dense checks of lines).
+MANY_CHUNK = 256
 
 
 def centres_sym(arm: Arm, q: ca.SX) -> ca.SX:
@@ -44,6 +47,12 @@ class BodyModel:
         self.dof = arm.dof
         self.function = ca.Function("body", [q], [ca.vertcat(flat, ca.vec(ca.densify(ca.jacobian(flat, q))))])
         self._fast = FastFunction(compiled(self.function))
+        self._many = BatchFunction(ca.Function("centres", [q], [flat]), chunk=MANY_CHUNK)
+
+    def centres(self, q) -> np.ndarray:
+        """(S, K, 3) joint centres [m] of many flat configurations ``q`` (S, 2N): a compiled map."""
+        q = np.asarray(q, dtype=float).reshape(-1, self.dof)
+        return self._many(q).reshape(len(q), self.count, 3)
 
     def __call__(self, q) -> tuple[np.ndarray, np.ndarray]:
         v = self._fast(np.asarray(q, dtype=float).reshape(-1))[0]

@@ -33,8 +33,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..scene import joint_centres
-
 log = logging.getLogger(__name__)
 
 #: Smallest check step [m] when the margin is 0 (or tiny).
@@ -79,7 +77,7 @@ def check_step(margin: float) -> float:
     return min(max(0.5 * margin, MIN_STEP), MAX_STEP)
 
 
-def failing_lines(clear, arm, waypoints: np.ndarray) -> list[int]:
+def failing_lines(clear, waypoints: np.ndarray) -> list[int]:
     """The lines ``i`` (waypoint ``i`` to ``i + 1``) of a path (M, ...) that break the margin at a dense sample.
 
     All lines are sampled and checked together: per line, the samples are
@@ -90,13 +88,14 @@ def failing_lines(clear, arm, waypoints: np.ndarray) -> list[int]:
     if len(w) < 2:
         return []
     step = check_step(clear.margin)
-    ends = joint_centres(arm, w.reshape(len(w), -1, 2))
+    centres = clear.body.centres
+    ends = centres(w)
     need = np.maximum(1, np.ceil(np.linalg.norm(np.diff(ends, axis=0), axis=2).max(axis=1) / step)).astype(int)
     while True:
         line = np.repeat(np.arange(len(w) - 1), need + 1)
         frac = np.concatenate([np.linspace(0.0, 1.0, n + 1) for n in need])
         q = w[line] + frac[:, None] * (w[line + 1] - w[line])
-        c = joint_centres(arm, q.reshape(len(q), -1, 2))
+        c = centres(q)
         moved = np.linalg.norm(np.diff(c, axis=0), axis=2).max(axis=1)
         moved[np.cumsum(need + 1)[:-1] - 1] = 0.0  # from the end of one line to the start of the next
         worst = np.zeros(len(w) - 1)
@@ -107,10 +106,10 @@ def failing_lines(clear, arm, waypoints: np.ndarray) -> list[int]:
         if need.max() >= MAX_SAMPLES:
             raise ValueError(f"a line of the path needs more than {MAX_SAMPLES} checks")
         need[over] = np.minimum(MAX_SAMPLES, np.ceil(need[over] * worst[over] / step * 1.05).astype(int) + 1)
-    return _certify(clear, arm, q, c, line, moved, step)
+    return _certify(clear, q, c, line, moved, step)
 
 
-def _certify(clear, arm, q, c, line, moved, step) -> list[int]:
+def _certify(clear, q, c, line, moved, step) -> list[int]:
     """The lines whose clearance is not certified at least the margin between their samples.
 
     Between two samples whose joint centres move at most ``d`` (the chord,
@@ -132,7 +131,7 @@ def _certify(clear, arm, q, c, line, moved, step) -> list[int]:
         if not len(lines):
             return sorted(int(i) for i in failed)
         qm = 0.5 * (qa + qb)
-        cm = joint_centres(arm, qm.reshape(len(qm), -1, 2))
+        cm = clear.body.centres(qm)
         vm = np.minimum(clear.along(cm, cap), cap)
         failed |= set(lines[vm < margin].tolist())
         d1 = np.linalg.norm(cm - ca, axis=2).max(axis=1)
@@ -146,13 +145,13 @@ def _certify(clear, arm, q, c, line, moved, step) -> list[int]:
     return sorted(int(i) for i in failed)
 
 
-def line_free(clear, arm, qa, qb) -> bool:
+def line_free(clear, qa, qb) -> bool:
     """Whether the line ``qa -> qb`` keeps the margin at dense samples (see the module docstring)."""
-    return not failing_lines(clear, arm, np.stack([np.ravel(qa), np.ravel(qb)]))
+    return not failing_lines(clear, np.stack([np.ravel(qa), np.ravel(qb)]))
 
 
-def path_free(clear, arm, waypoints: np.ndarray) -> bool:
-    return not failing_lines(clear, arm, waypoints)
+def path_free(clear, waypoints: np.ndarray) -> bool:
+    return not failing_lines(clear, waypoints)
 
 
 def plan_approach(problem, clear, goal: np.ndarray, limits) -> Approach:
@@ -162,18 +161,17 @@ def plan_approach(problem, clear, goal: np.ndarray, limits) -> Approach:
     limits: the planner's limits (``lb``, ``ub`` and ``project``: a state is
     inside when the projection leaves it where it is).
     """
-    arm = problem.arm
     start = problem.start.reshape(-1).astype(float)
     goal = np.asarray(goal, dtype=float).reshape(-1)
     line = np.stack([start, goal])
-    if line_free(clear, arm, start, goal):
+    if line_free(clear, start, goal):
         return Approach(line.reshape(2, -1, 2), "straight")
     info: dict = {"attempts": []}
     resolution = RESOLUTION
     for _ in range(ATTEMPTS):
         path, stats = _rrt_connect(clear, start, goal, limits, resolution)
         info["attempts"].append(stats)
-        if path is not None and path_free(clear, arm, path):
+        if path is not None and path_free(clear, path):
             info["waypoints"] = len(path)
             return Approach(path.reshape(len(path), -1, 2), "RRTConnect", True, info)
         resolution /= 4
@@ -264,6 +262,6 @@ def check_path(problem, clear, nodes: np.ndarray, unreachable, limits) -> PathCh
         if not app.ok:
             why = f"no collision-free approach from the start found ({app.method})"
     missed = set(unreachable)
-    crossing = [k for k in failing_lines(clear, problem.arm, nodes) if k not in missed and k + 1 not in missed]
+    crossing = [k for k in failing_lines(clear, nodes) if k not in missed and k + 1 not in missed]
     info["node_lines_below_margin"] = crossing
     return PathCheck(approach, crossing, info, why)
