@@ -52,6 +52,12 @@ second-order prediction of earlier versions).  The QPs go straight to DAQP
 when it is the back-end (its own call, without qpsolvers' conversions);
 every other back-end is called through qpsolvers.
 
+Constraints come from :mod:`eqplan.constraints` (one definition each, the
+same as ``nlp``'s): the box and the rate limit as bounds on the step, the
+relaxed limit linearised into rows; with a scene, the clearance rows of
+:mod:`.clearance`, and after the nodes the approach from the start and the
+dense checks of the lines between nodes (:mod:`.approach`).
+
 Convergence at singular solutions (the straight arm's tip, a pose at full
 reach, where ``J`` loses rank at the answer): Gauss-Newton converges only
 linearly there, and a damping floor ``lambda`` stalls it once ``|J|^2`` falls
