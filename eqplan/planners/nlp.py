@@ -96,7 +96,8 @@ class NLPOptions:
     scene: bool = True
     """Keep the body's clearance from the problem's obstacles and from itself (``false``: blind to the scene)."""
     max_rate: float | None = None
-    """Optional joint-rate limit in [rad/s] between consecutive nodes (as ``qp``'s)."""
+    """Optional joint-rate limit in [rad/s] between consecutive nodes (as ``qp``'s).  Nodes left out
+    of the NLP (unreachable) are skipped: the limit then binds the nodes on either side of them."""
 
     def __post_init__(self):
         check_types(self)
