@@ -317,7 +317,12 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
     """IPOPT on every node of ``problem``, from each guess of ``seeds`` in turn until one succeeds."""
     arm, tg = problem.arm, problem.targets
     nodes, dof = tg.nodes, arm.dof
-    solver, bounds, form = _build(problem, opts)
+    body = _scene_body(problem, opts)
+    # without a scene, the NLP of this arm and node count, built once; with one, each solve's own (below)
+    solver, bounds, form = _build(problem, opts) if body is None else (None, None, None)
+    least_squares = dof < TASK_ROWS
+    box = next(c for c in node_constraints(arm, opts.limits) if c.simple and not c.coupled)
+    lbx, ubx = (np.tile(v, (nodes, 1)) for v in box.bounds())
 
     # --- parameters: the targets and the start
     par = np.zeros((12 + dof, nodes))
@@ -330,13 +335,11 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
     # --- initial guess, then solve; on failure, the other guesses in turn
     info: dict = {
         "options": asdict(opts),
-        "formulation": "least squares (2N < 5)" if form["least_squares"] else "task as constraints",
+        "formulation": "least squares (2N < 5)" if least_squares else "task as constraints",
         "attempts": [],
     }
-    lbx, ubx = bounds["lbx"].reshape(nodes, dof), bounds["ubx"].reshape(nodes, dof)
     model = tip_model(arm)
     total_iters, last = 0, None
-    body = _scene_body(problem, opts)
     for guess in seeds:
         x0 = guesses.get(guess)
         if x0 is None:
@@ -366,7 +369,7 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
         if sol is None:
             info["attempts"].append({"init": guess, "ipopt_status": stats["return_status"], "iterations": 0})
             continue
-        if form["least_squares"]:
+        if least_squares:
             x = _polish(problem, opts, x, bounds)
         errs = np.array(
             [(e.pos_err, e.dir_err) for e in (model(x[k], tg.positions[k], tg.directions[k]) for k in range(nodes))]
