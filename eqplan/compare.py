@@ -26,7 +26,7 @@ def default_planners(problem: Problem) -> tuple[str, ...]:
     """The runs of ``eqplan compare``: with a scene, ``qp`` blind to it as well."""
     from .scene import checks_anything
 
-    return SCENE_PLANNERS if checks_anything(problem.scene) else DEFAULT_PLANNERS
+    return SCENE_PLANNERS if checks_anything(problem.scene, problem.arm) else DEFAULT_PLANNERS
 
 
 #: Columns of the comparison: (key in the summary, header, kind); kind

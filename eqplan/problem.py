@@ -406,7 +406,7 @@ def _scene(path, data, arm: Arm) -> Scene | None:
 
 def _check_start_clear(path, scene: Scene | None, arm: Arm, start: np.ndarray) -> None:
     """A start configuration in collision is bad input (ARM.md section 7), measured on the chain."""
-    if not checks_anything(scene):
+    if not checks_anything(scene, arm):
         return
     near = clearance(scene, chain_joint_centres(arm, start))
     if near is not None and near.clearance < scene.margin:

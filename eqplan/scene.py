@@ -247,9 +247,14 @@ def near_pairs(a, b, pairs, within: float | None = None) -> np.ndarray:
     return pairs[lower <= limit]
 
 
-def checks_anything(scene: Scene | None) -> bool:
-    """Whether a scene has anything to measure: obstacles, or self-collision of thick links."""
-    return scene is not None and (bool(scene.obstacles) or (scene.self_collision and scene.link_radius > 0))
+def checks_anything(scene: Scene | None, arm=None) -> bool:
+    """Whether a scene has anything to measure: obstacles, or self-collision of thick links (of an arm
+    with links at least :data:`SELF_GAP` apart, when ``arm`` is given)."""
+    if scene is None:
+        return False
+    links = None if arm is None else arm.segments * arm.joints_per_segment
+    self_ = scene.self_collision and scene.link_radius > 0 and (links is None or links > SELF_GAP)
+    return bool(scene.obstacles) or self_
 
 
 # ------------------------------------------------------- closest points of two segments

@@ -64,7 +64,7 @@ def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None) -> Measu
     relaxed = np.degrees(arm.relaxed.violation(active)).max(axis=1)
     from .scene import checks_anything
 
-    if not checks_anything(scene):
+    if not checks_anything(scene, arm):
         return Measured(pos, dirs, pos_err, dir_err, box, relaxed)
     nearest = body_clearances(arm, scene, active)
     return Measured(pos, dirs, pos_err, dir_err, box, relaxed, np.array([n.clearance for n in nearest]), nearest)

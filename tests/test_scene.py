@@ -449,3 +449,18 @@ def test_nlp_keeps_the_margin_where_its_blind_answer_collides(kind):
         assert traj.summary["min_clearance_m"] >= problem.scene.margin
         checked += 1
     assert checked >= 2
+
+
+def test_a_scene_with_nothing_to_measure_plans_without_clearance(tmp_path):
+    """Three links (none 3 apart) and no obstacles: no pair to measure; every planner plans, and the
+    results have no clearance (ARM.md section 7: absent when nothing is checked)."""
+    base = {"segments": 1, "joints_per_segment": 3, "link_length": 0.1, "joint_limit_deg": 30.0, "link_radius": 0.01}
+    task = {"kind": "waypoints", "points": [[0, 0, 0.3]], "direction": [0, 0, 1], "node_time": 1.0}
+    arm = problem_from_dict({"arm": base, "task": task}).arm
+    f = arm.fk_chain(np.array([[0.3, 0.2]]))
+    task.update(points=[f[:3, 3].tolist()], direction=f[:3, 2].tolist())
+    problem = problem_from_dict({"arm": base, "task": task, "scene": {"margin": 0.01}})
+    for planner in ("rr", "qp", "nlp"):
+        traj = eqplan.solve(problem, planner)
+        assert traj.measured.clearance_m is None and "min_clearance_m" not in traj.summary
+        assert planner == "rr" or traj.status is eqplan.Status.OK

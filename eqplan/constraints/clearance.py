@@ -129,6 +129,8 @@ class BodyClearance:
             s_lower = gap - half[:, sp[:, 0]] - half[:, sp[:, 1]]
         if within is None:
             ups = [u.min(axis=(1, 2)) for _, u in bounds] + ([gap.min(axis=1)] if sp is not None else [])
+            if not ups:  # nothing to measure: no obstacles, and too few links to meet themselves
+                return []
             limit = np.min(ups, axis=0)
         else:
             limit = np.full(len(c), float(within))

@@ -172,7 +172,7 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
         motion.cable_speed_limit = problem.cables.max_speed
     from ..scene import checks_anything
 
-    if checks_anything(problem.scene):
+    if checks_anything(problem.scene, arm):
         from ..verify import body_clearances
 
         motion.nearest = body_clearances(arm, problem.scene, motion.active)

@@ -409,7 +409,7 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
 
 def _scene_body(problem: Problem, opts: NLPOptions):
     """The problem's :class:`BodyClearance` when the NLP keeps clearance, else None."""
-    if not (opts.scene and checks_anything(problem.scene)):
+    if not (opts.scene and checks_anything(problem.scene, problem.arm)):
         return None
     return BodyClearance(problem)
 

@@ -281,7 +281,8 @@ class _NodeSolver:
         self.box_only = self.limits.cmin is None
         self.dir_tol = math.radians(opts.dir_tol_deg)
         self.eye = np.eye(problem.arm.dof)
-        self.clear = ClearanceConstraint(problem) if opts.scene and checks_anything(problem.scene) else None
+        scene = opts.scene and checks_anything(problem.scene, problem.arm)
+        self.clear = ClearanceConstraint(problem) if scene else None
 
     @property
     def qp_solves(self) -> int:
@@ -559,8 +560,8 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
         why = refused.get(first, "no configuration found within the search budget")
         if first == 0 and no_approach:
             why = no_approach
-        if first not in refused and solver.clear is not None:
-            near = solver.clear.nearest(out[first])
+        near = solver.clear.nearest(out[first]) if first not in refused and solver.clear is not None else None
+        if near is not None:
             why += f"; closest pair there: link {near.link} and {near.other}, {near.clearance:.4g} m"
         msg = (
             f"{len(unreachable)} node(s) not reached within the {opts.limits} limits: {unreachable[:10]}"
@@ -592,7 +593,7 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
 def prepare_qp(problem: Problem, opts: QPOptions) -> None:
     """Build the tip model of ``problem.arm`` (and its body model, with a scene), once per arm and process."""
     tip_model(problem.arm)
-    if opts.scene and checks_anything(problem.scene):
+    if opts.scene and checks_anything(problem.scene, problem.arm):
         from ..constraints.clearance import BodyClearance
 
         BodyClearance(problem).prepare()
