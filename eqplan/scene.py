@@ -121,18 +121,40 @@ def _dot(u, v):
     return np.einsum("...i,...i->...", u, v)
 
 
-def point_segment(x, a, b):
-    """Distance from points ``x`` to segments ``a b`` (..., 3), and the segment parameter of the closest point."""
+def point_segment(x, a, b) -> np.ndarray:
+    """Distance from points ``x`` to segments ``a b`` (..., 3)."""
     d = b - a
     dd = _dot(d, d)
     t = np.where(dd > 0, _dot(x - a, d) / np.where(dd > 0, dd, 1.0), 0.0)
     t = np.clip(t, 0.0, 1.0)
-    return np.linalg.norm(x - (a + t[..., None] * d), axis=-1), t
+    return np.linalg.norm(x - (a + t[..., None] * d), axis=-1)
 
 
 def segment_segment(p1, q1, p2, q2) -> np.ndarray:
-    """Distance between segments ``p1 q1`` and ``p2 q2`` (P, 3), exact (see :func:`closest_segments`)."""
-    return closest_segments(p1, q1, p2, q2)[0]
+    """Distance between segments ``p1 q1`` and ``p2 q2`` (P, 3), exact.
+
+    The interior solution (Ericson's clamped one) and the four ends against
+    the other segment are candidates; the least distance wins.
+    """
+    d1, d2 = q1 - p1, q2 - p2
+    r = p1 - p2
+    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    c, b = _dot(d1, r), _dot(d1, d2)
+    denom = a * e - b * b
+    safe = lambda v: np.where(v > 0, v, 1.0)  # noqa: E731
+    s = np.where(denom > 1e-300, np.clip((b * f - c * e) / safe(denom), 0, 1), 0.0)
+    t = np.clip(np.where(e > 0, (b * s + f) / safe(e), 0.0), 0, 1)
+    s = np.clip(np.where(a > 0, (b * t - c) / safe(a), 0.0), 0, 1)
+    ds = []
+    for ss in (s, np.zeros_like(s), np.ones_like(s)):  # s fixed: the best t
+        w = p1 + ss[..., None] * d1
+        tt = np.clip(np.where(e > 0, _dot(w - p2, d2) / safe(e), 0.0), 0, 1)
+        ds.append(np.linalg.norm(w - (p2 + tt[..., None] * d2), axis=-1))
+    for tt in (np.zeros_like(t), np.ones_like(t)):  # t fixed at an end: the best s
+        w = p2 + tt[..., None] * d2
+        ss = np.clip(np.where(a > 0, _dot(w - p1, d1) / safe(a), 0.0), 0, 1)
+        ds.append(np.linalg.norm((p1 + ss[..., None] * d1) - w, axis=-1))
+    return np.min(np.stack(ds, axis=-1), axis=-1)
 
 
 def _box_candidates(la: np.ndarray, ld: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -158,29 +180,25 @@ def _box_candidates(la: np.ndarray, ld: np.ndarray, h: np.ndarray) -> np.ndarray
     return np.concatenate([knots, np.clip(tstar, knots[:, :-1], knots[:, 1:])], axis=-1)
 
 
-def _box_closest(a, b, ob: Obstacle):
-    """For links ``a b`` (L, 3) and a box: the distance, the link parameter and the gap vector (box frame)."""
+def _box_distance(a, b, ob: Obstacle) -> np.ndarray:
+    """Distances (L,) of links ``a b`` (L, 3) to a box."""
     rot = np.asarray(ob.rotation, dtype=float)
     h = 0.5 * np.asarray(ob.size)
     la, ld = (a - np.asarray(ob.center)) @ rot, (b - a) @ rot  # in the box's axes
     ts = _box_candidates(la, ld, h)
     pts = la[:, None, :] + ts[..., None] * ld[:, None, :]
-    gap = pts - np.clip(pts, -h, h)
-    dist = np.linalg.norm(gap, axis=-1)
-    k = dist.argmin(axis=-1)
-    idx = np.arange(len(a))
-    return dist[idx, k], ts[idx, k], gap[idx, k]
+    return np.linalg.norm(pts - np.clip(pts, -h, h), axis=-1).min(axis=-1)
 
 
 def link_obstacle_distances(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.ndarray:
     """Distances (L,) between links ``a b`` (L, 3) and one obstacle (signed for a halfspace)."""
     if ob.kind == "sphere":
-        return np.maximum(point_segment(np.asarray(ob.center), a, b)[0] - ob.radius, 0.0)
+        return np.maximum(point_segment(np.asarray(ob.center), a, b) - ob.radius, 0.0)
     if ob.kind == "capsule":
         pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)
         return np.maximum(segment_segment(a, b, pa, pb) - ob.radius, 0.0)
     if ob.kind == "box":
-        return _box_closest(a, b, ob)[0]
+        return _box_distance(a, b, ob)
     if ob.kind == "halfspace":
         n, p = np.asarray(ob.normal), np.asarray(ob.center)
         return np.minimum((a - p) @ n, (b - p) @ n)
@@ -228,23 +246,16 @@ def clearance(scene: Scene, centres: np.ndarray) -> Nearest | None:
     return best
 
 
-def _bounds(a, b, pairs):
-    """Lower and upper bounds of the distances of link pairs from their midpoints and half lengths."""
-    mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-    gap = np.linalg.norm(mid[pairs[:, 0]] - mid[pairs[:, 1]], axis=1)
-    return gap - half[pairs[:, 0]] - half[pairs[:, 1]], gap
-
-
-def near_pairs(a, b, pairs, within: float | None = None) -> np.ndarray:
-    """The broad phase: the pairs that can be the closest (``within=None``) or closer than ``within`` [m].
+def near_pairs(a, b, pairs) -> np.ndarray:
+    """The broad phase: the link pairs (P, 2) that can be the closest.
 
     A pair's distance lies between its midpoints' distance less both half
     lengths and its midpoints' distance; pairs whose lower bound exceeds the
-    least upper bound (or ``within``) cannot matter.
+    least upper bound cannot matter.
     """
-    lower, upper = _bounds(a, b, pairs)
-    limit = upper.min() if within is None else within
-    return pairs[lower <= limit]
+    mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
+    gap = np.linalg.norm(mid[pairs[:, 0]] - mid[pairs[:, 1]], axis=1)
+    return pairs[gap - half[pairs[:, 0]] - half[pairs[:, 1]] <= gap.min()]
 
 
 def checks_anything(scene: Scene | None, arm=None) -> bool:
@@ -255,38 +266,3 @@ def checks_anything(scene: Scene | None, arm=None) -> bool:
     links = None if arm is None else arm.segments * arm.joints_per_segment
     self_ = scene.self_collision and scene.link_radius > 0 and (links is None or links > SELF_GAP)
     return bool(scene.obstacles) or self_
-
-
-# ------------------------------------------------------- closest points of two segments
-def closest_segments(p1, q1, p2, q2):
-    """Distance between segments and the parameters ``(s, t)`` of the closest points, (P,) each.
-
-    The interior solution (Ericson's clamped one) and the four ends against
-    the other segment are candidates; the least distance wins.
-    """
-    d1, d2 = q1 - p1, q2 - p2
-    r = p1 - p2
-    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
-    c, b = _dot(d1, r), _dot(d1, d2)
-    denom = a * e - b * b
-    safe = lambda v: np.where(v > 0, v, 1.0)  # noqa: E731
-    s = np.where(denom > 1e-300, np.clip((b * f - c * e) / safe(denom), 0, 1), 0.0)
-    t = np.clip(np.where(e > 0, (b * s + f) / safe(e), 0.0), 0, 1)
-    s = np.clip(np.where(a > 0, (b * t - c) / safe(a), 0.0), 0, 1)
-    ds, ts = [], []
-    for ss in (s, np.zeros_like(s), np.ones_like(s)):  # s fixed: the best t
-        w = p1 + ss[..., None] * d1
-        tt = np.clip(np.where(e > 0, _dot(w - p2, d2) / safe(e), 0.0), 0, 1)
-        ds.append(np.linalg.norm(w - (p2 + tt[..., None] * d2), axis=-1))
-        ts.append((ss, tt))
-    for tt in (np.zeros_like(t), np.ones_like(t)):  # t fixed at an end: the best s
-        w = p2 + tt[..., None] * d2
-        ss = np.clip(np.where(a > 0, _dot(w - p1, d1) / safe(a), 0.0), 0, 1)
-        ds.append(np.linalg.norm((p1 + ss[..., None] * d1) - w, axis=-1))
-        ts.append((ss, tt))
-    dist = np.stack(ds, axis=-1)
-    k = dist.argmin(axis=-1)
-    idx = np.arange(len(k))
-    s_all = np.stack([x[0] for x in ts], axis=-1)[idx, k]
-    t_all = np.stack([x[1] for x in ts], axis=-1)[idx, k]
-    return dist[idx, k], s_all, t_all
