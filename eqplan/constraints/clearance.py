@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..kinematics.body import body_model, centres_sym
+from ..kinematics.body import body_model
 from ..scene import SELF_GAP, Nearest, self_pairs
-from .distance import KERNELS, pair_kernel
+from .distance import pair_kernel
 
 #: A batch large enough to build the compiled map of the body's joint centres.
 MANY = 65
@@ -47,6 +47,12 @@ class Pairs:
     """Pairs of links (``other`` is a link), else link and obstacle."""
     sample: np.ndarray | None = None
     """(P,) the body (configuration) each pair belongs to."""
+
+    def subset(self, keep) -> Pairs:
+        """The pairs ``keep`` (a mask or indices)."""
+        sample = None if self.sample is None else self.sample[keep]
+        parts = (self.link, self.other, self.rows, self.offset)
+        return Pairs(self.kernel, *(v[keep] for v in parts), self.self, sample)
 
 
 class BodyClearance:
@@ -178,11 +184,8 @@ class BodyClearance:
         """The exact least clearance of the flat configuration ``q`` and its pair."""
         self.checks += 1
         centres, _ = self.body(q)
-        return self._nearest(centres, None)
-
-    def _nearest(self, centres, within) -> Nearest | None:
         best = None
-        for p, c, _ in self.evaluate(centres, within):
+        for p, c, _ in self.evaluate(centres, None):
             i = int(np.argmin(c))
             if best is None or c[i] < best.clearance:
                 other = f"link {int(p.other[i])}" if p.self else self.names[int(p.other[i])]
@@ -193,7 +196,7 @@ class BodyClearance:
         """Whether ``q`` keeps the margin (only the pairs that could break it are computed)."""
         self.checks += 1
         centres, _ = self.body(q)
-        return all(c.min() >= self.margin for _, c, _ in self.evaluate(centres, self.margin))
+        return bool(self.along(centres[None], self.margin)[0] >= self.margin)
 
     def along(self, centres: np.ndarray, within: float) -> np.ndarray:
         """(S,) the least clearance of each body of joint centres (S, K, 3), ``inf`` where it is above ``within``."""
@@ -236,20 +239,16 @@ class BodyClearance:
         for p, c, _ in self.evaluate(centres, within):
             keep = c < within
             if keep.any():
-                out.append(
-                    Pairs(p.kernel, p.link[keep], p.other[keep], p.rows[keep], p.offset[keep], p.self, p.sample[keep])
-                )
+                out.append(p.subset(keep))
         return out
 
     def symbolic(self, q: ca.MX, pairs: list[Pairs]) -> ca.MX:
         """The clearances of ``pairs`` as an expression of one node's flat angles ``q`` (the same
         kernels as :meth:`linearise`, with the joint centres of the equivalent arm)."""
-        centres = _centres_function(self.arm)(q)  # (K, 3)
+        centres = ca.reshape(self.body.centres_function(q), 3, -1).T  # (K, 3)
         out = []
         for p in pairs:
-            build, points, _ = KERNELS[p.kernel]
-            f = build()
-            dist = ca.Function(p.kernel + "_value", [f.sx_in(0)], [f(f.sx_in(0))[0]])
+            dist = pair_kernel(p.kernel).value
             for i in range(len(p.link)):
                 k = int(p.link[i])
                 pts = [centres[k, :].T, centres[k + 1, :].T]
@@ -274,16 +273,5 @@ def merge_pairs(first: list[Pairs], second: list[Pairs]) -> list[Pairs]:
                 seen.add(key)
                 keep.append(i)
         if keep:
-            parts = (p.link, p.other, p.rows, p.offset)
-            out.append(Pairs(p.kernel, *(v[keep] for v in parts), p.self, None if p.sample is None else p.sample[keep]))
+            out.append(p.subset(keep))
     return out
-
-
-_centres_functions: dict = {}
-
-
-def _centres_function(arm) -> ca.Function:
-    if arm not in _centres_functions:
-        q = arm.q_sym
-        _centres_functions[arm] = ca.Function("centres", [q], [centres_sym(arm, q)])
-    return _centres_functions[arm]

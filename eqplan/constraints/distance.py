@@ -143,6 +143,9 @@ class PairKernel:
     def __init__(self, name: str):
         build, self.points, params = KERNELS[name]
         self.function = build()
+        x1 = self.function.sx_in(0)
+        self.value = ca.Function(name + "_value", [x1], [self.function(x1)[0]])
+        """The distance alone, for symbolic use (``nlp``)."""
         self.width = 3 * self.points + params
         self.out = 1 + 3 * self.points
         x = ca.MX.sym("x", self.width, COLUMNS)  # MX: the map stays a loop in C

@@ -47,7 +47,9 @@ class BodyModel:
         self.dof = arm.dof
         self.function = ca.Function("body", [q], [ca.vertcat(flat, ca.vec(ca.densify(ca.jacobian(flat, q))))])
         self._fast = FastFunction(compiled(self.function))
-        self._many = BatchFunction(ca.Function("centres", [q], [flat]), chunk=MANY_CHUNK)
+        self.centres_function = ca.Function("centres", [q], [flat])
+        """``q -> `` the joint centres, flat ``(x0, y0, z0, x1, ...)``: for symbolic use."""
+        self._many = BatchFunction(self.centres_function, chunk=MANY_CHUNK)
 
     def centres(self, q) -> np.ndarray:
         """(S, K, 3) joint centres [m] of many flat configurations ``q`` (S, 2N): a compiled map."""
