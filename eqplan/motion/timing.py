@@ -120,13 +120,13 @@ def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None
     w = w[keep]  # a repeated waypoint adds nothing to the path
     if len(w) < 2:
         return Timed(0.0, np.zeros(len(keep)), lambda t: _rest(w[0], len(t)))
-    slopes = HermitePath(w).curve.d
     if stops:
-        stops = list(range(len(w)))
+        rests = list(range(len(w)))
     else:
-        stops = [0, *[k for k in range(1, len(w) - 1) if not np.any(slopes[k])], len(w) - 1]
+        slopes = HermitePath(w).curve.d
+        rests = [0, *[k for k in range(1, len(w) - 1) if not np.any(slopes[k])], len(w) - 1]
     parts = [
-        _time_optimal_part(w[a : b + 1], settings, cables, box) for a, b in zip(stops[:-1], stops[1:], strict=True)
+        _time_optimal_part(w[a : b + 1], settings, cables, box) for a, b in zip(rests[:-1], rests[1:], strict=True)
     ]
     starts = np.concatenate([[0.0], np.cumsum([p.duration for p in parts])])
     passes = np.concatenate([[0.0]] + [st + p.passes[1:] for st, p in zip(starts, parts, strict=False)])

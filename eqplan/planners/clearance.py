@@ -56,10 +56,6 @@ class ClearanceConstraint:
     def checks(self) -> int:
         return self.body.checks
 
-    def value(self, q) -> float:
-        """The exact clearance of the flat configuration ``q`` [m]."""
-        return self.body.minimum(q).clearance
-
     def free(self, q) -> bool:
         values, _ = self._near(q)
         return not len(values) or values.min() >= self.margin

@@ -54,6 +54,7 @@ import casadi as ca
 import numpy as np
 
 from ..constraints import node_constraints
+from ..constraints.box import box
 from ..constraints.clearance import BodyClearance, merge_pairs
 from ..interrupt import interruptible
 from ..kinematics.reach import ReachBounds
@@ -210,8 +211,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     if clear_rows:  # a hair above the margin: IPOPT meets its constraints to its own tolerance
         bounds["lbg"] = np.concatenate([bounds["lbg"], np.full(clear_rows, problem.scene.margin + CLEAR_SLACK)])
         bounds["ubg"] = np.concatenate([bounds["ubg"], np.full(clear_rows, np.inf)])
-    box = next(c for c in constraints if c.simple and not c.coupled)
-    lb, ub = box.bounds()
+    lb, ub = box(arm, opts.limits).bounds()
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
     form = {"least_squares": least_squares, "lock": threading.Lock(), "clearance_rows": clear_rows}
     return solver, bounds, form
@@ -321,8 +321,7 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
     # without a scene, the NLP of this arm and node count, built once; with one, each solve's own (below)
     solver, bounds, form = _build(problem, opts) if body is None else (None, None, None)
     least_squares = dof < TASK_ROWS
-    box = next(c for c in node_constraints(arm, opts.limits) if c.simple and not c.coupled)
-    lbx, ubx = (np.tile(v, (nodes, 1)) for v in box.bounds())
+    lbx, ubx = (np.tile(v, (nodes, 1)) for v in box(arm, opts.limits).bounds())
 
     # --- parameters: the targets and the start
     par = np.zeros((12 + dof, nodes))

@@ -164,11 +164,10 @@ class _Limits:
 
     def __init__(self, problem: Problem, mode: str, max_rate: float | None = None):
         arm = problem.arm
-        self.mode = mode
-        self.constraints = node_constraints(arm, mode, max_rate, problem.node_time)
-        self.simple = [c for c in self.constraints if c.simple and not c.coupled]
-        self.coupled = [c for c in self.constraints if c.simple and c.coupled]
-        self.rows_of = [c for c in self.constraints if not c.simple]
+        constraints = node_constraints(arm, mode, max_rate, problem.node_time)
+        self.simple = [c for c in constraints if c.simple and not c.coupled]
+        self.coupled = [c for c in constraints if c.simple and c.coupled]
+        self.rows_of = [c for c in constraints if not c.simple]
         self.lb, self.ub = self.node_bounds(None)
         self.cmin = None if mode == "box" else arm.relaxed.cos_bound()
 
