@@ -267,79 +267,39 @@ def cmd_export_urdf(args) -> int:
     return EXIT_OK
 
 
-def _load_result_dir(folder: Path):
-    """The problem and active angles (nodes, N, 2) [rad] of a result folder written by ``solve``."""
-    import json
-
-    import numpy as np
-
-    from .problem import load_problem, packaged_problem
-    from .results import angles_from_columns, read_trajectory_csv
-
-    summary_path, csv_path = folder / "summary.json", folder / "trajectory.csv"
-    for path in (summary_path, csv_path):
-        if not path.is_file():
-            raise UsageError(f"{path}: not found; expected a folder written by 'eqplan solve' or 'eqplan compare'")
-    try:
-        summary = json.loads(summary_path.read_text(encoding="utf-8"))
-        problem_path = Path(summary["problem"])
-    except (ValueError, KeyError, TypeError) as exc:
-        raise UsageError(f"{summary_path}: unreadable or without a 'problem' key ({exc})") from None
-    if not problem_path.is_file():  # results moved to another machine: the packaged copy, if it is one
-        packaged = packaged_problem(summary.get("problem_name", ""))
-        problem_path = packaged if packaged.is_file() else problem_path
-    problem = load_problem(problem_path)
-    try:
-        cols = read_trajectory_csv(csv_path)
-    except (ValueError, IndexError, UnicodeDecodeError) as exc:
-        raise UsageError(f"{csv_path}: not a trajectory.csv of numbers ({exc})") from None
-    n = problem.arm.segments
-    try:
-        active = angles_from_columns(cols, n)
-    except KeyError as exc:
-        raise UsageError(f"{csv_path}: column {exc} missing for a {n}-segment arm") from None
-    if len(active) != problem.targets.nodes:
-        raise UsageError(f"{csv_path}: {len(active)} rows, the problem has {problem.targets.nodes} nodes")
-    if not np.all(np.isfinite(active)):
-        raise UsageError(f"{csv_path}: angles must be finite numbers")
-    return problem, active, summary
-
-
 #: Frames per second of an animation of a motion (its samples are taken at this rate).
 ANIMATION_FPS = 10.0
+#: Most frames of an animation (an hour at 10 frames per second).
+MAX_FRAMES = 36_000
 
 
 def cmd_animate(args) -> int:
-    import os
-    import tempfile
-
     import numpy as np
 
     from . import plots
-    from .results import _default_mode, angles_from_columns, read_trajectory_csv
+    from .result_folder import read_result_folder
+    from .results import write_file_atomically
 
     folder = Path(args.folder)
     if args.fps is not None and not (args.fps > 0 and args.fps < 1e4):
         raise UsageError(f"--fps {args.fps}: expected a number of frames per second in (0, 10000)")
-    problem, active, summary = _load_result_dir(folder)
+    result = read_result_folder(folder)
+    problem, active = result.problem, result.active
     times = phases = None
-    motion_path = folder / "motion.csv"
-    if motion_path.is_file():  # the motion, approach included, at real time
-        try:
-            cols = read_trajectory_csv(motion_path)
-            t, q, phase = cols["t"], angles_from_columns(cols, problem.arm.segments), cols["phase"]
-        except (ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:
-            raise UsageError(f"{motion_path}: not a motion.csv of this problem ({exc})") from None
+    if result.motion is not None:  # the motion, approach included, at real time
+        m = result.motion
         fps = args.fps or ANIMATION_FPS
-        pick = np.unique(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0 / fps)).clip(0, len(t) - 1))
-        active, times, phases = q[pick], t[pick], phase[pick]
+        frames = m.t[-1] * fps + 1
+        if frames > MAX_FRAMES:
+            raise UsageError(
+                f"--fps {fps:g}: {frames:.3g} frames for a {m.t[-1]:.4g} s motion; expected at most {MAX_FRAMES}"
+            )
+        pick = np.unique(np.searchsorted(m.t, np.arange(0.0, m.t[-1] + 1e-9, 1.0 / fps)).clip(0, len(m.t) - 1))
+        active, times, phases = m.active[pick], m.t[pick], m.phase[pick]
     out = Path(args.output) if args.output else folder / "animation.gif"
     check_writable(out, "GIF file", folder=False)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    bar = Progress(len(active), f"animate {summary.get('planner', '')}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".gif", dir=out.parent)
-    os.close(fd)
-    try:
+    bar = Progress(len(active), f"animate {result.summary.get('planner', '')}")
+    with write_file_atomically(out) as tmp:
         plots.animation_gif(
             problem,
             active,
@@ -349,12 +309,39 @@ def cmd_animate(args) -> int:
             times=times,
             phases=phases,
         )
-        os.chmod(tmp, _default_mode())
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     print(f"wrote {out}: {len(active)} frames")
+    return EXIT_OK
+
+
+def cmd_view(args) -> int:
+    from .result_folder import read_result_folder
+    from .results import write_file_atomically
+    from .view import view_page
+
+    folder = Path(args.folder)
+    out = Path(args.output) if args.output else folder / "view.html"
+    check_writable(out, "HTML file", folder=False)
+    result = read_result_folder(folder)
+    html = view_page(result)
+    with write_file_atomically(out) as tmp:
+        Path(tmp).write_text(html, encoding="utf-8")
+    print(f"wrote {out}: {len(html) / 1e6:.2f} MB, open it in a browser (no network needed)")
+    return EXIT_OK
+
+
+def cmd_export_ros(args) -> int:
+    from .result_folder import read_result_folder
+    from .results import write_file_atomically
+    from .ros import write_mcap
+
+    folder = Path(args.folder)
+    out = Path(args.output)
+    check_writable(out, "MCAP file", folder=False)
+    result = read_result_folder(folder, need_motion=True)
+    with write_file_atomically(out) as tmp:
+        counts = write_mcap(result, tmp, cables=args.cables)
+    topics = ", ".join(f"{topic} ({n} points)" for topic, n in counts.items())
+    print(f"wrote {out}: {topics}")
     return EXIT_OK
 
 
@@ -608,6 +595,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="GIF to write (default: FOLDER/animation.gif)")
     p.add_argument("--fps", type=float, help="frames per second (default: real time)")
     p.set_defaults(func=cmd_animate)
+
+    p = sub.add_parser("view", help="one offline HTML page: the arm, the scene and the motion in 3D (viser)")
+    p.add_argument("folder", help="a result folder of 'eqplan solve' (or one planner's folder of 'compare')")
+    p.add_argument("-o", "--output", help="HTML file to write (default: FOLDER/view.html)")
+    p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("export-ros", help="the motion as a ROS 2 JointTrajectory in one MCAP file")
+    p.add_argument("folder", help="a result folder with a motion.csv")
+    p.add_argument("-o", "--output", required=True, help="MCAP file to write")
+    p.add_argument("--cables", action="store_true", help="a second topic with the cables (and their tensions)")
+    p.set_defaults(func=cmd_export_ros)
     return ap
 
 

@@ -7,6 +7,7 @@ never leaves a half-written result.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -144,6 +145,27 @@ def write_atomically(files: dict[Path, str | bytes]) -> None:
         for tmp, _ in temps:
             if os.path.exists(tmp):
                 os.unlink(tmp)
+
+
+@contextlib.contextmanager
+def write_file_atomically(path):
+    """A temporary file name beside ``path`` for a writer that takes a file name (a GIF, a page, an MCAP
+    file); renamed onto ``path`` when the block ends without error, removed otherwise.
+
+    Yields the temporary path (a :class:`str`).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield tmp
+        os.chmod(tmp, _default_mode())  # mkstemp makes files private
+        with deferred():
+            os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def result_files(traj: Trajectory, out_dir) -> dict[Path, str]:

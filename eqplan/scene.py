@@ -246,6 +246,23 @@ def clearance(scene: Scene, centres: np.ndarray) -> Nearest | None:
     return best
 
 
+def link_clearances(scene: Scene, centres: np.ndarray) -> np.ndarray:
+    """(N n,) each link's own clearance for joint centres (N n + 1, 3) [m]: the least over the obstacles
+    and, with ``self_collision``, over the links at least :data:`SELF_GAP` away (inf where nothing is
+    checked).  Its minimum is :func:`clearance`'s."""
+    a, b = centres[:-1], centres[1:]
+    out = np.full(len(a), np.inf)
+    r = scene.link_radius
+    for ob in scene.obstacles:
+        np.minimum(out, link_obstacle_distances(a, b, ob) - r, out=out)
+    if scene.self_collision and len(a) > SELF_GAP:
+        pairs = self_pairs(len(a))
+        d = segment_segment(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]]) - 2 * r
+        np.minimum.at(out, pairs[:, 0], d)
+        np.minimum.at(out, pairs[:, 1], d)
+    return out
+
+
 def near_pairs(a, b, pairs) -> np.ndarray:
     """The broad phase: the link pairs (P, 2) that can be the closest.
 

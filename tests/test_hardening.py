@@ -258,7 +258,7 @@ def test_animate_bad_inputs(tmp_path, capsys):
     assert code == 2 and "--fps 0.0: expected" in err[0]
     (folder / "trajectory.csv").write_text("node,t\n0,abc\n")
     code, err = _cli(["animate", str(folder)], tmp_path, capsys)
-    assert code == 2 and len(err) == 1 and "not a trajectory.csv of numbers" in err[0], err
+    assert code == 2 and len(err) == 1 and "trajectory.csv: column 't': 'abc' is not a number" in err[0], err
     (folder / "summary.json").write_text("{not json")
     code, err = _cli(["animate", str(folder)], tmp_path, capsys)
     assert code == 2 and len(err) == 1 and "unreadable" in err[0], err
