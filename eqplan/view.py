@@ -225,7 +225,7 @@ def view_page(result: ResultFolder, fps: float = FPS) -> str:
     """The HTML text of one self-contained page showing ``result`` (see the module docstring)."""
     import viser
 
-    from .scene import joint_centres, link_clearances
+    from .scene import joint_centres
 
     problem = result.problem
     arm, scene = problem.arm, problem.scene
@@ -279,8 +279,13 @@ def view_page(result: ResultFolder, fps: float = FPS) -> str:
             links_k, quat, colours = _links(centres[0], g, scene if with_clearance else None, margin)
             handles.append(
                 api.add_batched_meshes_simple(
-                    f"/arm/links_{len(handles)}", verts, faces, batched_wxyzs=quat, batched_positions=links_k,
-                    batched_colors=colours, lod="off",
+                    f"/arm/links_{len(handles)}",
+                    verts,
+                    faces,
+                    batched_wxyzs=quat,
+                    batched_positions=links_k,
+                    batched_colors=colours,
+                    lod="off",
                 )
             )
         label = api.add_label("/label", _label(times[0], phases[0]), position=(0.0, 0.0, 0.0))

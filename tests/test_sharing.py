@@ -129,7 +129,7 @@ def test_bad_result_folders_exit_2_with_one_line(command, cable_result, tmp_path
     header = (cable_result / "motion.csv").read_text().splitlines()[0].split(",")
     pitch = header.index("pitch_1")
     cases = {
-        "missing": (tmp_path / "none", "not a folder"),
+        "missing": (tmp_path / "none", "not found, or not a folder"),
         "nan angle": (_damaged(cable_result, tmp_path, "nan", lambda ls: _set(ls, 5, pitch, "nan")), "finite"),
         "huge angle": (_damaged(cable_result, tmp_path, "huge", lambda ls: _set(ls, 5, pitch, "1e300")), "at most"),
         "time back": (_damaged(cable_result, tmp_path, "back", lambda ls: _set(ls, 5, 0, "0.001")), "must increase"),
@@ -137,8 +137,10 @@ def test_bad_result_folders_exit_2_with_one_line(command, cable_result, tmp_path
         "bad phase": (_damaged(cable_result, tmp_path, "ph", lambda ls: _set(ls, 3, 1, "dance")), "phase 'dance'"),
         "text": (_damaged(cable_result, tmp_path, "txt", lambda ls: _set(ls, 3, pitch, "abc")), "is not a number"),
         "ragged": (_damaged(cable_result, tmp_path, "rag", lambda ls: ls[:4] + ["0.5,task"] + ls[5:]), "values"),
-        "no column": (_damaged(cable_result, tmp_path, "col", lambda ls: [",".join(r.split(",")[:4]) for r in ls]),
-                      "missing"),
+        "no column": (
+            _damaged(cable_result, tmp_path, "col", lambda ls: [",".join(r.split(",")[:4]) for r in ls]),
+            "missing",
+        ),
     }
     for case, (folder, message) in cases.items():
         code, err = _cli([command, str(folder), "-o", str(tmp_path / "out.x")], capsys)
@@ -218,9 +220,13 @@ def test_link_clearances_are_the_clearance_per_link():
 
     rng = np.random.default_rng(3)
     scene = Scene(
-        (Obstacle("sphere", center=(0.2, 0.1, 0.5), radius=0.1, name="s"),
-         Obstacle("halfspace", center=(0, 0, -0.05), normal=(0, 0, 1.0), name="h")),
-        margin=0.01, self_collision=True, link_radius=0.02,
+        (
+            Obstacle("sphere", center=(0.2, 0.1, 0.5), radius=0.1, name="s"),
+            Obstacle("halfspace", center=(0, 0, -0.05), normal=(0, 0, 1.0), name="h"),
+        ),
+        margin=0.01,
+        self_collision=True,
+        link_radius=0.02,
     )
     for _ in range(20):
         centres = np.cumsum(np.vstack([np.zeros(3), rng.normal(scale=0.1, size=(12, 3))]), axis=0)
