@@ -23,7 +23,12 @@ the obstacle or the pair of links); ``[motion]`` (ARM.md section 8: ``max_veloci
 ``"fastest"``) and ``[cables]`` (section 9: ``per_segment``, ``radius`` [m],
 ``disk_offset`` [m], ``first_angle_deg``, ``stagger_deg`` (default
 ``360 / (per_segment N)``), ``routing`` ``"active"`` or ``"segment"``,
-``max_speed`` [m/s], optional).
+``max_speed`` [m/s], optional; ``min_tension`` [N], default 0, and
+``max_tension`` [N], optional: ARM.md section 10, for an arm with masses).
+``[arm] link_mass`` [kg] (per link: one number, or one per segment),
+``payload_mass`` [kg] (at the tip, default 0) and ``gravity`` [m/s^2] (3
+numbers, default ``(0, 0, -9.81)``) give the arm its masses: with ``[cables]``
+every node and motion row gets the cable tensions that hold it.
 
 Every key is checked; an unknown table or key is an error (a typo must not
 become a silent default).  Errors are :class:`ProblemError`, whose message
@@ -46,6 +51,7 @@ from .kinematics.arm import Arm
 from .kinematics.cables import ROUTINGS, Cables
 from .motion.settings import TIMINGS, MotionSettings
 from .scene import KINDS, Obstacle, Scene, chain_joint_centres, checks_anything, clearance, rpy_matrix
+from .statics import STANDARD_GRAVITY, Masses
 
 #: Largest magnitude of any number in a problem file: far beyond any arm (lengths in m,
 #: angles in deg), small enough that no sum or product of them overflows to inf.
@@ -107,6 +113,8 @@ class Problem:
     """The ``[cables]`` table, or None when the arm has none."""
     scene: Scene | None = None
     """``[arm] link_radius`` and the ``[scene]`` table (ARM.md section 7), or None when neither is given."""
+    masses: Masses | None = None
+    """``[arm] link_mass``, ``payload_mass`` and ``gravity`` (ARM.md section 10), or None when no mass is given."""
 
 
 PAPER_ARC = "paper_arc"
@@ -186,11 +194,37 @@ def unit_vector(v):
     return v / np.linalg.norm(v)
 
 
+_ARM_KEYS = {"segments", "joints_per_segment", "link_length", "joint_limit_deg", "link_radius"}
+_MASS_KEYS = {"link_mass", "payload_mass", "gravity"}
+_TENSION_KEYS = {"min_tension", "max_tension"}
+
+
+def _masses(path, data, arm: Arm) -> Masses | None:
+    """``[arm] link_mass`` (a number, or one per segment), ``payload_mass``, ``gravity``, or None."""
+    t = data["arm"]
+    if not t.keys() & _MASS_KEYS:
+        return None
+    r = _Reader(path, {k: t[k] for k in t.keys() & _MASS_KEYS}, "arm", _MASS_KEYS)
+    m = r.get("link_mass", 0.0)
+    if isinstance(m, list):
+        if len(m) != arm.segments:
+            r.fail("link_mass", f"expected a list of exactly {arm.segments} masses (one per segment), found {len(m)}")
+        link = tuple(r.number("link_mass", x, minimum=0.0, strict=False) for x in m)
+    else:
+        link = (r.number("link_mass", m, minimum=0.0, strict=False),) * arm.segments
+    payload = r.number("payload_mass", minimum=0.0, strict=False, default=0.0)
+    gravity = r.vector("gravity") if "gravity" in t else np.array(STANDARD_GRAVITY)
+    return Masses(link, payload, tuple(float(g) for g in gravity))
+
+
 def _arm(path, data) -> Arm:
     t = data.get("arm")
     if not isinstance(t, dict):
         raise ProblemError(path, "[arm]", "missing table; it is required")
-    r = _Reader(path, t, "arm", {"segments", "joints_per_segment", "link_length", "joint_limit_deg", "link_radius"})
+    if t.keys() & _TENSION_KEYS:
+        key = sorted(t.keys() & _TENSION_KEYS)[0]
+        raise ProblemError(path, f"arm.{key}", "a tension bound belongs in the [cables] table")
+    r = _Reader(path, t, "arm", _ARM_KEYS | _MASS_KEYS)
     n_seg = r.integer("segments", minimum=1)
     n_joint = r.integer("joints_per_segment", minimum=1)
     ll = r.get("link_length")
@@ -334,6 +368,7 @@ def _cables(path, data, arm: Arm) -> Cables | None:
     if t is None:
         return None
     keys = {"per_segment", "radius", "disk_offset", "first_angle_deg", "stagger_deg", "routing", "max_speed"}
+    keys |= _TENSION_KEYS
     r = _Reader(path, t, "cables", keys)
     m = r.integer("per_segment", minimum=1, maximum=64)
     radius = r.number("radius", minimum=0.0)
@@ -344,7 +379,11 @@ def _cables(path, data, arm: Arm) -> Cables | None:
     if routing not in ROUTINGS:
         r.fail("routing", f"expected one of {', '.join(map(repr, ROUTINGS))}, found {routing!r}")
     speed = r.number("max_speed", minimum=0.0) if "max_speed" in t else None
-    return Cables(m, radius, offset, math.radians(first), math.radians(stagger), routing, speed)
+    low = r.number("min_tension", minimum=0.0, strict=False, default=0.0)
+    high = r.number("max_tension", minimum=0.0) if "max_tension" in t else None
+    if high is not None and low > high:
+        r.fail("min_tension", f"expected at most [cables] max_tension = {high:g} N, found {low:g} N")
+    return Cables(m, radius, offset, math.radians(first), math.radians(stagger), routing, speed, low, high)
 
 
 _OBSTACLE_KEYS = {
@@ -435,11 +474,21 @@ def problem_from_dict(data: dict, path=None, name: str | None = None) -> Problem
     task, targets, dt = _task(path, data)
     motion = _motion(path, data)
     cables = _cables(path, data, arm)
+    masses = _masses(path, data, arm)
+    if masses is None and cables is not None:
+        given = sorted(data["cables"].keys() & _TENSION_KEYS)
+        if given:
+            raise ProblemError(
+                path,
+                f"[cables] {given[0]}",
+                "tensions are those that hold an arm with masses: give [arm] link_mass or payload_mass too",
+            )
     scene = _scene(path, data, arm)
     _check_start_clear(path, scene, arm, start)
     if name is None:
         name = Path(path).stem if path is not None else "problem"
-    return Problem(name, arm, start, task, targets, None if path is None else Path(path), dt, motion, cables, scene)
+    file = None if path is None else Path(path)
+    return Problem(name, arm, start, task, targets, file, dt, motion, cables, scene, masses)
 
 
 def load_problem(path=None) -> Problem:

@@ -37,8 +37,8 @@ def csv_header(segments: int, cables: list[str] | None = None, clearance: bool =
     )
 
 
-def motion_header(segments: int, cables: list[str] | None = None) -> list[str]:
-    """The column names of ``motion.csv`` (ARM.md sections 8 and 9)."""
+def motion_header(segments: int, cables: list[str] | None = None, tensions: bool = False) -> list[str]:
+    """The column names of ``motion.csv`` (ARM.md sections 8, 9 and 10)."""
     idx = range(1, segments + 1)
     names = list(cables or [])
     return (
@@ -49,12 +49,16 @@ def motion_header(segments: int, cables: list[str] | None = None) -> list[str]:
         + [f"yaw_rate_{i}" for i in idx]
         + names
         + [n.replace("cable_", "cable_rate_", 1) for n in names]
+        + ([n.replace("cable_", "tension_", 1) for n in names] if tensions else [])
     )
 
 
 def _cable_names(traj: Trajectory) -> list[str]:
+    """The cable columns of ``trajectory.csv``, then the tension columns (ARM.md sections 9 and 10)."""
+    from .statics import tension_names
+
     c = traj.problem.cables
-    return [] if c is None else c.names(traj.problem.arm.segments)
+    return [] if c is None else c.names(traj.problem.arm.segments) + tension_names(traj.problem)
 
 
 def trajectory_csv(traj: Trajectory) -> str:
@@ -74,6 +78,8 @@ def trajectory_csv(traj: Trajectory) -> str:
             row.append(clear[k])
         if cables is not None:
             row += list(cables[k])
+        if traj.measured.tensions is not None:
+            row += list(traj.measured.tensions[k])
         w.writerow([k] + [repr(float(v)) for v in row])
     return buf.getvalue()
 
@@ -83,10 +89,12 @@ def motion_csv(traj: Trajectory) -> str:
     m, n = traj.motion, traj.problem.arm.segments
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(motion_header(n, m.cable_names))
+    w.writerow(motion_header(n, m.cable_names, m.tensions is not None))
     cols = [m.active[:, :, 0], m.active[:, :, 1], m.rates[:, :, 0], m.rates[:, :, 1]]
     if m.cables is not None:
         cols += [m.cables, m.cable_rates]
+    if m.tensions is not None:
+        cols.append(m.tensions)
     body = np.hstack([m.t[:, None], *cols])
     for phase, row in zip(m.phase, body, strict=True):
         w.writerow([repr(float(row[0])), phase] + [repr(float(v)) for v in row[1:]])

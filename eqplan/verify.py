@@ -43,6 +43,10 @@ class Measured:
     """(nodes,) clearance of the body (ARM.md section 7) [m], or None when the problem checks none."""
     nearest: list | None = None
     """(nodes,) the pair that sets each node's clearance (:class:`eqplan.scene.Nearest`)."""
+    tensions: np.ndarray | None = None
+    """(nodes, N m) the cable tensions that hold each node [N] (ARM.md section 10), or None without masses."""
+    holdable: np.ndarray | None = None
+    """(nodes,) whether each node's tensions keep ``[min_tension, max_tension]``."""
 
 
 def body_clearances(arm: Arm, scene, active: np.ndarray) -> list:
@@ -53,9 +57,10 @@ def body_clearances(arm: Arm, scene, active: np.ndarray) -> list:
     return [clearance(scene, chain_joint_centres(arm, q)) for q in flat]
 
 
-def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None) -> Measured:
+def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None, statics=None) -> Measured:
     """Errors of the active angles (nodes, N, 2) [rad] against the targets, on the chain;
-    with a scene that checks anything, each node's clearance too."""
+    with a scene that checks anything, each node's clearance too; with a
+    :class:`eqplan.statics.StaticsModel`, each node's tensions."""
     frames = arm.fk_chain(active)
     pos, dirs = frames[:, :3, 3], frames[:, :3, 2]
     pos_err = np.linalg.norm(pos - targets.positions, axis=1)
@@ -64,7 +69,12 @@ def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None) -> Measu
     relaxed = np.degrees(arm.relaxed.violation(active)).max(axis=1)
     from .scene import checks_anything
 
+    tensions = holdable = None
+    if statics is not None:
+        dist = statics.distribute(np.asarray(active, dtype=float).reshape(len(active), -1))
+        tensions, holdable = dist.tensions, dist.feasible
     if not checks_anything(scene, arm):
-        return Measured(pos, dirs, pos_err, dir_err, box, relaxed)
+        return Measured(pos, dirs, pos_err, dir_err, box, relaxed, tensions=tensions, holdable=holdable)
     nearest = body_clearances(arm, scene, active)
-    return Measured(pos, dirs, pos_err, dir_err, box, relaxed, np.array([n.clearance for n in nearest]), nearest)
+    clear = np.array([n.clearance for n in nearest])
+    return Measured(pos, dirs, pos_err, dir_err, box, relaxed, clear, nearest, tensions, holdable)

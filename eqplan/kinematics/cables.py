@@ -24,6 +24,7 @@ along a direction come from automatic differentiation.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -55,6 +56,15 @@ class Cables:
     """``active``: a segment's cables end after its first joint; ``segment``: after its last."""
     max_speed: float | None = None
     """Optional speed limit of every cable [m/s], held by the motion."""
+    min_tension: float = 0.0
+    """Every cable keeps at least this tension [N] (pretension; ARM.md section 10)."""
+    max_tension: float | None = None
+    """Optional largest tension of any cable [N]: the planners keep every configuration holdable within it."""
+
+    @property
+    def without_tensions(self) -> Cables:
+        """The same cables without the tension bounds: what the cable model depends on."""
+        return dataclasses.replace(self, min_tension=0.0, max_tension=None)
 
     def angle(self, segment: int, cable: int) -> float:
         """``sigma(i, k)`` [rad] for 1-based ``segment`` and ``cable``."""
@@ -144,4 +154,5 @@ class CableModel:
 
 def cable_model(arm: Arm, cables: Cables) -> CableModel:
     """The :class:`CableModel` of ``arm`` and ``cables``, built once per process."""
-    return shared(arm, ("cables", cables), lambda a: CableModel(a, cables))
+    layout = cables.without_tensions  # one compiled model whatever the tension bounds
+    return shared(arm, ("cables", layout), lambda a: CableModel(a, layout))

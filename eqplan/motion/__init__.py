@@ -70,6 +70,10 @@ class Motion:
     """The cables' speed limit [m/s], if any."""
     clearance_m: np.ndarray | None = None
     """(S,) clearance of each sample on the chain [m], with a scene (ARM.md section 7)."""
+    tensions: np.ndarray | None = None
+    """(S, N m) the quasi-static cable tensions of each sample [N], with masses (ARM.md section 10)."""
+    holdable: np.ndarray | None = None
+    """(S,) whether each sample's tensions keep ``[min_tension, max_tension]``."""
     nearest: list | None = None
     """(S,) the pair that sets each sample's clearance."""
     info: dict[str, Any] = field(default_factory=dict)
@@ -171,7 +175,12 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
         motion.cable_names = problem.cables.names(arm.segments)
         motion.cable_speed_limit = problem.cables.max_speed
     from ..scene import checks_anything
+    from ..statics import statics_model
 
+    statics = statics_model(problem)
+    if statics is not None:
+        dist = statics.distribute(q)
+        motion.tensions, motion.holdable = dist.tensions, dist.feasible
     if checks_anything(problem.scene, arm):
         from ..verify import body_clearances
 

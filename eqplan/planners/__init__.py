@@ -110,7 +110,9 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     elapsed = time.perf_counter() - t1
     plan.info.setdefault("setup_time_s", t1 - t0)
     plan = _sanitised(plan, problem)
-    measured = measure(problem.arm, plan.active, problem.targets, problem.scene)
+    from ..statics import statics_model
+
+    measured = measure(problem.arm, plan.active, problem.targets, problem.scene, statics_model(problem))
     tol = _tolerance(opts)
     outside = _outside_limits(measured, getattr(opts, "limits", "box"))
     if outside and plan.status is not Status.FAILED:

@@ -35,6 +35,9 @@ class Status(enum.StrEnum):
     COLLISION = "collision"
     """Every node planned, but some node or motion sample keeps less than the scene's margin
     from an obstacle or from the arm itself (``summary["min_clearance_m"]``, measured on the chain)."""
+    TENSION_INFEASIBLE = "tension_infeasible"
+    """Every node planned, but some node or motion sample cannot be held by its cables within
+    ``[min_tension, max_tension]`` (ARM.md section 10): ``summary["tension_infeasible_at"]`` names the first."""
     TOO_FAST = "too_fast"
     """Every node planned, but the task's node times break a rate limit: the motion is
     written slower, by ``summary["motion"]["slowdown_factor"]``."""
@@ -101,9 +104,24 @@ class Trajectory:
         motion = self.motion
         if motion is not None and motion.clearance_m is not None and motion.clearance_m.min() < margin:
             return Status.COLLISION
+        if self.unholdable_at is not None:
+            return Status.TENSION_INFEASIBLE
         if motion is not None and motion.status == "too_fast":
             return Status.TOO_FAST
         return self.plan.status
+
+    @property
+    def unholdable_at(self) -> str | None:
+        """The first node, else the first motion row, that the cables cannot hold (ARM.md section 10),
+        or None when every one can (or the arm has no statics)."""
+        held = self.measured.holdable
+        if held is not None and not held.all():
+            return f"node {int(np.flatnonzero(~held)[0])}"
+        m = self.motion
+        if m is not None and m.holdable is not None and not m.holdable.all():
+            j = int(np.flatnonzero(~m.holdable)[0])
+            return f"motion t = {m.t[j]:.4g} s (row {j})"
+        return None
 
     @property
     def approach(self) -> np.ndarray:
@@ -167,7 +185,27 @@ class Trajectory:
                 else {"motion": {"status": self.motion.status, **self.motion.info}, "motion_time_s": self.motion_time_s}
             ),
             **self._clearance_summary(),
+            **self._tension_summary(),
         }
+
+    def _tension_summary(self) -> dict[str, Any]:
+        """``max_tension_N`` and ``min_tension_N`` over every node and motion row (ARM.md section 10)."""
+        t = self.measured.tensions
+        if t is None:
+            return {}
+        rows = [t] + ([] if self.motion is None or self.motion.tensions is None else [self.motion.tensions])
+        every = np.vstack(rows)
+        c = self.problem.cables
+        out = {
+            "max_tension_N": float(every.max()),
+            "min_tension_N": float(every.min()),
+            "max_tension_nodes_N": float(t.max()),
+            "tension_bounds_N": [c.min_tension, c.max_tension],
+            "tension_infeasible_at": self.unholdable_at,
+        }
+        if self.motion is not None and self.motion.tensions is not None:
+            out["max_tension_motion_N"] = float(self.motion.tensions.max())
+        return out
 
     def _clearance_summary(self) -> dict[str, Any]:
         """``min_clearance_m`` over every node and every motion sample (ARM.md section 7), and where."""

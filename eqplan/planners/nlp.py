@@ -56,6 +56,7 @@ import numpy as np
 from ..constraints import node_constraints
 from ..constraints.box import box
 from ..constraints.clearance import BodyClearance, merge_pairs
+from ..constraints.tension import TensionLimit
 from ..interrupt import interruptible
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem, Targets
@@ -99,6 +100,9 @@ class NLPOptions:
     max_rate: float | None = None
     """Optional joint-rate limit in [rad/s] between consecutive nodes (as ``qp``'s).  Nodes left out
     of the NLP (unreachable) are skipped: the limit then binds the nodes on either side of them."""
+    tensions: bool = True
+    """Keep every node holdable within ``[cables] max_tension`` when the arm has masses: the tensions
+    are decision variables, held in equilibrium at every node (``false``: blind to the tensions)."""
 
     def __post_init__(self):
         check_types(self)
@@ -115,6 +119,9 @@ INFLUENCE = 0.05
 CLEAR_SLACK = 1e-9
 #: Solves with more pairs, when an answer leaves a node below the margin, before giving up.
 CLEAR_ROUNDS = 3
+#: Weight of the tensions' sum of squares (relative to the cap) in the objective: tiny, it only makes
+#: each node's distribution unique.
+TENSION_REGULARISATION = 1e-9
 
 _solvers: dict[tuple, tuple[ca.Function, dict, dict]] = {}
 #: Builds of NLPs are serialised; each built solver has its own lock (see :func:`_build`).
@@ -131,7 +138,9 @@ def _build(problem: Problem, opts: NLPOptions):
     """
     arm = problem.arm
     nodes = problem.targets.nodes
+    limit = _tension_limit(problem, opts)
     key = (arm, nodes, opts.limits, opts.max_iter, opts.ipopt_tol, opts.pos_tol, opts.max_rate, problem.node_time)
+    key += (None if limit is None else limit.key,)
     with _build_lock:
         if key not in _solvers:
             _solvers[key] = _make(problem, opts)
@@ -181,7 +190,17 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
         if extra:
             g = ca.vertcat(g, ca.Function("clearance", [xs], [ca.vertcat(*extra)])(x))
             clear_rows = sum(e.shape[0] for e in extra)
-    nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
+    # --- the tension limit: each node's tensions are unknowns, in equilibrium, within their bounds
+    limit = _tension_limit(problem, opts)
+    unknowns = ca.vec(x)
+    if limit is not None:
+        tens = ca.MX.sym("T", limit.count, nodes)
+        qs, ts = ca.SX.sym("q", dof), ca.SX.sym("t", limit.count)
+        held = ca.Function("equilibrium", [qs, ts], [limit.symbolic(qs, ts)]).map(nodes, "serial")
+        g = ca.vertcat(g, ca.vec(held(x, tens)))
+        f = f + TENSION_REGULARISATION * ca.sumsqr(tens / limit.cap)  # a unique distribution per node
+        unknowns = ca.vertcat(unknowns, ca.vec(tens))
+    nlp = {"x": unknowns, "p": ca.vec(par), "f": f, "g": g}
     ipopt = {
         "expand": True,  # evaluate as SX: about 1.7x faster than MX here
         "calc_lam_p": False,  # multipliers are not used: skip their extra derivative pass
@@ -213,7 +232,19 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
         bounds["ubg"] = np.concatenate([bounds["ubg"], np.full(clear_rows, np.inf)])
     lb, ub = box(arm, opts.limits).bounds()
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
-    form = {"least_squares": least_squares, "lock": threading.Lock(), "clearance_rows": clear_rows}
+    if limit is not None:  # equilibrium rows (2N per node), then the tensions' bounds
+        rows = dof * nodes
+        bounds["lbg"] = np.concatenate([bounds["lbg"], np.zeros(rows)])
+        bounds["ubg"] = np.concatenate([bounds["ubg"], np.zeros(rows)])
+        t_lo, t_hi = limit.bounds()
+        bounds["lbx"] = np.concatenate([bounds["lbx"], np.tile(t_lo, nodes)])
+        bounds["ubx"] = np.concatenate([bounds["ubx"], np.tile(t_hi, nodes)])
+    form = {
+        "least_squares": least_squares,
+        "lock": threading.Lock(),
+        "clearance_rows": clear_rows,
+        "tensions": limit,
+    }
     return solver, bounds, form
 
 
@@ -348,18 +379,23 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
         for round_ in range(CLEAR_ROUNDS if body is not None else 1):
             if body is not None:  # the pairs near contact at the guess and at the answers so far
                 solver, bounds, form = _make(problem, opts, (body, near))
+            start = x0.reshape(-1)
+            if form["tensions"] is not None:  # the tensions' guess: the distributions of the guess
+                start = np.concatenate([start, form["tensions"].distributions(x0).reshape(-1)])
             with form["lock"], interruptible():
                 log.debug("IPOPT: %d nodes from the %r guess", nodes, guess)
                 try:
-                    sol = solver(x0=x0.reshape(-1), p=par.reshape(-1, order="F"), **bounds)
+                    sol = solver(x0=start, p=par.reshape(-1, order="F"), **bounds)
                     stats = dict(solver.stats())
                 except RuntimeError as exc:
                     sol, stats = None, {"return_status": f"error: {exc}"}
             if sol is None:
                 break
             # IPOPT returns bounds to the last bit (bound_relax_factor = 0); clip guards round-off.
-            x = np.clip(np.asarray(sol["x"]).reshape(nodes, dof), lbx, ubx)
+            x = np.clip(np.asarray(sol["x"])[: nodes * dof].reshape(nodes, dof), lbx, ubx)
             below = [] if body is None else [k for k in range(nodes) if not body.free(x[k])]
+            if form["tensions"] is not None:  # every node checked exactly: IPOPT meets its rows to its tolerance
+                below += [k for k in range(nodes) if not form["tensions"].holdable(x[k])]
             if not below or round_ == CLEAR_ROUNDS - 1:
                 break
             log.debug("IPOPT's answer leaves %d node(s) below the margin: more pairs", len(below))
@@ -406,6 +442,11 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
     )
 
 
+def _tension_limit(problem: Problem, opts: NLPOptions):
+    """The problem's :class:`TensionLimit` when the NLP keeps it, else None."""
+    return TensionLimit.of(problem) if opts.tensions else None
+
+
 def _scene_body(problem: Problem, opts: NLPOptions):
     """The problem's :class:`BodyClearance` when the NLP keeps clearance, else None."""
     if not (opts.scene and checks_anything(problem.scene, problem.arm)):
@@ -425,6 +466,7 @@ def _qp_seed(problem: Problem, opts: NLPOptions, guess: str) -> Plan:
             posture_weight=posture,
             scene=opts.scene,
             max_rate=opts.max_rate,
+            tensions=opts.tensions,
         ),
         with_path=False,  # the NLP's own first node gets the approach
     )
@@ -453,4 +495,4 @@ def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
     if keep and _scene_body(problem, opts) is None:
         _build(problem if len(keep) == problem.targets.nodes else _subproblem(problem, keep), opts)
     tip_model(problem.arm)
-    prepare_qp(problem, QPOptions(limits=opts.limits, scene=opts.scene))
+    prepare_qp(problem, QPOptions(limits=opts.limits, scene=opts.scene, tensions=opts.tensions))

@@ -81,6 +81,7 @@ import qpsolvers
 from scipy import sparse
 
 from ..constraints import node_constraints
+from ..constraints.tension import TensionLimit
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
@@ -133,6 +134,8 @@ class QPOptions:
     """Gauss-Newton steps at most per node for the search (homotopy and restarts) after its direct try."""
     scene: bool = True
     """Keep the body's clearance from the problem's obstacles and from itself (``false``: blind to the scene)."""
+    tensions: bool = True
+    """Keep every node holdable within ``[cables] max_tension`` when the arm has masses (``false``: blind)."""
 
     def __post_init__(self):
         check_types(self)
@@ -282,15 +285,28 @@ class _NodeSolver:
         self.eye = np.eye(problem.arm.dof)
         scene = opts.scene and checks_anything(problem.scene, problem.arm)
         self.clear = ClearanceConstraint(problem) if scene else None
+        self.tension = TensionLimit.of(problem) if opts.tensions else None
+
+    def linear_rows(self, q):
+        """``(G, h)``, ``G dq <= h``: the rows of the constraints that are not bounds, linearised at ``q``
+        (the relaxed limit, the clearance), or ``(None, None)``."""
+        gin, hin = self.limits.inequalities(q)
+        if self.clear is not None:
+            gc, hc = self.clear.rows(q)
+            if gc is not None:
+                gin = gc if gin is None else np.vstack([gin, gc])
+                hin = hc if hin is None else np.concatenate([hin, hc])
+        return gin, hin
 
     @property
     def qp_solves(self) -> int:
         return self.qp.solves
 
-    def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter):
+    def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter, hold=False):
         """Iterate from ``q`` towards ``(p_t, a_t)``.
 
-        bounds: (lb, ub) on q for this node (box and rate limits).
+        bounds: (lb, ub) on q for this node (box and rate limits); hold: from a configuration that the
+        cables hold, keep every iterate held (the tension limit's linearised rows and exact checks).
         Returns ``(q, converged, iterations, pos_err, dir_err)``.
         """
         lb, ub = bounds
@@ -300,27 +316,23 @@ class _NodeSolver:
         s = self.model(q, p_t, a_t)
         it = 0
         slow = False  # the last accepted step reduced the cost by less than a factor 4
+        # from a configuration its cables hold, every step keeps it held: the equilibrium enters the
+        # step's QP linearised (tensions as extra unknowns) and each new configuration is checked exactly
+        held = hold and self.tension is not None and self.tension.holdable(q)
         while it < max_iter:
             if s.pos_err <= pos_tol and s.dir_err <= dir_tol:
                 return q, True, it, s.pos_err, s.dir_err
             it += 1
             dlb = np.maximum(lb - q, -opts.max_step)
             dub = np.minimum(ub - q, opts.max_step)
-            gin, hin = self.limits.inequalities(q)
-            if self.clear is not None:
-                gc, hc = self.clear.rows(q)
-                if gc is not None:
-                    gin = gc if gin is None else np.vstack([gin, gc])
-                    hin = hc if hin is None else np.concatenate([hin, hc])
+            gin, hin = self.linear_rows(q)
+            solve = self.qp if not held else self.tension.augmented(self.qp, q)
             dq = None
             first = posture and it == 1 and opts.posture_weight > 0
             if first:
-                # tangent basis of the direction error: 5 independent task rows
-                basis = _tangent_basis(a_t)
-                a_eq = np.vstack([s.jac[:3], basis @ s.jac[3:]])
-                b_eq = -np.concatenate([s.r[:3], basis @ s.r[3:]])
-                dq = self.qp(self.eye, opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
-            if slow and gin is None and self.clear is None:
+                a_eq, b_eq = _task_rows(s, a_t)
+                dq = solve(self.eye, opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
+            if slow and gin is None and self.clear is None and not held:
                 # near a singular answer DAQP's steps lose accuracy (H's condition ~ |J|^2 / lambda):
                 # the exact unconstrained step, where it keeps the bounds
                 try:
@@ -330,7 +342,7 @@ class _NodeSolver:
                 if dq is not None and not (np.all(dq >= dlb) and np.all(dq <= dub)):
                     dq = None
             while dq is None and lam <= _MAX_DAMPING:
-                dq = self.qp(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
+                dq = solve(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
                 if dq is None:  # the back-end gave up (OSQP near singular poses): better conditioned
                     lam *= 10
             if dq is None:
@@ -340,12 +352,13 @@ class _NodeSolver:
             q_new = np.clip(q + dq, lb, ub)
             if not self.box_only:
                 q_new = self.limits.project(q_new)
-            if self.clear is not None and not self.clear.free(q_new):
+            if not self._keeps(q_new, held):
                 # the rows are first order: shorten a step whose exact clearance falls below the margin
+                # (or whose cables no longer hold it)
                 for _ in range(HALVINGS):
                     dq = 0.5 * dq
                     q_new = np.clip(q + dq, lb, ub) if self.box_only else self.limits.project(np.clip(q + dq, lb, ub))
-                    if self.clear.free(q_new):
+                    if self._keeps(q_new, held):
                         break
                 else:
                     lam = max(lam, floor) * 10  # refused: a smaller, better-damped step next
@@ -366,6 +379,58 @@ class _NodeSolver:
                     return q, False, it, s.pos_err, s.dir_err
         ok = s.pos_err <= pos_tol and s.dir_err <= dir_tol
         return q, ok, it, s.pos_err, s.dir_err
+
+    def _keeps(self, q, held: bool) -> bool:
+        """Whether ``q`` keeps the clearance and, from a held configuration (``held``), is held too."""
+        if self.clear is not None and not self.clear.free(q):
+            return False
+        return not held or self.tension.holdable(q)
+
+    def hold(self, q, p_t, a_t, bounds) -> tuple[np.ndarray, bool]:
+        """A converged node that its cables cannot hold moved, within the task's null space, until they
+        can (:meth:`eqplan.constraints.tension.TensionLimit.repair_step`), each step followed by
+        Gauss-Newton back onto the task and halved while that fails.  Returns ``(q, holdable)``."""
+        tension = self.tension
+        held = tension.holdable(q)
+        for _ in range(HOLD_STEPS):
+            if held:
+                return q, True
+            rows, rhs = _task_rows(self.model(q, p_t, a_t), a_t)
+            lb, ub = bounds
+            dlb, dub = np.maximum(lb - q, -self.opts.max_step), np.minimum(ub - q, self.opts.max_step)
+            gin, hin = self.linear_rows(q)
+            dq = tension.repair_step(self.qp, q, rows, rhs, dlb, dub, gin, hin)
+            q2 = None if dq is None else self._back_on_task(q, dq, p_t, a_t, bounds)
+            if q2 is None:
+                return q, False
+            q = q2
+            held = tension.holdable(q)
+        return q, held
+
+    def _back_on_task(self, q, dq, p_t, a_t, bounds):
+        """``q + dq`` brought back onto the task by Gauss-Newton, ``dq`` halved while that fails (or the
+        clearance breaks); None when no halving works."""
+        lb, ub = bounds
+        tol = dict(pos_tol=self.opts.pos_tol * 0.5, dir_tol=self.dir_tol * 0.5)
+        for _ in range(HALVINGS):
+            q_try = np.clip(q + dq, lb, ub) if self.box_only else self.limits.project(np.clip(q + dq, lb, ub))
+            if self.clear is None or self.clear.free(q_try):
+                q2, ok = self.converge(q_try, p_t, a_t, bounds, posture=False, max_iter=self.opts.max_iter, **tol)[:2]
+                if ok:
+                    return q2
+            dq = 0.5 * dq
+        return None
+
+
+#: Repair steps of one node towards a holdable configuration before it is given up.
+HOLD_STEPS = 25
+
+
+def _task_rows(s, a_t) -> tuple[np.ndarray, np.ndarray]:
+    """The tip task linearised as 5 independent rows ``rows dq = rhs``: the position, and the direction
+    error in the plane perpendicular to ``a_t``."""
+    basis = _tangent_basis(a_t)
+    return np.vstack([s.jac[:3], basis @ s.jac[3:]]), -np.concatenate([s.r[:3], basis @ s.r[3:]])
 
 
 def _tangent_basis(a_t: np.ndarray) -> np.ndarray:
@@ -501,7 +566,7 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
     out = np.zeros((tg.nodes, problem.arm.dof))
     node_it = np.zeros(tg.nodes, dtype=int)
     history: list = []
-    unreachable, strategies = [], {"direct": 0, "search": 0, "refused": 0}
+    unreachable, unholdable, strategies = [], [], {"direct": 0, "search": 0, "refused": 0}
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
     for k in range(tg.nodes):
@@ -536,6 +601,19 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
             q1, ok, it2, ep, ed = _reach(solver, q, p_t, a_t, (lb, ub), opts, rng, (q1, ep, ed) if plain else None)
             it += it2
             strategies["search"] += 1
+        if ok and solver.tension is not None and not solver.tension.holdable(q1):
+            # the cables cannot hold the node reached: from the last node (or the start), which they
+            # hold, along configurations they hold; else the node itself repaired
+            q2, ok2 = solver.converge(q, p_t, a_t, (lb, ub), posture=False, max_iter=opts.max_iter, hold=True, **tol)[
+                :2
+            ]
+            if ok2 and solver.tension.holdable(q2):
+                q1 = q2
+            else:
+                q1, held = solver.hold(q1, p_t, a_t, (lb, ub))
+                if not held:
+                    unholdable.append(k)
+                    log.info("node %d: no configuration found that the cables hold", k)
         out[k] = q1
         node_it[k] = it
         if ok:
@@ -554,7 +632,16 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
         if no_approach:
             unreachable.insert(0, 0)
     status = Status.UNREACHABLE if unreachable else Status.COLLISION if crossing else Status.OK
-    if unreachable:
+    if unholdable and not unreachable:
+        status = Status.TENSION_INFEASIBLE
+    if unholdable and not unreachable:
+        first = unholdable[0]
+        need = solver.tension.model.distribute(out[first][None], upper=np.inf).tensions.max()
+        msg = (
+            f"{len(unholdable)} node(s) the cables cannot hold within max_tension "
+            f"{solver.tension.model.cables.max_tension:g} N: {unholdable[:10]}; node {first} needs {need:.4g} N"
+        )
+    elif unreachable:
         first = unreachable[0]
         why = refused.get(first, "no configuration found within the search budget")
         if first == 0 and no_approach:
@@ -576,13 +663,14 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
         message=msg,
         iterations=solver.qp_solves,
         node_iterations=node_it,
-        unreachable_nodes=unreachable,
+        unreachable_nodes=unreachable or unholdable,
         info={
             "options": asdict(opts),
             "qp_solves": solver.qp_solves,
             "node_strategies": strategies,
             "refused_nodes": {str(k): v for k, v in sorted(refused.items())},
             **({} if solver.clear is None else {"clearance_checks": solver.clear.checks}),
+            **({} if solver.tension is None else {"tension_checks": solver.tension.checks}),
             **info,
         },
         approach=approach,
@@ -590,8 +678,15 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
 
 
 def prepare_qp(problem: Problem, opts: QPOptions) -> None:
-    """Build the tip model of ``problem.arm`` (and its body model, with a scene), once per arm and process."""
+    """Build the tip model of ``problem.arm`` (its body model, with a scene; its statics, with masses), once
+    per arm and process."""
     tip_model(problem.arm)
+    if opts.tensions:
+        from ..statics import statics_model
+
+        model = statics_model(problem)
+        if model is not None:
+            model.loads(problem.start.reshape(1, -1))  # the batch map compiles on first use
     if opts.scene and checks_anything(problem.scene, problem.arm):
         from ..constraints.clearance import BodyClearance
 

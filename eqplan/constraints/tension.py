@@ -1,0 +1,165 @@
+"""The tension limit (ARM.md section 10): every planned configuration can be held by its cables.
+
+A configuration ``q`` is *holdable* when some tensions ``t`` with
+``min_tension <= t <= cap`` hold it at rest: ``A(q) t = b(q)``, ``A = J_L^T``,
+``b = -dV/dq`` (:mod:`eqplan.statics`).  The planners keep nodes holdable
+within ``cap = (1 - MARGIN) max_tension``, so that the motion between two
+nodes, which moves the angles by a fraction of a degree, stays within
+``max_tension`` itself.  The tensions are auxiliary unknowns of the
+constraint, not functions of ``q``:
+
+* ``nlp`` makes them decision variables of its program, one set per node,
+  with ``A(q_k) t_k - b(q_k) = 0`` as constraints and ``[min_tension, cap]``
+  as their bounds (:meth:`TensionLimit.symbolic`);
+* ``qp`` linearises ``A(q) t - b(q) = 0`` in ``(q, t)`` around the current
+  configuration and its least-error distribution, and solves for the least
+  joint change ``dq`` (and tension change ``dt``) that keeps the tip task
+  to first order (:meth:`TensionLimit.repair_step`); a slack on the
+  equilibrium, weighted heavily, keeps that QP feasible far from holdable
+  configurations.  Every configuration it accepts is checked exactly
+  (:meth:`TensionLimit.holdable`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..statics import StaticsModel, statics_model
+
+#: Nodes are planned within this fraction below ``max_tension`` (room for the motion between nodes).
+MARGIN = 0.01
+#: Weight of the equilibrium slack against the joint change in the repair QP (both scaled, see below).
+SLACK_WEIGHT = 1e3
+#: Weight of the (scaled) tension change: small, it only makes the QP strictly convex (1e-6 with the
+#: slack at 1e4 was measured too ill-conditioned for DAQP: no answer).
+TENSION_WEIGHT = 1e-3
+#: Weight of the (scaled) tension change in a Gauss-Newton step, relative to the step's mean curvature.
+STEP_TENSION_WEIGHT = 1e-9
+#: The repair aims this fraction of the band ``[min_tension, cap]`` inside it: a linear step that only
+#: reaches the band's edge is at the mercy of round-off and of the QP solver's tolerance (DAQP: 1e-6).
+AIM = 0.02
+
+
+class TensionLimit:
+    """The tension limit of a problem with masses, cables and ``max_tension``."""
+
+    def __init__(self, problem):
+        model = statics_model(problem)
+        if model is None or problem.cables.max_tension is None:
+            raise ValueError("the tension limit needs masses, [cables] and max_tension")
+        self.model: StaticsModel = model
+        self.lower = float(problem.cables.min_tension)
+        self.cap = float(problem.cables.max_tension) * (1 - MARGIN)
+        self.count = model.count
+        self.dof = problem.arm.dof
+        self.checks = 0
+
+    @classmethod
+    def of(cls, problem) -> TensionLimit | None:
+        """The problem's tension limit, or None when it has none (no masses, cables or ``max_tension``)."""
+        if statics_model(problem) is None or problem.cables.max_tension is None:
+            return None
+        return cls(problem)
+
+    @property
+    def key(self) -> tuple:
+        """What a built program depends on."""
+        return (self.model.cables, self.model.masses, self.cap)
+
+    # ------------------------------------------------------------------ exact
+    def solve(self, q):
+        """``(t, lambda, holdable)`` of one flat configuration within ``[min_tension, cap]``
+        (:meth:`eqplan.statics.StaticsModel.solve_one`)."""
+        self.checks += 1
+        return self.model.solve_one(q, upper=self.cap)
+
+    def holdable(self, q) -> bool:
+        """Whether one flat configuration ``q`` [rad] can be held within ``[min_tension, cap]``."""
+        return self.solve(q)[2]
+
+    def gradient(self, q, t, lam) -> np.ndarray:
+        """(2N,) the gradient of ``|t|^2 / 2`` of the distribution in ``q`` (the envelope theorem:
+        ``-d(A t - b)/dq^T lambda`` at the distribution ``t`` and its multiplier ``lambda``)."""
+        _, jac, _ = self.model.equilibrium(q, t)
+        return -jac.T @ lam
+
+    def distributions(self, q_many) -> np.ndarray:
+        """(S, N m) tensions of many flat configurations within the planning bounds (least-error where
+        none holds)."""
+        return self.model.distribute(q_many, upper=self.cap).tensions
+
+    # ------------------------------------------------------------------ nlp
+    def symbolic(self, q, t):
+        """``A(q) t - b(q)`` (2N): equal to 0 at an equilibrium.  ``q``, ``t``: CasADi symbols."""
+        return self.model.equilibrium_function(q, t)[0]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds of one node's tensions [N]."""
+        return np.full(self.count, self.lower), np.full(self.count, self.cap)
+
+    # ------------------------------------------------------------------ qp
+    def augmented(self, qp, q):
+        """A QP back-end with the same call as ``qp`` (on ``dq``) that adds the tension change ``dt`` as
+        unknowns and the equilibrium linearised at ``q`` and its distribution ``t0``,
+        ``d(A t - b)/dq dq + A dt = -(A t0 - b)``, with ``t0 + dt`` in ``[min_tension, cap]``: every step
+        it returns keeps the configuration holdable to first order.  Its answer is ``dq`` only."""
+        n, m = self.dof, self.count
+        t0 = self.solve(q)[0]
+        res, jac, a = self.model.equilibrium(q, t0)
+        # dt = big_t u, with big_t [N/rad] the tension change that a unit joint change calls for, so
+        # that u is of the size of dq: its weight in the objective then damps the step no more than
+        # the step's own damping does (a heavier weight was measured to make Gauss-Newton linear)
+        big_t = max(float(np.abs(jac).max() / max(np.abs(a).max(), 1e-300)), 1e-9)
+        # the band aimed at: below the cap by AIM (t0 always inside); down to min_tension itself, where
+        # the least-norm distribution puts many cables
+        ulo = (self.lower - t0) / big_t
+        uhi = (np.maximum(t0, self.cap - AIM * (self.cap - self.lower)) - t0) / big_t
+        eq_rows = np.hstack([jac, a * big_t])
+
+        def solve(h, g, lb, ub, G=None, hh=None, A=None, b=None):
+            hx = np.zeros((n + m, n + m))
+            hx[:n, :n] = h
+            hx[n:, n:] = STEP_TENSION_WEIGHT * np.trace(h) / n * np.eye(m)
+            gx = np.concatenate([g, np.zeros(m)])
+            rows = None if G is None else np.hstack([G, np.zeros((len(G), m))])
+            eq = eq_rows if A is None else np.vstack([np.hstack([A, np.zeros((len(A), m))]), eq_rows])
+            rhs = -res if b is None else np.concatenate([b, -res])
+            x = qp(hx, gx, np.concatenate([lb, ulo]), np.concatenate([ub, uhi]), rows, hh, eq, rhs)
+            return None if x is None else x[:n]
+
+        return solve
+
+    def repair_step(self, qp, q, task_rows, task_rhs, dlb, dub, gin=None, hin=None):
+        """The least joint change ``dq`` towards a holdable configuration that keeps the task to first
+        order, or None when the QP has no answer.
+
+        qp: a :class:`eqplan.planners.qp.QPBackend`; task_rows (5, 2N) and task_rhs (5,): the
+        linearised task ``task_rows dq = task_rhs``; dlb, dub: bounds on ``dq``; gin, hin: other
+        linearised rows ``gin dq <= hin`` (the clearance).
+
+        Unknowns, scaled to unit size: ``dq`` [rad]; ``u = dt / T`` with ``T`` the cap [N];
+        ``w = s / S``, the equilibrium slack relative to ``S = |b|`` [N m].
+        """
+        n, m = self.dof, self.count
+        t0 = self.solve(q)[0]
+        res, jac, a = self.model.equilibrium(q, t0)
+        big_t = max(self.cap, 1e-9)
+        big_s = max(float(np.abs(a @ t0 - res).max() + np.abs(a).max() * np.abs(t0).max()), 1e-12)  # |b| + |A||t|
+        size = n + m + n
+        h = np.zeros((size, size))
+        h[:n, :n] = np.eye(n)
+        h[n : n + m, n : n + m] = TENSION_WEIGHT * np.eye(m)
+        h[n + m :, n + m :] = SLACK_WEIGHT * np.eye(n)
+        g = np.zeros(size)
+        inset = AIM * (self.cap - self.lower)
+        lb = np.concatenate([dlb, (self.lower + inset - t0) / big_t, np.full(n, -1e20)])
+        ub = np.concatenate([dub, (self.cap - inset - t0) / big_t, np.full(n, 1e20)])
+        eq = np.zeros((len(task_rhs) + n, size))
+        eq[: len(task_rhs), :n] = task_rows
+        eq[len(task_rhs) :, :n] = jac
+        eq[len(task_rhs) :, n : n + m] = a * big_t
+        eq[len(task_rhs) :, n + m :] = -big_s * np.eye(n)
+        rhs = np.concatenate([task_rhs, -res])
+        rows = None if gin is None else np.hstack([gin, np.zeros((len(gin), m + n))])
+        x = qp(h, g, lb, ub, rows, hin, eq, rhs)
+        return None if x is None else x[:n]
