@@ -110,19 +110,23 @@ def summary_table(trajs) -> str:
         "iters",
     ]
     rows = []
-    for t in trajs:
-        s = t.summary  # computed on each access: once per row
-        rows.append(
-            [
-                t.name,
-                t.status.value,
-                _fmt(s["max_pos_err_m"]),
-                _fmt(s["max_dir_err_deg"]),
-                _fmt(s["max_limit_violation_deg"]),
-                _fmt(t.solve_time_s),
-                str(s["iterations"]),
-            ]
-        )
+    summaries = [t.summary for t in trajs]  # computed on each access: once per row
+    tensions = any("max_tension_N" in s for s in summaries)
+    if tensions:
+        head.insert(5, "max tension [N]")
+    for t, s in zip(trajs, summaries, strict=True):
+        row = [
+            t.name,
+            t.status.value,
+            _fmt(s["max_pos_err_m"]),
+            _fmt(s["max_dir_err_deg"]),
+            _fmt(s["max_limit_violation_deg"]),
+            _fmt(t.solve_time_s),
+            str(s["iterations"]),
+        ]
+        if tensions:
+            row.insert(5, _fmt(s["max_tension_N"]) if "max_tension_N" in s else "-")
+        rows.append(row)
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
     line = lambda r: "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True))  # noqa: E731
     return "\n".join([line(head), line(["-" * w for w in widths]), *map(line, rows)])
@@ -170,6 +174,15 @@ def cmd_solve(args) -> int:
         f"{len(m.t)} samples every {m.settings.control_period:g} s"
         + (f"; too fast for the limits: slowed by {m.slowdown:.4g}" if m.status == "too_fast" else "")
     )
+    s = traj.summary
+    if "max_tension_N" in s:
+        low, high = s["tension_bounds_N"]
+        bounds = f"[{low:g}, {high:g}] N" if high is not None else f">= {low:g} N"
+        where = s["tension_infeasible_at"]
+        print(
+            f"statics: cable tensions {s['min_tension_N']:.4g} to {s['max_tension_N']:.4g} N over every node and "
+            f"motion row, bounds {bounds}" + (f"; cannot be held at {where}" if where else "")
+        )
     print(f"wrote {out / 'trajectory.csv'}, {out / 'motion.csv'} and {out / 'summary.json'}")
     return EXIT_OK if traj.status is Status.OK else EXIT_PLAN
 

@@ -43,6 +43,7 @@ COLUMNS = [
     ("joint_path_length_rad", "joint path [rad]", "value"),
     ("max_joint_step_deg", "largest step [deg]", "value"),
     ("min_clearance_m", "min clearance [m]", "value"),
+    ("max_tension_N", "max tension [N]", "value"),
     ("iterations", "iterations", "int"),
     ("solve_time_s", "time [s]", "time"),
 ]
@@ -110,7 +111,8 @@ def format_cell(value, kind: str, tolerance: float | None = None) -> str:
 
 
 def shown_columns(rows: Sequence[dict[str, Any]]) -> list[tuple[str, str, str]]:
-    """The :data:`COLUMNS` that some row has (``min_clearance_m`` only with a scene)."""
+    """The :data:`COLUMNS` that some row has (``min_clearance_m`` only with a scene, ``max_tension_N``
+    only with masses)."""
     return [c for c in COLUMNS if any(r.get(c[0]) is not None for r in rows)]
 
 

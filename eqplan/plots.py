@@ -177,6 +177,7 @@ def motion_figure(traj: Trajectory):
     m = traj.motion
     arm = traj.problem.arm
     panels = 2 + (2 if m.cables is not None else 0) + (1 if m.clearance_m is not None else 0)
+    panels += 1 if m.tensions is not None else 0
     fig, axes = plt.subplots(panels, 1, figsize=(8, 2.3 * panels + 0.6), sharex=True, constrained_layout=True)
     t = m.t
     approach_end = float(t[m.node_rows[0]])
@@ -204,6 +205,15 @@ def motion_figure(traj: Trajectory):
         if m.cable_speed_limit is not None:
             for sign in (1, -1):
                 axes[3].axhline(sign * m.cable_speed_limit * 1e3, color="k", lw=1.1)
+    if m.tensions is not None:  # after the cable panels: the tensions that hold each sample
+        ax = axes[4]
+        ax.plot(t, m.tensions, lw=1)
+        cab = traj.problem.cables
+        ax.axhline(cab.min_tension, color="k", lw=1.1, ls=":", label=f"min_tension {cab.min_tension:g} N")
+        if cab.max_tension is not None:
+            ax.axhline(cab.max_tension, color="k", lw=1.1, label=f"max_tension {cab.max_tension:g} N")
+        ax.set_ylabel("tension [N]")
+        ax.legend(loc="upper right", fontsize=7)
     if m.clearance_m is not None:
         ax = axes[-1]
         ax.plot(t, m.clearance_m * 1e3, "-", color="tab:purple", lw=1.2, label="clearance (chain)")

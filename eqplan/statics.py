@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
@@ -139,11 +140,26 @@ class StaticsModel:
 
 
 def _functions(q, t, a, b):
-    """The compiled functions of :class:`StaticsModel` (built once per layout and masses)."""
+    """The functions of :class:`StaticsModel` (built once per layout and masses); the equilibrium's
+    compiled form is made on first use (only the planners under a cap need it)."""
     loads = ca.Function("statics_loads", [q], [ca.vertcat(ca.vec(a), b)])
     res = a @ t - b
     equilibrium = ca.Function("statics_equilibrium", [q, t], [res, ca.densify(ca.jacobian(res, q)), a])
-    return loads, equilibrium, BatchFunction(loads, chunk=CHUNK), FastFunction(compiled(equilibrium))
+    return loads, equilibrium, BatchFunction(loads, chunk=CHUNK), _Lazy(equilibrium)
+
+
+class _Lazy:
+    """A :class:`FastFunction` of a compiled Function, compiled on its first call (thread-safe)."""
+
+    def __init__(self, f: ca.Function):
+        self.f, self._fast, self._lock = f, None, threading.Lock()
+
+    def __call__(self, *args):
+        if self._fast is None:
+            with self._lock:
+                if self._fast is None:
+                    self._fast = FastFunction(compiled(self.f))
+        return self._fast(*args)
 
 
 @dataclass

@@ -29,6 +29,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import ctypes
+import io
 import ctypes.util
 import itertools
 import logging
@@ -126,12 +127,13 @@ def compile_function(f: ca.Function, flags: list[str]) -> ca.Function:
 
 @contextlib.contextmanager
 def _quiet_native_stderr():
-    """Silence C++ messages on file descriptor 2 (CasADi warns, falsely for
-    generated code, that its own virtual machine has no OpenMP)."""
+    """Silence C++ messages on file descriptor 2, and CasADi's through Python's ``sys.stderr`` (CasADi
+    warns, falsely for generated code, that its own virtual machine has no OpenMP)."""
     try:
         fd = sys.stderr.fileno()
-    except (AttributeError, OSError, ValueError):
-        yield
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        with contextlib.redirect_stderr(io.StringIO()):
+            yield
         return
     sys.stderr.flush()
     saved = os.dup(fd)

@@ -290,6 +290,7 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
     seeds = [opts.init] + ([g for g in GUESSES if g != opts.init] if opts.retry else [])
     guesses: dict[str, np.ndarray] = {}
     out_of_reach = set(refused)
+    seed = None
     if seeds[0] != "start":  # the first seed also tells which nodes no local search reached
         seed = _qp_seed(problem, opts, seeds[0])
         guesses[seeds[0]] = seed.active.reshape(nodes, -1)
@@ -318,6 +319,19 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
         plan.message = prefix + (f"; the NLP over the other {len(keep)}: {plan.message}" if keep else "")
         if plan.status is Status.OK:
             plan.status = Status.UNREACHABLE
+    unheld = [] if seed is None else seed.info.get("unholdable_nodes", [])
+    if unheld and plan.status in (Status.UNREACHABLE, Status.FAILED) and not out_of_reach:
+        # every node reachable, but neither the qp seed nor IPOPT held all of them: the seed's answer
+        # (each node on target), reported as such
+        first = unheld[0]
+        need = TensionLimit.of(problem).model.distribute(seed.active[first].reshape(1, -1), upper=np.inf)
+        plan.message = (
+            f"{len(unheld)} node(s) no configuration found that the cables hold within max_tension "
+            f"{problem.cables.max_tension:g} N (the qp seed's): {unheld[:10]}; node {first} needs "
+            f"{need.tensions.max():.4g} N; {plan.message}"
+        )
+        plan.status, plan.active, plan.unreachable_nodes = Status.TENSION_INFEASIBLE, seed.active.copy(), []
+        plan.info["unholdable_nodes"] = unheld
     body = _scene_body(problem, opts)
     if body is not None and plan.status in (Status.OK, Status.UNREACHABLE):
         _check_path(problem, opts, body, plan)
@@ -394,8 +408,6 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
             # IPOPT returns bounds to the last bit (bound_relax_factor = 0); clip guards round-off.
             x = np.clip(np.asarray(sol["x"])[: nodes * dof].reshape(nodes, dof), lbx, ubx)
             below = [] if body is None else [k for k in range(nodes) if not body.free(x[k])]
-            if form["tensions"] is not None:  # every node checked exactly: IPOPT meets its rows to its tolerance
-                below += [k for k in range(nodes) if not form["tensions"].holdable(x[k])]
             if not below or round_ == CLEAR_ROUNDS - 1:
                 break
             log.debug("IPOPT's answer leaves %d node(s) below the margin: more pairs", len(below))
@@ -416,6 +428,10 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
         if body is not None:
             attempt.update(clearance_constraints=form["clearance_rows"], rounds=round_ + 1)
             bad = np.union1d(bad, below).astype(int)
+        if form["tensions"] is not None:  # every node checked exactly: IPOPT meets its rows to its tolerance
+            unheld = [k for k in range(nodes) if not form["tensions"].holdable(x[k])]
+            attempt["unholdable_nodes"] = unheld
+            bad = np.union1d(bad, unheld).astype(int)
         info["attempts"].append(attempt)
         last = (guess, x, bool(stats.get("success")), bad, status_text, iters, float(sol["f"]))
         if last[2] and len(bad) == 0:

@@ -663,9 +663,10 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
         message=msg,
         iterations=solver.qp_solves,
         node_iterations=node_it,
-        unreachable_nodes=unreachable or unholdable,
+        unreachable_nodes=unreachable,
         info={
             "options": asdict(opts),
+            **({} if solver.tension is None else {"unholdable_nodes": unholdable}),
             "qp_solves": solver.qp_solves,
             "node_strategies": strategies,
             "refused_nodes": {str(k): v for k, v in sorted(refused.items())},
@@ -685,8 +686,8 @@ def prepare_qp(problem: Problem, opts: QPOptions) -> None:
         from ..statics import statics_model
 
         model = statics_model(problem)
-        if model is not None:
-            model.loads(problem.start.reshape(1, -1))  # the batch map compiles on first use
+        if model is not None and problem.cables.max_tension is not None:  # compiled on first use
+            model.equilibrium(problem.start.reshape(-1), np.zeros(model.count))
     if opts.scene and checks_anything(problem.scene, problem.arm):
         from ..constraints.clearance import BodyClearance
 
