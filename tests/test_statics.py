@@ -220,7 +220,8 @@ def test_an_arm_no_cable_can_hold(planner, tmp_path, capsys):
     point, direction = (", ".join(repr(float(v)) for v in tip[:3, c]) for c in (3, 2))
     path = tmp_path / "weak.toml"
     path.write_text(
-        "[arm]\nsegments = 3\njoints_per_segment = 3\nlink_length = 0.1\njoint_limit_deg = 15.0\nlink_mass = 0.05\npayload_mass = 0.1\n"
+        "[arm]\nsegments = 3\njoints_per_segment = 3\nlink_length = 0.1\njoint_limit_deg = 15.0\n"
+        "link_mass = 0.05\npayload_mass = 0.1\n"
         f'[task]\nkind = "waypoints"\npoints = [[{point}]]\ndirection = [{direction}]\nnode_time = 1.0\n'
         "[cables]\nper_segment = 3\nradius = 0.012\ndisk_offset = 0.008\nmax_tension = 0.01\n"
     )

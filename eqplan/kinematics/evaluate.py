@@ -29,8 +29,8 @@ from __future__ import annotations
 import atexit
 import contextlib
 import ctypes
-import io
 import ctypes.util
+import io
 import itertools
 import logging
 import os
