@@ -423,7 +423,7 @@ def cmd_workspace(args) -> int:
     with _bar(len(chunks), f"workspace {problem.name}") as bar:
         parts = run_chunks(ws.solve_chunk, chunks, workers, args.scheduler, on_done=lambda i: bar.update())
     t2 = time.perf_counter()
-    wmap = ws.WorkspaceMap.assemble(spec, parts)
+    wmap = ws.WorkspaceMap.assemble(spec, parts).with_statics(problem)
     summary = wmap.summary()
     summary.update(
         {
@@ -456,6 +456,11 @@ def cmd_workspace(args) -> int:
         f"{summary['dexterous_volume_m3']:.3f} m^3 (lower bounds); coverage per direction: "
         + ", ".join(f"{c:.2f}" for c in summary["coverage_per_direction"])
     )
+    if "holdable_volume_m3" in summary:
+        print(
+            f"holdable volume {summary['holdable_volume_m3']:.3f} m^3 (reached poses whose configuration the cables "
+            f"hold within {problem.cables.max_tension:g} N)"
+        )
     if args.check:
         fc = summary["forward_check"]
         print(

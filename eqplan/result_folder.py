@@ -167,18 +167,35 @@ def read_motion(path: Path, segments: int) -> MotionRows:
     return MotionRows(t, cols["phase"], active, rates, cols)
 
 
+def _find_problem(folder: Path, path: Path, name) -> Path:
+    """The problem file of a summary whose recorded path does not exist from here: a relative path
+    taken from a folder above the results (written from another working folder), or the packaged copy
+    of a packaged problem (results moved to another machine); else the recorded path (an error later)."""
+    from .problem import packaged_problem
+
+    if not path.is_absolute():
+        for parent in folder.resolve().parents:
+            if (parent / path).is_file():
+                return parent / path
+    packaged = packaged_problem(name) if isinstance(name, str) and name.isidentifier() else None
+    return packaged if packaged is not None and packaged.is_file() else path
+
+
 def read_result_folder(folder, need_motion: bool = False) -> ResultFolder:
     """Read and check a result folder written by ``eqplan solve`` (or one planner's folder of ``compare``).
 
     need_motion: a folder without ``motion.csv`` is an error.
     Raises :class:`ResultFolderError` (or :class:`eqplan.ProblemError` for the problem file it names).
     """
-    from .problem import load_problem, packaged_problem
+    from .problem import load_problem
 
     folder = Path(folder)
     if not folder.is_dir():
         _fail(folder, "not found, or not a folder; expected a folder written by 'eqplan solve' or 'eqplan compare'")
     summary_path, csv_path, motion_path = folder / "summary.json", folder / "trajectory.csv", folder / "motion.csv"
+    if not summary_path.exists() and (folder / "comparison.json").is_file():
+        runs = sorted(p.name for p in folder.iterdir() if (p / "summary.json").is_file())
+        _fail(folder, f"a comparison's folder; give one planner's folder: {', '.join(str(folder / r) for r in runs)}")
     for path in (summary_path, csv_path) + ((motion_path,) if need_motion else ()):
         if not path.is_file():
             _fail(path, "not found; expected a folder written by 'eqplan solve' or 'eqplan compare'")
@@ -189,11 +206,8 @@ def read_result_folder(folder, need_motion: bool = False) -> ResultFolder:
         problem_path = Path(summary["problem"])
     except (ValueError, KeyError, TypeError) as exc:
         _fail(summary_path, f"unreadable or without a 'problem' key ({exc})")
-    if not problem_path.is_file():  # results moved to another machine: the packaged copy, if it is one
-        name = summary.get("problem_name", "")
-        packaged = packaged_problem(name) if isinstance(name, str) and name.isidentifier() else None
-        if packaged is not None and packaged.is_file():
-            problem_path = packaged
+    if not problem_path.is_file():
+        problem_path = _find_problem(folder, problem_path, summary.get("problem_name", ""))
     problem = load_problem(problem_path)
     n = problem.arm.segments
     cols = read_columns(csv_path)

@@ -44,6 +44,8 @@ log = logging.getLogger(__name__)
 EQUILIBRIUM_TOL = 1e-10
 #: Newton steps on the dual before a row goes to DAQP.
 NEWTON_ITERATIONS = 40
+#: Newton steps of a row that starts from its neighbour's answer before it goes to DAQP.
+WARM_ITERATIONS = 4
 #: Halvings of a Newton step before the row waits for the next iteration.
 LINE_SEARCH = 30
 #: Rows along a path solved first, one in this many; the others start from the nearest of them.
@@ -257,18 +259,23 @@ def distribute(a: np.ndarray, b: np.ndarray, lower: float, upper: float) -> Dist
     fine = np.setdiff1d(np.arange(s), coarse)
     if len(fine):
         near = np.minimum(np.round(fine / WARM).astype(int) * WARM, coarse[-1])
-        t[fine], lam[fine], done[fine] = _newton(a[fine], b[fine], lam[near].copy(), lo, hi, NEWTON_ITERATIONS)
+        t[fine], lam[fine], done[fine] = _newton(a[fine], b[fine], lam[near].copy(), lo, hi, WARM_ITERATIONS)
     feasible = done.copy()
     rest = np.flatnonzero(~done)
     if len(rest):
         log.debug("statics: %d of %d rows to DAQP", len(rest), s)
+    polish = []
     for row in rest:
         x, lam_row, ok = _daqp_row(a[row], b[row], lo, hi)
-        if ok:  # polish DAQP's answer (its bounds hold to 1e-6 only) from its multipliers
-            t_r, lam_r, conv = _newton(a[row : row + 1], b[row : row + 1], lam_row[None], lo, hi, 10)
-            t[row], feasible[row] = (t_r[0], True) if conv[0] else (np.clip(x, lo, hi), True)
+        if ok:
+            t[row], lam[row], feasible[row] = np.clip(x, lo, hi), lam_row, True
+            polish.append(row)
         else:
             t[row] = _least_error(a[row], b[row], lo, hi)
+    if polish:  # DAQP's answers hold their bounds to 1e-6 only: polished together from its multipliers
+        rows = np.array(polish)
+        t_p, _, conv = _newton(a[rows], b[rows], lam[rows].copy(), lo, hi, NEWTON_ITERATIONS)
+        t[rows[conv]] = t_p[conv]
     res = np.abs(np.matmul(a, t[..., None])[..., 0] - b).max(1)
     scale = np.abs(b).max(1) + np.abs(a).max((1, 2)) * np.abs(t).max(1)
     return Distribution(t, feasible, res, scale)

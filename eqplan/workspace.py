@@ -282,6 +282,23 @@ class WorkspaceMap:
     iterations: np.ndarray
     active: np.ndarray
     info: dict = field(default_factory=dict)
+    holdable: np.ndarray | None = None
+    """(M K,) whether the cables hold each reached configuration within ``[min_tension, max_tension]``
+    (:meth:`with_statics`), or None."""
+
+    def with_statics(self, problem) -> WorkspaceMap:
+        """The map with :attr:`holdable` for a problem with masses, ``[cables]`` and ``max_tension``
+        (ARM.md section 10); unchanged otherwise."""
+        from .statics import statics_model
+
+        model = statics_model(problem)
+        if model is None or problem.cables.max_tension is None:
+            return self
+        held = np.zeros(len(self.reached), dtype=bool)
+        rows = np.flatnonzero(self.reached)
+        if len(rows):
+            held[rows] = model.distribute(self.active[rows].reshape(len(rows), -1)).feasible
+        return dataclasses.replace(self, holdable=held)
 
     @classmethod
     def assemble(cls, spec: MapSpec, parts: list[dict], info: dict | None = None) -> WorkspaceMap:
@@ -316,6 +333,16 @@ class WorkspaceMap:
             "dexterous_volume_m3": float(grid.all(axis=1).sum() * cell),
             "ball_volume_m3": float(4 / 3 * math.pi * arm.length**3),
             "coverage_per_direction": [float(grid[:, j].mean()) for j in range(k)],
+            **(
+                {}
+                if self.holdable is None
+                else {
+                    "holdable_volume_m3": float(self.holdable.reshape(-1, k).any(axis=1).sum() * cell),
+                    "holdable_dexterous_volume_m3": float(self.holdable.reshape(-1, k).all(axis=1).sum() * cell),
+                    "holdable_note": "each reached pose's one configuration found by the map, held or not "
+                    "within [min_tension, max_tension]; another configuration of the same pose may be held",
+                }
+            ),
             "lower_bound": "a (point, direction) not reached may still be reachable from another start or with "
             "more restarts: the volumes are lower bounds",
             "options": self.spec.options,
@@ -389,6 +416,7 @@ def workspace_files(wmap: WorkspaceMap, out_dir, summary: dict) -> dict:
         dir_err_deg=wmap.dir_err_deg,
         iterations=wmap.iterations,
         active=wmap.active,
+        **({} if wmap.holdable is None else {"holdable": wmap.holdable}),
     )
     n = wmap.active.shape[1]
     head = ["px", "py", "pz", "ax", "ay", "az", "reached", "pos_err_m", "dir_err_deg", "iterations"]

@@ -249,3 +249,16 @@ def test_clearance_colors():
     assert tuple(c[0]) == tuple(c[1]) == CLEARANCE_COLORS["far"]
     assert tuple(c[2]) == CLEARANCE_COLORS["margin"]
     assert tuple(c[3]) == tuple(c[4]) == CLEARANCE_COLORS["below"]
+
+
+def test_a_comparison_folder_names_its_planner_folders(tmp_path, capsys):
+    out = tmp_path / "cmp"
+    assert (
+        main(
+            ["compare", str(ROOT / "problems" / "paper_arc.toml"), "--planners", "qp", "--out", str(out), "--no-plots"]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    code, err = _cli(["view", str(out), "-o", str(tmp_path / "v.html")], capsys)
+    assert code == 2 and len(err) == 1 and "a comparison's folder" in err[0] and str(out / "qp") in err[0], err
