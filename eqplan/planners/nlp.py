@@ -326,8 +326,8 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
         first = unheld[0]
         need = TensionLimit.of(problem).model.distribute(seed.active[first].reshape(1, -1), upper=np.inf)
         plan.message = (
-            f"{len(unheld)} node(s) no configuration found that the cables hold within max_tension "
-            f"{problem.cables.max_tension:g} N (the qp seed's): {unheld[:10]}; node {first} needs "
+            f"no configuration found that the cables hold within max_tension {problem.cables.max_tension:g} N "
+            f"at {len(unheld)} node(s) (neither by the qp seed nor by IPOPT): {unheld[:10]}; node {first} needs "
             f"{need.tensions.max():.4g} N; {plan.message}"
         )
         plan.status, plan.active, plan.unreachable_nodes = Status.TENSION_INFEASIBLE, seed.active.copy(), []

@@ -604,9 +604,8 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
         if ok and solver.tension is not None and not solver.tension.holdable(q1):
             # the cables cannot hold the node reached: from the last node (or the start), which they
             # hold, along configurations they hold; else the node itself repaired
-            q2, ok2 = solver.converge(q, p_t, a_t, (lb, ub), posture=False, max_iter=opts.max_iter, hold=True, **tol)[
-                :2
-            ]
+            again = solver.converge(q, p_t, a_t, (lb, ub), posture=False, max_iter=opts.max_iter, hold=True, **tol)
+            q2, ok2 = again[0], again[1]
             if ok2 and solver.tension.holdable(q2):
                 q1 = q2
             else:
@@ -634,7 +633,6 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
     status = Status.UNREACHABLE if unreachable else Status.COLLISION if crossing else Status.OK
     if unholdable and not unreachable:
         status = Status.TENSION_INFEASIBLE
-    if unholdable and not unreachable:
         first = unholdable[0]
         need = solver.tension.model.distribute(out[first][None], upper=np.inf).tensions.max()
         msg = (
