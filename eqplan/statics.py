@@ -246,20 +246,32 @@ def distribute(a: np.ndarray, b: np.ndarray, lower: float, upper: float) -> Dist
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     s, n, m = a.shape
     lo, hi = float(lower), float(upper)
-    # rows along a path: every WARM-th row first, from the least-norm solution of A t = b (bounds
-    # ignored: lambda = (A A^T)^-1 b); then the others from the nearest of those
-    coarse = np.arange(0, s, WARM)
-    gram = np.matmul(a[coarse], a[coarse].transpose(0, 2, 1))
+    # rows along a path, in passes: every WARM**2-th row first, by Newton from the least-norm solution
+    # of A t = b (bounds ignored: lambda = (A A^T)^-1 b); then every WARM-th, then the rest, each row
+    # from the nearest row already solved: its active set solved exactly and accepted where its KKT
+    # conditions hold (then it is the optimum), else Newton from that row's multipliers
+    first = np.arange(0, s, WARM * WARM)
+    gram = np.matmul(a[first], a[first].transpose(0, 2, 1))
     gram += (1e-12 * np.maximum(np.trace(gram, axis1=1, axis2=2), 1e-300) / n)[:, None, None] * np.eye(n)
     lam = np.empty((s, n))
-    lam[coarse] = np.linalg.solve(gram, b[coarse][..., None])[..., 0]
+    lam[first] = np.linalg.solve(gram, b[first][..., None])[..., 0]
     t = np.empty((s, m))
     done = np.zeros(s, dtype=bool)
-    t[coarse], lam[coarse], done[coarse] = _newton(a[coarse], b[coarse], lam[coarse], lo, hi, NEWTON_ITERATIONS)
-    fine = np.setdiff1d(np.arange(s), coarse)
-    if len(fine):
-        near = np.minimum(np.round(fine / WARM).astype(int) * WARM, coarse[-1])
-        t[fine], lam[fine], done[fine] = _newton(a[fine], b[fine], lam[near].copy(), lo, hi, WARM_ITERATIONS)
+    t[first], lam[first], done[first] = _newton(a[first], b[first], lam[first], lo, hi, NEWTON_ITERATIONS)
+    solved = first
+    for stride in (WARM, 1):
+        rows = np.setdiff1d(np.arange(0, s, stride), solved)
+        if not len(rows):
+            continue
+        near = solved[np.clip(np.searchsorted(solved, rows), 1, len(solved) - 1) - 1]
+        after = solved[np.clip(np.searchsorted(solved, rows), 0, len(solved) - 1)]
+        near = np.where(np.abs(after - rows) < np.abs(rows - near), after, near)
+        t[rows], lam[rows], done[rows] = _active_set(a[rows], b[rows], t[near], lo, hi)
+        redo = ~done[rows]
+        if redo.any():
+            r, nr = rows[redo], near[redo]
+            t[r], lam[r], done[r] = _newton(a[r], b[r], lam[nr].copy(), lo, hi, WARM_ITERATIONS)
+        solved = np.union1d(solved, rows)
     feasible = done.copy()
     rest = np.flatnonzero(~done)
     if len(rest):
@@ -279,6 +291,40 @@ def distribute(a: np.ndarray, b: np.ndarray, lower: float, upper: float) -> Dist
     res = np.abs(np.matmul(a, t[..., None])[..., 0] - b).max(1)
     scale = np.abs(b).max(1) + np.abs(a).max((1, 2)) * np.abs(t).max(1)
     return Distribution(t, feasible, res, scale)
+
+
+def _active_set(a, b, guess, lo, hi):
+    """For every row, the distribution with the active set of ``guess`` (S, N m): the cables at a bound
+    in ``guess`` held there, the others ``A_F^T lambda`` with ``A t = b``; ``(t, lambda, optimal)``,
+    ``optimal`` where the KKT conditions hold (the free cables within their bounds, the bound ones
+    pressing outwards, the equilibrium to :data:`EQUILIBRIUM_TOL`)."""
+    n = a.shape[1]
+    band = 1e-9 * np.maximum(np.abs(guess).max(1, keepdims=True), 1.0)
+    at_lo, at_hi = guess <= lo + band, guess >= hi - band
+    free = ~(at_lo | at_hi)
+    fixed = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+    af = a * free[:, None, :]
+    m = np.matmul(af, a.transpose(0, 2, 1))
+    m += (1e-13 * np.maximum(np.trace(m, axis1=1, axis2=2), 1e-300) / n)[:, None, None] * np.eye(n)
+    rhs = b - np.matmul(a, fixed[..., None])[..., 0]
+    # a row whose free cables cannot meet the equilibrium (fewer of them than 2N) gets a huge or
+    # non-finite answer here, and fails the checks below: it goes on to Newton
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        try:
+            lam = np.linalg.solve(m, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            return guess.copy(), np.zeros_like(b), np.zeros(len(a), dtype=bool)
+        z = np.matmul(lam[:, None, :], a)[:, 0]
+        t = np.where(free, z, fixed)
+        tol = 1e-9 * np.maximum(np.abs(t).max(1, keepdims=True), 1.0)
+        r = b - np.matmul(a, t[..., None])[..., 0]
+        scale = np.abs(b).max(1) + np.abs(a).max((1, 2)) * np.abs(t).max(1) + 1e-300
+        ok = np.abs(r).max(1) <= EQUILIBRIUM_TOL * scale
+        ok &= np.all(~free | ((t >= lo) & (t <= hi)), axis=1)
+        ok &= np.all(~at_lo | (z <= lo + tol), axis=1) & np.all(~at_hi | (z >= hi - tol), axis=1)
+    good = np.isfinite(lam).all(1)
+    lam = np.where(good[:, None], lam, 0.0)
+    return np.where(ok[:, None], np.clip(t, lo, hi), guess), lam, ok & good
 
 
 def _daqp_row(a, b, lo, hi):
