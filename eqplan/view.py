@@ -34,6 +34,9 @@ log = logging.getLogger(__name__)
 FPS = 20.0
 #: Most frames a page holds; a longer motion is recorded at a lower rate.
 MAX_FRAMES = 600
+#: Bytes of link poses a page holds at most (each frame: 7 float32 per link): with viser's client of
+#: about 0.82 MB, base64 and compression, pages stay under 2 MB for arms of any size.
+FRAME_BYTES = 700_000
 OBSTACLE_COLOR = (215, 70, 55)
 TARGET_COLOR = (30, 160, 60)
 TIP_PATH_COLOR = (110, 110, 110)
@@ -186,12 +189,15 @@ def _draw_obstacle(scene_api, name: str, ob, extent: float) -> None:
 # ------------------------------------------------------------------ the page
 def frames_of(result: ResultFolder, fps: float = FPS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The recorded frames: times [s], phases and active angles (F, N, 2), from ``motion.csv`` at ``fps``
-    (fewer where :data:`MAX_FRAMES` caps them), or the nodes at their times when the folder has no motion."""
+    (fewer where :data:`MAX_FRAMES` or :data:`FRAME_BYTES` caps them), or the nodes at their times when the
+    folder has no motion."""
     m = result.motion
     if m is None:
         times = result.problem.targets.times - result.problem.targets.times[0]
         return times, np.full(len(times), "task"), result.active
-    rate = min(fps, (MAX_FRAMES - 1) / m.t[-1]) if m.t[-1] > 0 else fps
+    arm = result.problem.arm
+    most = min(MAX_FRAMES, max(2, FRAME_BYTES // (28 * arm.segments * arm.joints_per_segment)))
+    rate = min(fps, (most - 1) / m.t[-1]) if m.t[-1] > 0 else fps
     want = np.arange(0.0, m.t[-1] + 1e-9, 1.0 / rate)
     pick = np.unique(np.searchsorted(m.t, want).clip(0, len(m.t) - 1))
     if pick[-1] != len(m.t) - 1:

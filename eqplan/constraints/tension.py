@@ -26,8 +26,12 @@ import numpy as np
 
 from ..statics import StaticsModel, statics_model
 
-#: Nodes are planned within this fraction below ``max_tension`` (room for the motion between nodes).
+#: Nodes are planned within this fraction below ``max_tension`` (room for the motion between nodes) ...
 MARGIN = 0.01
+#: ... and again with these, in turn, while the lines between the planned nodes break ``max_tension``.
+MARGINS = (0.01, 0.03, 0.08, 0.2)
+#: Samples per line between consecutive nodes (and on the line from the start) in :meth:`TensionLimit.lines_held`.
+LINE_SAMPLES = 8
 #: Weight of the equilibrium slack against the joint change in the repair QP (both scaled, see below).
 SLACK_WEIGHT = 1e3
 #: Weight of the (scaled) tension change: small, it only makes the QP strictly convex (1e-6 with the
@@ -43,28 +47,40 @@ AIM = 0.02
 class TensionLimit:
     """The tension limit of a problem with masses, cables and ``max_tension``."""
 
-    def __init__(self, problem):
+    def __init__(self, problem, margin: float = MARGIN):
         model = statics_model(problem)
         if model is None or problem.cables.max_tension is None:
             raise ValueError("the tension limit needs masses, [cables] and max_tension")
         self.model: StaticsModel = model
         self.lower = float(problem.cables.min_tension)
-        self.cap = float(problem.cables.max_tension) * (1 - MARGIN)
+        self.margin = margin
+        self.cap = float(problem.cables.max_tension) * (1 - margin)
         self.count = model.count
         self.dof = problem.arm.dof
         self.checks = 0
 
     @classmethod
-    def of(cls, problem) -> TensionLimit | None:
+    def of(cls, problem, margin: float = MARGIN) -> TensionLimit | None:
         """The problem's tension limit, or None when it has none (no masses, cables or ``max_tension``)."""
         if statics_model(problem) is None or problem.cables.max_tension is None:
             return None
-        return cls(problem)
+        return cls(problem, margin)
+
+    def lines_held(self, start, nodes) -> int | None:
+        """Whether the straight lines from the flat start (2N) through the nodes (K, 2N) can be held
+        within ``max_tension`` itself, sampled :data:`LINE_SAMPLES` times each: the first line that
+        cannot (0: from the start to node 0, k: from node k - 1 to node k), or None."""
+        way = np.vstack([np.asarray(start, dtype=float).reshape(1, -1), np.asarray(nodes).reshape(len(nodes), -1)])
+        s = np.arange(1, LINE_SAMPLES + 1) / LINE_SAMPLES
+        q = (way[:-1, None, :] + s[None, :, None] * (way[1:] - way[:-1])[:, None, :]).reshape(-1, way.shape[1])
+        held = self.model.distribute(q).feasible.reshape(len(way) - 1, LINE_SAMPLES).all(axis=1)
+        return None if held.all() else int(np.flatnonzero(~held)[0])
 
     @property
     def key(self) -> tuple:
-        """What a built program depends on."""
-        return (self.model.cables, self.model.masses, self.cap)
+        """What a built program's structure depends on (the cable layout and the masses; the bounds are
+        the solve's)."""
+        return (self.model.cables.without_tensions, self.model.masses)
 
     # ------------------------------------------------------------------ exact
     def solve(self, q):

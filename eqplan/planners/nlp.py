@@ -56,6 +56,7 @@ import numpy as np
 from ..constraints import node_constraints
 from ..constraints.box import box
 from ..constraints.clearance import BodyClearance, merge_pairs
+from ..constraints.tension import MARGINS as TENSION_MARGINS
 from ..constraints.tension import TensionLimit
 from ..interrupt import interruptible
 from ..kinematics.reach import ReachBounds
@@ -281,9 +282,28 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
     reachability bound (:mod:`eqplan.kinematics.reach`), or that the ``qp``
     seed could not reach, is left out of the NLP (it would make the whole
     program infeasible), reported as unreachable, and given the seed's best
-    configuration; the NLP plans the other nodes.
+    configuration; the NLP plans the other nodes.  Under a tension cap, the
+    nodes are planned within :data:`~eqplan.constraints.tension.MARGINS` below
+    it in turn, until the lines between them can be held too.
     """
     opts = opts or NLPOptions()
+    if _tension_limit(problem, opts) is None:
+        return _plan_nlp(problem, opts, None)
+    for margin in TENSION_MARGINS:
+        limit = TensionLimit.of(problem, margin)
+        plan = _plan_nlp(problem, opts, limit)
+        line = limit.lines_held(problem.start, plan.active) if plan.status is Status.OK else None
+        plan.info["tension_margin"] = margin
+        if line is None:
+            break
+        log.info(
+            "nlp: line %d breaks max_tension with nodes %.0f %% below it: again, further below", line, 100 * margin
+        )
+    return plan
+
+
+def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) -> Plan:
+    """:func:`plan_nlp` with one tension limit (or none)."""
     tg = problem.targets
     nodes = tg.nodes
     refused, _ = _reachable(problem, opts)
@@ -302,7 +322,7 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
         plan = Plan(base.reshape(nodes, -1, 2).copy(), Status.UNREACHABLE, "", info={"options": asdict(opts)})
     else:
         sub = problem if len(keep) == nodes else _subproblem(problem, keep)
-        plan = _plan_nodes(sub, opts, seeds, {g: x[keep] for g, x in guesses.items()})
+        plan = _plan_nodes(sub, opts, seeds, {g: x[keep] for g, x in guesses.items()}, limit)
         if len(keep) < nodes:
             full = base.reshape(nodes, -1, 2).copy()
             full[keep] = plan.active
@@ -358,8 +378,10 @@ def _subproblem(problem: Problem, keep: list[int]) -> Problem:
     return dataclasses.replace(problem, targets=Targets(tg.positions[keep], tg.directions[keep], tg.times[keep]))
 
 
-def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: dict) -> Plan:
-    """IPOPT on every node of ``problem``, from each guess of ``seeds`` in turn until one succeeds."""
+def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: dict, limit=None) -> Plan:
+    """IPOPT on every node of ``problem``, from each guess of ``seeds`` in turn until one succeeds;
+    ``limit``: the tension limit whose bounds the tensions keep (the program's own, built once, has
+    the structure)."""
     arm, tg = problem.arm, problem.targets
     nodes, dof = tg.nodes, arm.dof
     body = _scene_body(problem, opts)
@@ -394,8 +416,12 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
             if body is not None:  # the pairs near contact at the guess and at the answers so far
                 solver, bounds, form = _make(problem, opts, (body, near))
             start = x0.reshape(-1)
-            if form["tensions"] is not None:  # the tensions' guess: the distributions of the guess
-                start = np.concatenate([start, form["tensions"].distributions(x0).reshape(-1)])
+            if limit is not None:  # the tensions' bounds, and their guess: the distributions of the guess
+                t_lo, t_hi = limit.bounds()
+                bounds = dict(bounds)
+                bounds["lbx"] = np.concatenate([bounds["lbx"][: nodes * dof], np.tile(t_lo, nodes)])
+                bounds["ubx"] = np.concatenate([bounds["ubx"][: nodes * dof], np.tile(t_hi, nodes)])
+                start = np.concatenate([start, limit.distributions(x0).reshape(-1)])
             with form["lock"], interruptible():
                 log.debug("IPOPT: %d nodes from the %r guess", nodes, guess)
                 try:
@@ -428,8 +454,8 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
         if body is not None:
             attempt.update(clearance_constraints=form["clearance_rows"], rounds=round_ + 1)
             bad = np.union1d(bad, below).astype(int)
-        if form["tensions"] is not None:  # every node checked exactly: IPOPT meets its rows to its tolerance
-            unheld = [k for k in range(nodes) if not form["tensions"].holdable(x[k])]
+        if limit is not None:  # every node checked exactly: IPOPT meets its rows to its tolerance
+            unheld = [k for k in range(nodes) if not limit.holdable(x[k])]
             attempt["unholdable_nodes"] = unheld
             bad = np.union1d(bad, unheld).astype(int)
         info["attempts"].append(attempt)

@@ -81,6 +81,7 @@ import qpsolvers
 from scipy import sparse
 
 from ..constraints import node_constraints
+from ..constraints.tension import MARGINS as TENSION_MARGINS
 from ..constraints.tension import TensionLimit
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
@@ -275,7 +276,7 @@ class QPBackend:
 class _NodeSolver:
     """Gauss-Newton with QP steps towards one target at a time."""
 
-    def __init__(self, problem: Problem, opts: QPOptions):
+    def __init__(self, problem: Problem, opts: QPOptions, tension: TensionLimit | None = None):
         self.problem, self.opts = problem, opts
         self.model = tip_model(problem.arm)
         self.limits = _Limits(problem, opts.limits, opts.max_rate)
@@ -285,7 +286,7 @@ class _NodeSolver:
         self.eye = np.eye(problem.arm.dof)
         scene = opts.scene and checks_anything(problem.scene, problem.arm)
         self.clear = ClearanceConstraint(problem) if scene else None
-        self.tension = TensionLimit.of(problem) if opts.tensions else None
+        self.tension = tension
 
     def linear_rows(self, q):
         """``(G, h)``, ``G dq <= h``: the rows of the constraints that are not bounds, linearised at ``q``
@@ -555,10 +556,27 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
 
     With a scene, the plan also gets its approach and the dense checks of the
     lines between nodes (:func:`.approach.check_path`); ``with_path=False``
-    skips them (for ``nlp``'s seed, whose answer gets its own).
+    skips them (for ``nlp``'s seed, whose answer gets its own).  Under a
+    tension cap, the nodes are planned within :data:`~eqplan.constraints.tension.MARGINS`
+    below it in turn, until the lines between them can be held too.
     """
     opts = opts or QPOptions()
-    solver = _NodeSolver(problem, opts)
+    if not opts.tensions or TensionLimit.of(problem) is None:
+        return _plan_qp(problem, opts, with_path, None)
+    for margin in TENSION_MARGINS:
+        limit = TensionLimit.of(problem, margin)
+        plan = _plan_qp(problem, opts, with_path, limit)
+        line = limit.lines_held(problem.start, plan.active) if plan.status is Status.OK else None
+        plan.info["tension_margin"] = margin
+        if line is None:
+            break
+        log.info("qp: line %d breaks max_tension with nodes %.0f %% below it: again, further below", line, 100 * margin)
+    return plan
+
+
+def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: TensionLimit | None) -> Plan:
+    """:func:`plan_qp` with one tension limit (or none)."""
+    solver = _NodeSolver(problem, opts, tension)
     tg = problem.targets
     rng = np.random.default_rng(opts.seed)
     q = solver.limits.project(problem.start.reshape(-1).astype(float))
