@@ -12,12 +12,12 @@ The model, written once in CasADi (:class:`StaticsModel`):
 
 The reported distribution is the unique ``t`` of least ``sum t^2`` with
 ``A t = b`` and ``min_tension <= t <= max_tension`` (a strictly convex QP),
-found for many configurations at once by :func:`distribute`: a semismooth
-Newton method on the QP's dual, ``t(lambda) = clip(A^T lambda, lo, hi)``,
-vectorised over the configurations (numpy); the rows it does not settle
-within :data:`NEWTON_ITERATIONS` go to DAQP one by one, which also decides
-infeasibility.  At the answer the KKT conditions hold with the bounds exact
-and the equilibrium to round-off (:data:`EQUILIBRIUM_TOL` relative).  A
+found for many configurations at once by :func:`distribute`: along a path,
+each row's active set is taken from its neighbour's and solved exactly, for
+all rows in one compiled call, and accepted where the KKT conditions hold;
+DAQP solves the rest one by one and decides infeasibility.  At the answer
+the KKT conditions hold with the bounds exact and the equilibrium to
+round-off (:data:`EQUILIBRIUM_TOL` relative).  A
 configuration with no distribution within the bounds is not holdable; it
 gets the distribution of least equilibrium error within the bounds instead,
 flagged ``feasible = False``.
@@ -25,7 +25,6 @@ flagged ``feasible = False``.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import threading
 from dataclasses import dataclass
@@ -42,12 +41,6 @@ log = logging.getLogger(__name__)
 
 #: Largest equilibrium residual of an accepted distribution, relative to ``|b| + |A| |t|`` (max norms).
 EQUILIBRIUM_TOL = 1e-10
-#: Newton steps on the dual before a row goes to DAQP.
-NEWTON_ITERATIONS = 40
-#: Newton steps of a row that starts from its neighbour's answer before it goes to DAQP.
-WARM_ITERATIONS = 4
-#: Halvings of a Newton step before the row waits for the next iteration.
-LINE_SEARCH = 30
 #: Rows along a path solved first, one in this many; the others start from the nearest of them.
 WARM = 8
 #: Configurations per compiled map call.
@@ -178,153 +171,104 @@ class Distribution:
     """(S,) ``|b|_inf + |A|_inf |t|_inf`` [N m]: what the residual is relative to."""
 
 
-def _dual_value(a, b, lam, lo, hi):
-    """The dual function of every row and its minimiser ``t = clip(A^T lambda, lo, hi)``."""
-    z = np.matmul(lam[:, None, :], a)[:, 0]  # A^T lambda per row
-    t = np.clip(z, lo, hi)
-    return 0.5 * (t * t).sum(1) - (z * t).sum(1) + (lam * b).sum(1), t
-
-
-def _newton(a, b, lam, lo, hi, iterations: int):
-    """Semismooth Newton ascent on the dual of ``min |t|^2/2, A t = b, lo <= t <= hi`` for every row
-    (regularised, with an Armijo line search: globally convergent); returns ``(t, lam, converged)``.
-
-    Each iteration works on the rows not yet converged only.
-    """
-    n = a.shape[1]
-    gram_scale = np.maximum(np.einsum("sij,sij->s", a, a) / n, 1e-300)  # trace(A A^T) / 2N [m^2]
-    a_max, b_max = np.abs(a).max((1, 2)), np.abs(b).max(1)
-    value, t = _dual_value(a, b, lam, lo, hi)
-    converged = np.zeros(len(a), dtype=bool)
-    todo = np.arange(len(a))
-    eye = np.eye(n)
-    for it in range(iterations + 1):
-        at, bt, lt = a[todo], b[todo], lam[todo]
-        r = bt - np.matmul(at, t[todo][..., None])[..., 0]
-        ok = np.abs(r).max(1) <= EQUILIBRIUM_TOL * (b_max[todo] + a_max[todo] * np.abs(t[todo]).max(1) + 1e-300)
-        converged[todo[ok]] = True
-        keep = ~ok
-        todo, at, bt, lt, r = todo[keep], at[keep], bt[keep], lt[keep], r[keep]
-        if not len(todo) or it == iterations:
-            break
-        z = np.matmul(lt[:, None, :], at)[:, 0]
-        free = ((z > lo) & (z < hi)).astype(float)
-        m = np.matmul(at * free[:, None, :], at.transpose(0, 2, 1))  # A D A^T
-        # Levenberg-Marquardt regularisation, shrinking with the relative residual: A D A^T is singular
-        # while fewer than 2N cables are free, and the dual is flat along its null space
-        rel = np.linalg.norm(r, axis=1) / (np.linalg.norm(bt, axis=1) + 1e-300)
-        m += (gram_scale[todo] * np.maximum(1e-14, 1e-2 * np.minimum(1.0, rel) ** 1.5))[:, None, None] * eye
-        try:
-            step = np.linalg.solve(m, r[..., None])[..., 0]
-        except np.linalg.LinAlgError:  # a singular row: the rest still step; DAQP takes it
-            step = np.zeros_like(r)
-            for i in range(len(todo)):
-                with contextlib.suppress(np.linalg.LinAlgError):
-                    step[i] = np.linalg.solve(m[i], r[i])
-        slope = (r * step).sum(1)
-        alpha = np.ones(len(todo))
-        base = value[todo]
-        pending = np.arange(len(todo))
-        for _ in range(LINE_SEARCH):  # Armijo backtracking on the concave dual
-            trial = lt[pending] + alpha[pending, None] * step[pending]
-            v_new, t_new = _dual_value(at[pending], bt[pending], trial, lo, hi)
-            good = v_new >= base[pending] + 1e-4 * alpha[pending] * slope[pending] - 1e-15 * np.abs(base[pending])
-            rows = todo[pending[good]]
-            lam[rows], t[rows], value[rows] = trial[good], t_new[good], v_new[good]
-            pending = pending[~good]
-            if not len(pending):
-                break
-            alpha[pending] *= 0.5
-    return t, lam, converged
-
-
 def distribute(a: np.ndarray, b: np.ndarray, lower: float, upper: float) -> Distribution:
     """The least-``sum t^2`` distributions ``A t = b``, ``lower <= t <= upper`` of many rows.
 
     a: (S, 2N, N m) [m]; b: (S, 2N) [N m]; upper may be ``inf``.
+
+    Rows along a path are solved in passes: every ``WARM**2``-th row by DAQP, then every ``WARM``-th,
+    then the rest, each from the nearest row already solved.  A row's answer is the equality-constrained
+    least-norm solution on the active set of its guess (the cables at a bound held there), computed for
+    all the rows of a pass in one compiled call (:func:`_polish_function`) and accepted where the KKT
+    conditions hold: then it is the optimum.  A row whose guess fails goes to DAQP, whose answer is
+    polished the same way (DAQP holds bounds to 1e-6 only).
     """
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     s, n, m = a.shape
     lo, hi = float(lower), float(upper)
-    # rows along a path, in passes: every WARM**2-th row first, by Newton from the least-norm solution
-    # of A t = b (bounds ignored: lambda = (A A^T)^-1 b); then every WARM-th, then the rest, each row
-    # from the nearest row already solved: its active set solved exactly and accepted where its KKT
-    # conditions hold (then it is the optimum), else Newton from that row's multipliers
-    first = np.arange(0, s, WARM * WARM)
-    gram = np.matmul(a[first], a[first].transpose(0, 2, 1))
-    gram += (1e-12 * np.maximum(np.trace(gram, axis1=1, axis2=2), 1e-300) / n)[:, None, None] * np.eye(n)
-    lam = np.empty((s, n))
-    lam[first] = np.linalg.solve(gram, b[first][..., None])[..., 0]
-    t = np.empty((s, m))
-    done = np.zeros(s, dtype=bool)
-    t[first], lam[first], done[first] = _newton(a[first], b[first], lam[first], lo, hi, NEWTON_ITERATIONS)
-    solved = first
-    for stride in (WARM, 1):
+    t = np.zeros((s, m))
+    feasible = np.zeros(s, dtype=bool)
+    settled = np.zeros(s, dtype=bool)  # solved: optimal, or decided infeasible
+    polish = _polisher(n, m)
+    solved = np.zeros(0, dtype=int)
+    for stride in (WARM * WARM, WARM, 1):
         rows = np.setdiff1d(np.arange(0, s, stride), solved)
         if not len(rows):
             continue
-        near = solved[np.clip(np.searchsorted(solved, rows), 1, len(solved) - 1) - 1]
-        after = solved[np.clip(np.searchsorted(solved, rows), 0, len(solved) - 1)]
-        near = np.where(np.abs(after - rows) < np.abs(rows - near), after, near)
-        t[rows], lam[rows], done[rows] = _active_set(a[rows], b[rows], t[near], lo, hi)
-        redo = ~done[rows]
-        if redo.any():
-            r, nr = rows[redo], near[redo]
-            t[r], lam[r], done[r] = _newton(a[r], b[r], lam[nr].copy(), lo, hi, WARM_ITERATIONS)
+        if len(solved):  # from the nearest row already solved
+            pos = np.clip(np.searchsorted(solved, rows), 1, len(solved)) - 1
+            after = solved[np.minimum(pos + 1, len(solved) - 1)]
+            near = np.where(np.abs(after - rows) < np.abs(rows - solved[pos]), after, solved[pos])
+            t[rows], ok = polish(a[rows], b[rows], t[near], lo, hi)
+            feasible[rows], settled[rows] = ok, ok
+        rest = rows[~settled[rows]]
+        for row in rest:  # DAQP decides; its answer polished on its own active set
+            x, _, ok = _daqp_row(a[row], b[row], lo, hi)
+            if ok:
+                t[row], feasible[row] = np.clip(x, lo, hi), True
+            else:
+                t[row] = _least_error(a[row], b[row], lo, hi)
+            settled[row] = True
+        held = rest[feasible[rest]]
+        if len(held):
+            polished, ok = polish(a[held], b[held], t[held], lo, hi)
+            t[held[ok]] = polished[ok]
         solved = np.union1d(solved, rows)
-    feasible = done.copy()
-    rest = np.flatnonzero(~done)
-    if len(rest):
-        log.debug("statics: %d of %d rows to DAQP", len(rest), s)
-    polish = []
-    for row in rest:
-        x, lam_row, ok = _daqp_row(a[row], b[row], lo, hi)
-        if ok:
-            t[row], lam[row], feasible[row] = np.clip(x, lo, hi), lam_row, True
-            polish.append(row)
-        else:
-            t[row] = _least_error(a[row], b[row], lo, hi)
-    if polish:  # DAQP's answers hold their bounds to 1e-6 only: polished together from its multipliers
-        rows = np.array(polish)
-        t_p, _, conv = _newton(a[rows], b[rows], lam[rows].copy(), lo, hi, NEWTON_ITERATIONS)
-        t[rows[conv]] = t_p[conv]
     res = np.abs(np.matmul(a, t[..., None])[..., 0] - b).max(1)
     scale = np.abs(b).max(1) + np.abs(a).max((1, 2)) * np.abs(t).max(1)
     return Distribution(t, feasible, res, scale)
 
 
-def _active_set(a, b, guess, lo, hi):
-    """For every row, the distribution with the active set of ``guess`` (S, N m): the cables at a bound
-    in ``guess`` held there, the others ``A_F^T lambda`` with ``A t = b``; ``(t, lambda, optimal)``,
-    ``optimal`` where the KKT conditions hold (the free cables within their bounds, the bound ones
-    pressing outwards, the equilibrium to :data:`EQUILIBRIUM_TOL`)."""
-    n = a.shape[1]
-    band = 1e-9 * np.maximum(np.abs(guess).max(1, keepdims=True), 1.0)
+#: Finite stand-in for an infinite upper bound in compiled code [N].
+_NO_BOUND = 1e30
+_polishers: dict[tuple[int, int], BatchFunction] = {}
+_polishers_lock = threading.Lock()
+
+
+def _polish_function(n: int, m: int) -> ca.Function:
+    """``[vec(A), b, guess, lo, hi] -> [t, optimal]``: for one row (``A`` 2N x N m), the least-norm ``t``
+    with ``A t = b`` whose cables at a bound in ``guess`` stay there (``t_F = A_F^T lambda`` on the
+    others), and whether it satisfies the KKT conditions: the free cables within their bounds, the bound
+    ones pressing outwards (``A^T lambda`` beyond their bound), the equilibrium to :data:`EQUILIBRIUM_TOL`."""
+    x = ca.SX.sym("x", n * m + n + m + 2)
+    a, b, guess = ca.reshape(x[: n * m], n, m), x[n * m : n * m + n], x[n * m + n : n * m + n + m]
+    lo, hi = x[-2], x[-1]
+    band = 1e-9 * ca.fmax(ca.mmax(ca.fabs(guess)), 1.0)
     at_lo, at_hi = guess <= lo + band, guess >= hi - band
-    free = ~(at_lo | at_hi)
-    fixed = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
-    af = a * free[:, None, :]
-    m = np.matmul(af, a.transpose(0, 2, 1))
-    m += (1e-13 * np.maximum(np.trace(m, axis1=1, axis2=2), 1e-300) / n)[:, None, None] * np.eye(n)
-    rhs = b - np.matmul(a, fixed[..., None])[..., 0]
-    # a row whose free cables cannot meet the equilibrium (fewer of them than 2N) gets a huge or
-    # non-finite answer here, and fails the checks below: it goes on to Newton
-    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        try:
-            lam = np.linalg.solve(m, rhs[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            return guess.copy(), np.zeros_like(b), np.zeros(len(a), dtype=bool)
-        z = np.matmul(lam[:, None, :], a)[:, 0]
-        t = np.where(free, z, fixed)
-        tol = 1e-9 * np.maximum(np.abs(t).max(1, keepdims=True), 1.0)
-        r = b - np.matmul(a, t[..., None])[..., 0]
-        scale = np.abs(b).max(1) + np.abs(a).max((1, 2)) * np.abs(t).max(1) + 1e-300
-        ok = np.abs(r).max(1) <= EQUILIBRIUM_TOL * scale
-        ok &= np.all(~free | ((t >= lo) & (t <= hi)), axis=1)
-        ok &= np.all(~at_lo | (z <= lo + tol), axis=1) & np.all(~at_hi | (z >= hi - tol), axis=1)
-    good = np.isfinite(lam).all(1)
-    lam = np.where(good[:, None], lam, 0.0)
-    return np.where(ok[:, None], np.clip(t, lo, hi), guess), lam, ok & good
+    free = 1 - ca.fmax(at_lo, at_hi)
+    fixed = ca.if_else(at_lo, lo, 0) + ca.if_else(at_hi, hi, 0)
+    gram = (a @ ca.diag(free)) @ a.T
+    gram += 1e-13 * ca.fmax(ca.trace(gram), 1e-300) / n * ca.DM.eye(n)
+    lam = ca.solve(gram, b - a @ fixed)
+    z = a.T @ lam
+    t = free * z + (1 - free) * fixed
+    tol = 1e-9 * ca.fmax(ca.mmax(ca.fabs(t)), 1.0)
+    scale = ca.mmax(ca.fabs(b)) + ca.mmax(ca.fabs(a)) * ca.mmax(ca.fabs(t)) + 1e-300
+    ok = ca.mmax(ca.fabs(a @ t - b)) <= EQUILIBRIUM_TOL * scale
+    ok = ca.logic_and(ok, ca.mmin(ca.if_else(free, (t >= lo) * (t <= hi), 1)) > 0.5)
+    ok = ca.logic_and(ok, ca.mmin(ca.if_else(at_lo, z <= lo + tol, 1)) > 0.5)
+    ok = ca.logic_and(ok, ca.mmin(ca.if_else(at_hi, z >= hi - tol, 1)) > 0.5)
+    return ca.Function("statics_polish", [x], [ca.vertcat(ca.fmin(ca.fmax(t, lo), hi), ok)])
+
+
+def _polisher(n: int, m: int):
+    """The compiled :func:`_polish_function` of rows of this size, mapped over many rows (built once):
+    ``polish(a, b, guess, lo, hi) -> (t, optimal)``."""
+    with _polishers_lock:
+        if (n, m) not in _polishers:
+            _polishers[(n, m)] = BatchFunction(_polish_function(n, m), chunk=CHUNK, compile_one=True)
+    batch = _polishers[(n, m)]
+
+    def polish(a, b, guess, lo, hi):
+        rows = len(a)
+        bounds = np.tile([lo, min(hi, _NO_BOUND)], (rows, 1))
+        x = np.hstack([a.transpose(0, 2, 1).reshape(rows, -1), b, guess, bounds])  # vec(A): column-major
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            out = batch(x)
+        ok = (out[:, -1] > 0.5) & np.isfinite(out[:, :-1]).all(axis=1)
+        return np.where(ok[:, None], out[:, :-1], guess), ok
+
+    return polish
 
 
 def _daqp_row(a, b, lo, hi):

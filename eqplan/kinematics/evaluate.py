@@ -230,11 +230,14 @@ class BatchFunction:
     small ones go through a thread-safe :class:`FastFunction`.
     """
 
-    def __init__(self, f: ca.Function, chunk: int = CHUNK):
+    def __init__(self, f: ca.Function, chunk: int = CHUNK, compile_one: bool = False):
+        """compile_one: evaluate small batches row by row with ``f`` compiled (on first use) rather than
+        in CasADi's virtual machine: for a large ``f`` called on small batches often."""
         self.function = f
         self.chunk = chunk
         """Columns of the compiled map: a batch is padded to a multiple of it."""
         self._one = FastFunction(f)
+        self._compile_one = compile_one
         self._many: FastFunction | None = None
         self._lock = threading.Lock()
 
@@ -264,6 +267,10 @@ class BatchFunction:
         b, nin = x.shape
         out = np.empty((b, self.function.nnz_out(0)))
         if b <= SMALL_BATCH:
+            if self._compile_one:
+                with self._lock:
+                    if self._compile_one:
+                        self._one, self._compile_one = FastFunction(compiled(self.function)), False
             for k in range(b):
                 out[k] = self._one(x[k])[0]
             return out
