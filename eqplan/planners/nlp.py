@@ -322,7 +322,10 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         plan = Plan(base.reshape(nodes, -1, 2).copy(), Status.UNREACHABLE, "", info={"options": asdict(opts)})
     else:
         sub = problem if len(keep) == nodes else _subproblem(problem, keep)
-        plan = _plan_nodes(sub, opts, seeds, {g: x[keep] for g, x in guesses.items()}, limit)
+        # the qp seed, which keeps the tension limit too, found no held configuration at some node:
+        # IPOPT's finding the program infeasible from it then ends the search (a quick refusal)
+        unheld_seed = seed is not None and bool(seed.info.get("unholdable_nodes"))
+        plan = _plan_nodes(sub, opts, seeds, {g: x[keep] for g, x in guesses.items()}, limit, unheld_seed)
         if len(keep) < nodes:
             full = base.reshape(nodes, -1, 2).copy()
             full[keep] = plan.active
@@ -378,10 +381,13 @@ def _subproblem(problem: Problem, keep: list[int]) -> Problem:
     return dataclasses.replace(problem, targets=Targets(tg.positions[keep], tg.directions[keep], tg.times[keep]))
 
 
-def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: dict, limit=None) -> Plan:
+def _plan_nodes(
+    problem: Problem, opts: NLPOptions, seeds: list[str], guesses: dict, limit=None, unheld_seed: bool = False
+) -> Plan:
     """IPOPT on every node of ``problem``, from each guess of ``seeds`` in turn until one succeeds;
     ``limit``: the tension limit whose bounds the tensions keep (the program's own, built once, has
-    the structure)."""
+    the structure); ``unheld_seed``: the qp seed could not hold some node, so an infeasible program
+    ends the search."""
     arm, tg = problem.arm, problem.targets
     nodes, dof = tg.nodes, arm.dof
     body = _scene_body(problem, opts)
@@ -462,6 +468,8 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
         last = (guess, x, bool(stats.get("success")), bad, status_text, iters, float(sol["f"]))
         if last[2] and len(bad) == 0:
             break
+        if unheld_seed and status_text == "Infeasible_Problem_Detected":
+            break
     if last is None:
         return Plan(np.tile(problem.start, (nodes, 1, 1)), Status.FAILED, "IPOPT failed on every guess", info=info)
     guess, x, success, bad, status_text, iters, objective = last
@@ -471,7 +479,8 @@ def _plan_nodes(problem: Problem, opts: NLPOptions, seeds: list[str], guesses: d
     elif success:
         status, msg = Status.UNREACHABLE, f"IPOPT: {status_text}, but {len(bad)} node(s) off target"
     elif status_text in ("Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility"):
-        status, msg = Status.UNREACHABLE, f"IPOPT: {status_text} from every guess; {len(bad)} node(s) off target"
+        tried = "every guess" if len(info["attempts"]) == len(seeds) else f"the {guess!r} guess"
+        status, msg = Status.UNREACHABLE, f"IPOPT: {status_text} from {tried}; {len(bad)} node(s) off target"
     else:
         status, msg = Status.FAILED, f"IPOPT: {status_text} after {iters} iterations"
     return Plan(
