@@ -303,3 +303,27 @@ def test_one_compiled_model_whatever_the_bounds():
     a, b = statics_model(problem), statics_model(other)
     assert a is not b and a._one is b._one and a._many is b._many
     assert isinstance(a, StaticsModel) and isinstance(problem.cables, Cables)
+
+
+def test_export_ros_carries_the_tensions_as_effort(tmp_path):
+    """``export-ros --cables`` of an arm with masses: the cables' ``effort`` is ``motion.csv``'s tensions."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from eqplan.result_folder import ResultFolder, read_motion
+    from eqplan.ros import write_mcap
+
+    problem = _problem()  # built in memory: its folder is read back by hand, not from a problem file
+    traj = eqplan.solve(problem, "qp")
+    write_results(traj, tmp_path / "res")
+    motion = read_motion(tmp_path / "res" / "motion.csv", problem.arm.segments)
+    folder = ResultFolder(tmp_path / "res", problem, traj.summary, traj.active, {}, motion)
+    write_mcap(folder, tmp_path / "a.mcap", cables=True)
+    with open(tmp_path / "a.mcap", "rb") as fh:
+        msgs = {
+            ch.topic: m for _, ch, _, m in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
+        }
+    cols = read_trajectory_csv(tmp_path / "res" / "motion.csv")
+    names = [n.replace("cable_", "tension_") for n in problem.cables.names(problem.arm.segments)]
+    effort = np.array([p.effort for p in msgs["/eqplan/cable_trajectory"].points])
+    np.testing.assert_allclose(effort, np.column_stack([cols[n] for n in names]), rtol=0, atol=1e-12)  # float64 both
