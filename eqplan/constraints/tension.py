@@ -3,21 +3,24 @@
 A configuration ``q`` is *holdable* when some tensions ``t`` with
 ``min_tension <= t <= cap`` hold it at rest: ``A(q) t = b(q)``, ``A = J_L^T``,
 ``b = -dV/dq`` (:mod:`eqplan.statics`).  The planners keep nodes holdable
-within ``cap = (1 - MARGIN) max_tension``, so that the motion between two
-nodes, which moves the angles by a fraction of a degree, stays within
-``max_tension`` itself.  The tensions are auxiliary unknowns of the
-constraint, not functions of ``q``:
+within ``cap = (1 - margin) max_tension``, so that the motion between two
+nodes stays within ``max_tension`` itself; where the sampled lines between
+the nodes still break it (:meth:`TensionLimit.lines_held`) they plan again
+with the next of :data:`MARGINS`.  The tensions are auxiliary unknowns of
+the constraint, not functions of ``q``:
 
 * ``nlp`` makes them decision variables of its program, one set per node,
   with ``A(q_k) t_k - b(q_k) = 0`` as constraints and ``[min_tension, cap]``
-  as their bounds (:meth:`TensionLimit.symbolic`);
+  as their bounds (:meth:`TensionLimit.symbolic`, :meth:`TensionLimit.bounds`);
 * ``qp`` linearises ``A(q) t - b(q) = 0`` in ``(q, t)`` around the current
-  configuration and its least-error distribution, and solves for the least
-  joint change ``dq`` (and tension change ``dt``) that keeps the tip task
-  to first order (:meth:`TensionLimit.repair_step`); a slack on the
-  equilibrium, weighted heavily, keeps that QP feasible far from holdable
-  configurations.  Every configuration it accepts is checked exactly
-  (:meth:`TensionLimit.holdable`).
+  configuration and its distribution ``t0``.  In a Gauss-Newton step from a
+  held configuration the tension change ``dt`` joins the step's unknowns, so
+  that every step keeps the configuration held to first order
+  (:meth:`TensionLimit.augmented`); a node that cannot be reached that way
+  is repaired with the least joint change that keeps the tip task to first
+  order (:meth:`TensionLimit.repair_step`), where a heavily weighted slack
+  on the equilibrium keeps the QP feasible far from held configurations.
+  Every configuration it accepts is checked exactly (:meth:`TensionLimit.holdable`).
 """
 
 from __future__ import annotations
@@ -92,12 +95,6 @@ class TensionLimit:
     def holdable(self, q) -> bool:
         """Whether one flat configuration ``q`` [rad] can be held within ``[min_tension, cap]``."""
         return self.solve(q)[2]
-
-    def gradient(self, q, t, lam) -> np.ndarray:
-        """(2N,) the gradient of ``|t|^2 / 2`` of the distribution in ``q`` (the envelope theorem:
-        ``-d(A t - b)/dq^T lambda`` at the distribution ``t`` and its multiplier ``lambda``)."""
-        _, jac, _ = self.model.equilibrium(q, t)
-        return -jac.T @ lam
 
     def distributions(self, q_many) -> np.ndarray:
         """(S, N m) tensions of many flat configurations within the planning bounds (least-error where
