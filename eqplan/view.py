@@ -220,8 +220,12 @@ def page_camera(result: ResultFolder, fps: float = FPS) -> tuple[np.ndarray, np.
     from .scene import joint_centres
 
     _, _, active = frames_of(result, fps)
-    problem = result.problem
-    points = [joint_centres(problem.arm, active).reshape(-1, 3), problem.targets.positions]
+    return _camera(result.problem, joint_centres(result.problem.arm, active))
+
+
+def _camera(problem, centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`page_camera` of the frames' joint centres (F, N n + 1, 3)."""
+    points = [centres.reshape(-1, 3), problem.targets.positions]
     if problem.scene is not None:
         points += [obstacle_points(ob) for ob in problem.scene.obstacles]
     return camera_for(np.vstack(points))
@@ -231,7 +235,7 @@ def view_page(result: ResultFolder, fps: float = FPS) -> str:
     """The HTML text of one self-contained page showing ``result`` (see the module docstring)."""
     import viser
 
-    from .scene import joint_centres
+    from .scene import checks_anything, joint_centres, link_clearances
 
     problem = result.problem
     arm, scene = problem.arm, problem.scene
@@ -239,10 +243,14 @@ def view_page(result: ResultFolder, fps: float = FPS) -> str:
     centres = joint_centres(arm, active)  # (F, N n + 1, 3), the equivalent arm's closed form (exact)
     tg = problem.targets
     radius = scene.link_radius if scene is not None and scene.link_radius > 0 else 0.006 * arm.length
-    margin = scene.margin if scene is not None else 0.0
-    with_clearance = scene is not None and (
-        scene.obstacles or (scene.self_collision and scene.link_radius > 0 and len(centres[0]) - 1 > 3)
-    )
+    with_clearance = checks_anything(scene, arm)
+    links = centres.shape[1] - 1
+
+    def colours(k):
+        """(L, 3) every link's colour in frame ``k``: by its clearance where the scene checks any."""
+        if not with_clearance:
+            return np.tile(np.array(ARM_COLOR, dtype=np.uint8), (links, 1))
+        return clearance_colors(link_clearances(scene, centres[k]), scene.margin)
 
     quiet = io.StringIO()
     with contextlib.redirect_stdout(quiet), contextlib.redirect_stderr(quiet):  # viser's banner and notes
@@ -270,7 +278,7 @@ def view_page(result: ResultFolder, fps: float = FPS) -> str:
             api.add_line_segments(
                 "/motion/tip_path", np.stack([tip[:-1], tip[1:]], 1), TIP_PATH_COLOR, thickness=0.0015 * arm.length
             )
-        pos, look = page_camera(result, fps)
+        pos, look = _camera(problem, centres)
         server.initial_camera.position = tuple(pos)
         server.initial_camera.look_at = tuple(look)
         server.initial_camera.up = UP
@@ -280,28 +288,29 @@ def view_page(result: ResultFolder, fps: float = FPS) -> str:
         lengths = np.repeat(arm.link_lengths, arm.joints_per_segment)
         groups = [np.flatnonzero(lengths == length) for length in np.unique(lengths)]
         handles = []
+        first = colours(0)
         for g in groups:
             verts, faces = capsule_mesh(float(lengths[g[0]]), radius)
-            links_k, quat, colours = _links(centres[0], g, scene if with_clearance else None, margin)
+            starts, quat = _links(centres[0], g)
             handles.append(
                 api.add_batched_meshes_simple(
                     f"/arm/links_{len(handles)}",
                     verts,
                     faces,
                     batched_wxyzs=quat,
-                    batched_positions=links_k,
-                    batched_colors=colours,
+                    batched_positions=starts,
+                    batched_colors=first[g],
                     lod="off",
                 )
             )
         label = api.add_label("/label", _label(times[0], phases[0]), position=(0.0, 0.0, 0.0))
         for k in range(1, len(times)):
             serializer.insert_sleep(float(times[k] - times[k - 1]))
+            now = colours(k) if with_clearance else None
             for g, h in zip(groups, handles, strict=True):
-                links_k, quat, colours = _links(centres[k], g, scene if with_clearance else None, margin)
-                h.batched_positions, h.batched_wxyzs = links_k, quat
-                if with_clearance and not np.array_equal(colours, h.batched_colors):
-                    h.batched_colors = colours
+                h.batched_positions, h.batched_wxyzs = _links(centres[k], g)
+                if now is not None and not np.array_equal(now[g], h.batched_colors):
+                    h.batched_colors = now[g]
             label.text = _label(times[k], phases[k])
         html = serializer.as_html()
     finally:
@@ -311,16 +320,11 @@ def view_page(result: ResultFolder, fps: float = FPS) -> str:
     return html
 
 
-def _links(centres: np.ndarray, which: np.ndarray, scene, margin: float):
-    """The links ``which`` of a body with joint centres (L + 1, 3): their start points (k, 3), the
-    quaternions turning +z onto them (k, 4) and their colours (k, 3) (by clearance with a scene)."""
+def _links(centres: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The links ``which`` of a body with joint centres (L + 1, 3): their start points (k, 3) and the
+    quaternions turning +z onto them (k, 4)."""
     a, b = centres[which], centres[which + 1]
-    quat = z_to((b - a) / np.linalg.norm(b - a, axis=1, keepdims=True))
-    if scene is None:
-        return a, quat, np.tile(np.array(ARM_COLOR, dtype=np.uint8), (len(which), 1))
-    from .scene import link_clearances
-
-    return a, quat, clearance_colors(link_clearances(scene, centres)[which], margin)
+    return a, z_to((b - a) / np.linalg.norm(b - a, axis=1, keepdims=True))
 
 
 def _label(t: float, phase: str) -> str:
