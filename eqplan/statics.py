@@ -90,13 +90,10 @@ class StaticsModel:
         """cables: the layout and the tension bounds ``[min_tension, max_tension]`` (the default bounds
         of :meth:`distribute`); the compiled functions depend on the layout only, and are shared."""
         self.arm, self.cables, self.masses = arm, cables, masses
-        q = arm.q_sym
         self.count = cables.per_segment * arm.segments
-        t = ca.SX.sym("t", self.count)
-        a = ca.densify(ca.jacobian(displacements_sym(arm, cables, q), q)).T  # (2N, N m)
-        b = -ca.densify(ca.gradient(potential_sym(arm, masses, q), q))
+        layout = cables.without_tensions
         self.loads_function, self.equilibrium_function, self._many, self._one = shared(
-            arm, ("statics_functions", cables.without_tensions, masses), lambda _: _functions(q, t, a, b)
+            arm, ("statics_functions", layout, masses), lambda _: _functions(arm, layout, masses)
         )
         self.lower = float(cables.min_tension)
         self.upper = float(cables.max_tension) if cables.max_tension is not None else np.inf
@@ -134,9 +131,13 @@ class StaticsModel:
         return distribute(a, b, self.lower, self.upper if upper is None else upper)
 
 
-def _functions(q, t, a, b):
+def _functions(arm: Arm, cables: Cables, masses: Masses):
     """The functions of :class:`StaticsModel` (built once per layout and masses); the equilibrium's
     compiled form is made on first use (only the planners under a cap need it)."""
+    q = arm.q_sym
+    t = ca.SX.sym("t", cables.per_segment * arm.segments)
+    a = ca.densify(ca.jacobian(displacements_sym(arm, cables, q), q)).T  # (2N, N m)
+    b = -ca.densify(ca.gradient(potential_sym(arm, masses, q), q))
     loads = ca.Function("statics_loads", [q], [ca.vertcat(ca.vec(a), b)])
     res = a @ t - b
     equilibrium = ca.Function("statics_equilibrium", [q, t], [res, ca.densify(ca.jacobian(res, q)), a])
