@@ -194,25 +194,10 @@ def write_results(traj: Trajectory, out_dir) -> dict[str, Path]:
 
 def read_trajectory_csv(path) -> dict[str, np.ndarray]:
     """Columns of a ``trajectory.csv`` (or ``motion.csv``) as arrays by header name: floats, or
-    strings for the ``phase`` column."""
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = list(csv.reader(fh))
-    header, body = rows[0], np.array(rows[1:], dtype=object)
-    out = {}
-    for i, name in enumerate(header):
-        out[name] = body[:, i].astype(str) if name == "phase" else body[:, i].astype(float)
-    return out
+    strings for the ``phase`` column (:func:`eqplan.result_folder.read_columns`, which checks the file)."""
+    from .result_folder import read_columns
 
-
-def angles_from_columns(cols: dict[str, np.ndarray], segments: int, prefix: str = "") -> np.ndarray:
-    """(rows, N, 2) active angles (or, with ``prefix="rate_"``, rates) from ``pitch_*``/``yaw_*`` columns.
-
-    Raises KeyError naming a missing column.
-    """
-    return np.stack(
-        [np.stack([cols[f"pitch_{prefix}{i}"], cols[f"yaw_{prefix}{i}"]], axis=-1) for i in range(1, segments + 1)],
-        axis=1,
-    )
+    return read_columns(path)
 
 
 def default_out_dir(problem_name: str, planner: str, root="results") -> Path:
