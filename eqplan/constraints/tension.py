@@ -25,9 +25,13 @@ the constraint, not functions of ``q``:
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from ..statics import StaticsModel, statics_model
+
+log = logging.getLogger(__name__)
 
 #: Nodes are planned within this fraction below ``max_tension`` (room for the motion between nodes) ...
 MARGIN = 0.01
@@ -176,3 +180,22 @@ class TensionLimit:
         rows = None if gin is None else np.hstack([gin, np.zeros((len(gin), m + n))])
         x = qp(h, g, lb, ub, rows, hin, eq, rhs)
         return None if x is None else x[:n]
+
+
+def plan_within_margins(problem, plan_once, name: str):
+    """``plan_once(limit)`` with the tension limit of each of :data:`MARGINS` in turn, until the plan is
+    not ``ok`` or the lines between its nodes can be held (:meth:`TensionLimit.lines_held`); the last
+    plan, with ``info["tension_margin"]``.  ``name``: the planner's, for the log."""
+    from ..planners.base import Status
+
+    for margin in MARGINS:
+        limit = TensionLimit.of(problem, margin)
+        plan = plan_once(limit)
+        line = limit.lines_held(problem.start, plan.active) if plan.status is Status.OK else None
+        plan.info["tension_margin"] = margin
+        if line is None:
+            break
+        log.info(
+            "%s: line %d breaks max_tension with nodes %.0f %% below it: again, further below", name, line, 100 * margin
+        )
+    return plan

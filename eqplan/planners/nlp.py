@@ -56,8 +56,7 @@ import numpy as np
 from ..constraints import node_constraints
 from ..constraints.box import box
 from ..constraints.clearance import BodyClearance, merge_pairs
-from ..constraints.tension import MARGINS as TENSION_MARGINS
-from ..constraints.tension import TensionLimit
+from ..constraints.tension import TensionLimit, plan_within_margins
 from ..interrupt import interruptible
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem, Targets
@@ -289,17 +288,7 @@ def plan_nlp(problem: Problem, opts: NLPOptions | None = None) -> Plan:
     opts = opts or NLPOptions()
     if _tension_limit(problem, opts) is None:
         return _plan_nlp(problem, opts, None)
-    for margin in TENSION_MARGINS:
-        limit = TensionLimit.of(problem, margin)
-        plan = _plan_nlp(problem, opts, limit)
-        line = limit.lines_held(problem.start, plan.active) if plan.status is Status.OK else None
-        plan.info["tension_margin"] = margin
-        if line is None:
-            break
-        log.info(
-            "nlp: line %d breaks max_tension with nodes %.0f %% below it: again, further below", line, 100 * margin
-        )
-    return plan
+    return plan_within_margins(problem, lambda limit: _plan_nlp(problem, opts, limit), "nlp")
 
 
 def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) -> Plan:

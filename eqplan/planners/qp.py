@@ -81,8 +81,7 @@ import qpsolvers
 from scipy import sparse
 
 from ..constraints import node_constraints
-from ..constraints.tension import MARGINS as TENSION_MARGINS
-from ..constraints.tension import TensionLimit
+from ..constraints.tension import TensionLimit, plan_within_margins
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
@@ -350,15 +349,13 @@ class _NodeSolver:
                 return q, False, it, s.pos_err, s.dir_err
             # back inside the node's bounds (box and rate limits) to the last bit: QP solvers meet
             # their bounds only to their own tolerance (DAQP: 1e-6)
-            q_new = np.clip(q + dq, lb, ub)
-            if not self.box_only:
-                q_new = self.limits.project(q_new)
+            q_new = self._inside(q + dq, lb, ub)
             if not self._keeps(q_new, held):
                 # the rows are first order: shorten a step whose exact clearance falls below the margin
                 # (or whose cables no longer hold it)
                 for _ in range(HALVINGS):
                     dq = 0.5 * dq
-                    q_new = np.clip(q + dq, lb, ub) if self.box_only else self.limits.project(np.clip(q + dq, lb, ub))
+                    q_new = self._inside(q + dq, lb, ub)
                     if self._keeps(q_new, held):
                         break
                 else:
@@ -380,6 +377,11 @@ class _NodeSolver:
                     return q, False, it, s.pos_err, s.dir_err
         ok = s.pos_err <= pos_tol and s.dir_err <= dir_tol
         return q, ok, it, s.pos_err, s.dir_err
+
+    def _inside(self, q, lb, ub) -> np.ndarray:
+        """``q`` clipped to the node's bounds and, with the relaxed limit, projected onto it."""
+        q = np.clip(q, lb, ub)
+        return q if self.box_only else self.limits.project(q)
 
     def _keeps(self, q, held: bool) -> bool:
         """Whether ``q`` keeps the clearance and, from a held configuration (``held``), is held too."""
@@ -414,7 +416,7 @@ class _NodeSolver:
         lb, ub = bounds
         tol = dict(pos_tol=self.opts.pos_tol * 0.5, dir_tol=self.dir_tol * 0.5)
         for _ in range(HALVINGS):
-            q_try = np.clip(q + dq, lb, ub) if self.box_only else self.limits.project(np.clip(q + dq, lb, ub))
+            q_try = self._inside(q + dq, lb, ub)
             if self.clear is None or self.clear.free(q_try):
                 q2, ok = self.converge(q_try, p_t, a_t, bounds, posture=False, max_iter=self.opts.max_iter, **tol)[:2]
                 if ok:
@@ -563,15 +565,7 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
     opts = opts or QPOptions()
     if not opts.tensions or TensionLimit.of(problem) is None:
         return _plan_qp(problem, opts, with_path, None)
-    for margin in TENSION_MARGINS:
-        limit = TensionLimit.of(problem, margin)
-        plan = _plan_qp(problem, opts, with_path, limit)
-        line = limit.lines_held(problem.start, plan.active) if plan.status is Status.OK else None
-        plan.info["tension_margin"] = margin
-        if line is None:
-            break
-        log.info("qp: line %d breaks max_tension with nodes %.0f %% below it: again, further below", line, 100 * margin)
-    return plan
+    return plan_within_margins(problem, lambda limit: _plan_qp(problem, opts, with_path, limit), "qp")
 
 
 def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: TensionLimit | None) -> Plan:
