@@ -26,6 +26,7 @@ import numpy as np
 
 from .errors import EqplanError
 from .result_folder import ResultFolder
+from .statics import tension_names
 
 TRAJECTORY_TOPIC = "/eqplan/joint_trajectory"
 CABLE_TOPIC = "/eqplan/cable_trajectory"
@@ -96,14 +97,15 @@ def cable_message(result: ResultFolder) -> dict:
         raise EqplanError(f"{result.folder}: --cables: the problem {problem.name!r} has no [cables] table")
     names = problem.cables.names(problem.arm.segments)
     cols = m.columns
-    need = names + [n.replace("cable_", "cable_rate_", 1) for n in names]
+    rates = [n.replace("cable_", "cable_rate_", 1) for n in names]
+    need = names + rates
     missing = [n for n in need if n not in cols]
     if missing:
         raise EqplanError(f"{result.folder / 'motion.csv'}: column {missing[0]!r} missing; expected the cable columns")
     disp = np.column_stack([cols[n] for n in names])
-    rate = np.column_stack([cols[n.replace("cable_", "cable_rate_", 1)] for n in names])
-    tension_names = [n.replace("cable_", "tension_", 1) for n in names]
-    effort = np.column_stack([cols[n] for n in tension_names]) if all(n in cols for n in tension_names) else None
+    rate = np.column_stack([cols[n] for n in rates])
+    tensions = tension_names(problem)  # [] without masses
+    effort = np.column_stack([cols[n] for n in tensions]) if tensions and all(n in cols for n in tensions) else None
     return _message(names, m.t, disp, rate, effort)
 
 
