@@ -154,24 +154,43 @@ def path_free(clear, waypoints: np.ndarray) -> bool:
     return not failing_lines(clear, waypoints)
 
 
-def plan_approach(problem, clear, goal: np.ndarray, limits) -> Approach:
+def plan_approach(problem, clear, goal: np.ndarray, limits, solver=None, target=None) -> Approach:
     """The approach from ``problem.start`` to the flat configuration ``goal`` within ``limits``.
 
     clear: the problem's :class:`eqplan.constraints.clearance.BodyClearance`;
     limits: the planner's limits (``lb``, ``ub`` and ``project``: a state is
-    inside when the projection leaves it where it is).
+    inside when the projection leaves it where it is); solver and target:
+    the node solver and the first node's target ``(p, a)``, for a retraction
+    along the tip's axis (:mod:`.insertion`) when the straight line is not
+    clear.
+
+    In order: the straight line; the retraction, joined to the start by a
+    straight line; OMPL's RRTConnect from the start to any station of the
+    retraction (a goal set), with the dense certificate as its motion
+    validator, so that every path it returns is certified.
     """
+    from .insertion import retraction, shortcut, to_start
+
     start = problem.start.reshape(-1).astype(float)
     goal = np.asarray(goal, dtype=float).reshape(-1)
     line = np.stack([start, goal])
     if line_free(clear, start, goal):
         return Approach(line.reshape(2, -1, 2), "straight")
     info: dict = {"attempts": []}
+    stations = goal[None]
+    if solver is not None and target is not None:
+        stations = retraction(solver, clear, goal, *target)
+        info["retraction_stations"] = len(stations)
+        route = to_start(clear, start, stations)
+        if route is not None:
+            info["waypoints"] = len(route)
+            return Approach(route.reshape(len(route), -1, 2), "retraction", True, info)
     resolution = RESOLUTION
     for _ in range(ATTEMPTS):
-        path, stats = _rrt_connect(clear, start, goal, limits, resolution)
+        path, stats = _rrt_connect(clear, start, stations, limits, resolution)
         info["attempts"].append(stats)
         if path is not None and path_free(clear, path):
+            path = shortcut(clear, path)
             info["waypoints"] = len(path)
             return Approach(path.reshape(len(path), -1, 2), "RRTConnect", True, info)
         resolution /= 4
@@ -179,8 +198,31 @@ def plan_approach(problem, clear, goal: np.ndarray, limits) -> Approach:
     return Approach(line.reshape(2, -1, 2), "RRTConnect", False, info)
 
 
-def _rrt_connect(clear, start, goal, limits, resolution: float):
-    """OMPL's RRTConnect then its simplifier; ``(waypoints (K, 2N) or None, stats)``."""
+class _Certified:
+    """OMPL motion validator: a motion is valid when its straight line is certified (:func:`failing_lines`)."""
+
+    @staticmethod
+    def make(si, clear, dof):
+        from ompl import base as ob
+
+        class Validator(ob.MotionValidator):
+            def __init__(self):
+                super().__init__(si)
+                self.calls = 0
+
+            def checkMotion(self, s1, s2, *rest):  # noqa: N802 (OMPL's name)
+                self.calls += 1
+                a = np.fromiter((s1[i] for i in range(dof)), float, dof)
+                b = np.fromiter((s2[i] for i in range(dof)), float, dof)
+                return not failing_lines(clear, np.stack([a, b]))
+
+        return Validator()
+
+
+def _rrt_connect(clear, start, goals, limits, resolution: float):
+    """OMPL's RRTConnect from ``start`` to any of ``goals`` (G, 2N) (the last goal first: the node), then
+    its simplifier; ``(waypoints (K, 2N) ending at goals[0] or None, stats)``.  A path that reaches
+    goal ``j`` is continued through ``goals[j - 1], ..., goals[0]`` (the retraction's certified lines)."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -191,6 +233,7 @@ def _rrt_connect(clear, start, goal, limits, resolution: float):
         if not _seeded:  # OMPL takes its seed once per process, before its first sample
             ou.RNG.setSeed(OMPL_SEED)
             _seeded = True
+    goals = np.asarray(goals, dtype=float).reshape(-1, len(start))
     dof = len(start)
     lb, ub = limits.lb, limits.ub
     space = ob.RealVectorStateSpace(dof)
@@ -210,10 +253,21 @@ def _rrt_connect(clear, start, goal, limits, resolution: float):
     setup.setStateValidityChecker(valid)
     si = setup.getSpaceInformation()
     si.setStateValidityCheckingResolution(resolution)
-    s, g = space.allocState(), space.allocState()
+    validator = _Certified.make(si, clear, dof)
+    si.setMotionValidator(validator)
+    s = space.allocState()
     for i in range(dof):
-        s[i], g[i] = float(start[i]), float(goal[i])
-    setup.setStartAndGoalStates(s, g)
+        s[i] = float(start[i])
+    goal_set = ob.GoalStates(si)
+    states = []
+    for q in goals[:: max(1, len(goals) // GOAL_STATES)]:
+        g = space.allocState()
+        for i in range(dof):
+            g[i] = float(q[i])
+        goal_set.addState(g)
+        states.append(g)
+    setup.setStartState(s)
+    setup.setGoal(goal_set)
     setup.setPlanner(og.RRTConnect(si))
     try:
         solved = setup.solve(PLAN_TIME)
@@ -223,13 +277,25 @@ def _rrt_connect(clear, start, goal, limits, resolution: float):
             setup.simplifySolution(PLAN_TIME / 5)
             p = setup.getSolutionPath()
             path = np.array([[p.getState(k)[i] for i in range(dof)] for k in range(p.getStateCount())])
-            path[0], path[-1] = start, goal
-        stats = {"status": str(solved), "validity_checks": checks[0], "resolution": resolution}
+            path[0] = start
+            j = int(np.argmin(np.abs(goals - path[-1]).max(axis=1)))
+            path = np.vstack([path[:-1], goals[j::-1]])
+        stats = {
+            "status": str(solved),
+            "validity_checks": checks[0],
+            "motion_checks": validator.calls,
+            "goals": len(states),
+            "resolution": resolution,
+        }
     finally:
-        setup.setStateValidityChecker(lambda _s: True)  # drop the callback (nanobind's leak warnings)
-        del setup, si, space, bounds, s, g
+        setup.setStateValidityChecker(lambda _s: True)  # drop the callbacks (nanobind's leak warnings)
+        del setup, si, space, bounds, s, goal_set, states, validator
         gc.collect()
     return path, stats
+
+
+#: Goal states at most that OMPL gets from a retraction (every k-th station).
+GOAL_STATES = 12
 
 
 @dataclass
@@ -246,17 +312,19 @@ class PathCheck:
     """Why the first node has no collision-free approach, or ''."""
 
 
-def check_path(problem, clear, nodes: np.ndarray, unreachable, limits) -> PathCheck:
+def check_path(problem, clear, nodes: np.ndarray, unreachable, limits, solver=None) -> PathCheck:
     """The approach to the first node (when reached) and the dense checks of the lines between nodes.
 
     nodes: the planned configurations (nodes, 2N); unreachable: the nodes
-    not reached (their lines are not judged).
+    not reached (their lines are not judged); solver: the node solver, for
+    the retraction (:func:`plan_approach`).
     """
     nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
     info: dict = {}
     approach, why = None, ""
     if 0 not in unreachable:
-        app = plan_approach(problem, clear, nodes[0], limits)
+        target = (problem.targets.positions[0], problem.targets.directions[0])
+        app = plan_approach(problem, clear, nodes[0], limits, solver, target)
         approach = app.waypoints
         info["approach"] = {"method": app.method, "waypoints": len(app.waypoints), **app.info}
         if not app.ok:

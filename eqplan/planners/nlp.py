@@ -352,7 +352,8 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
 
 def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan) -> None:
     """The approach to the first node and the dense checks of the lines between nodes, into ``plan``."""
-    checked = check_path(problem, body, plan.active, plan.unreachable_nodes, _Limits(problem, opts.limits))
+    solver = _NodeSolver(problem, QPOptions(limits=opts.limits, scene=True, tensions=False))
+    checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver)
     plan.approach = checked.approach
     plan.info.update(checked.info)
     if checked.no_approach:

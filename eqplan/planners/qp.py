@@ -637,7 +637,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     info: dict = {}
     approach, crossing, no_approach = None, [], ""
     if solver.clear is not None and with_path:
-        checked = check_path(problem, solver.clear.body, out, unreachable, solver.limits)
+        checked = check_path(problem, solver.clear.body, out, unreachable, solver.limits, solver)
         approach, crossing, no_approach = checked.approach, checked.crossing, checked.no_approach
         info.update(checked.info)
         if no_approach:
