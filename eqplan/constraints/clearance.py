@@ -97,6 +97,14 @@ class BodyClearance:
                 self.groups.append((kernel, index.astype(int), par, radius, centre, extent))
         self.self_pairs = self_pairs(self.links) if self.scene.self_collision and self.links > SELF_GAP else None
 
+    def with_margin(self, margin: float) -> BodyClearance:
+        """This body's clearance with another margin [m] (the same pairs and kernels)."""
+        import copy
+
+        out = copy.copy(self)
+        out.margin = margin
+        return out
+
     def prepare(self) -> None:
         """Build (and compile) the body model and the kernels this scene needs, once per process."""
         for kernel, *_ in self.groups:

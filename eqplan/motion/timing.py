@@ -120,13 +120,9 @@ def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None
     w = w[keep]  # a repeated waypoint adds nothing to the path
     if len(w) < 2:
         return Timed(0.0, np.zeros(len(keep)), lambda t: _rest(w[0], len(t)))
-    if stops:
-        rests = list(range(len(w)))
-    else:
-        slopes = HermitePath(w).curve.d
-        rests = [0, *[k for k in range(1, len(w) - 1) if not np.any(slopes[k])], len(w) - 1]
     parts = [
-        _time_optimal_part(w[a : b + 1], settings, cables, box) for a, b in zip(rests[:-1], rests[1:], strict=True)
+        _time_optimal_part(w[a : b + 1], settings, cables, smooth)
+        for a, b, smooth in _parts(w, box, stops)
     ]
     starts = np.concatenate([[0.0], np.cumsum([p.duration for p in parts])])
     passes = np.concatenate([[0.0]] + [st + p.passes[1:] for st, p in zip(starts, parts, strict=False)])
@@ -149,7 +145,79 @@ def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None
     return Timed(float(starts[-1]), full, evaluate, max(p.slowdown for p in parts))
 
 
-def _time_optimal_part(w: np.ndarray, settings, cables, box: float | None, smooth: bool = True) -> Timed:
+def _parts(w: np.ndarray, box: float | None, stops: bool) -> list[tuple[int, int, bool]]:
+    """The parts ``(first, last, smooth)`` of the path through distinct waypoints ``w`` that
+    :func:`time_optimal` times apart: split at every waypoint (``stops``) or where every coordinate
+    turns back; ``smooth``: the part's path is the C2 spline (it stays within ``box``), else the
+    shape-preserving curve."""
+    if stops:
+        rests = list(range(len(w)))
+    else:
+        slopes = HermitePath(w).curve.d
+        rests = [0, *[k for k in range(1, len(w) - 1) if not np.any(slopes[k])], len(w) - 1]
+    out = []
+    for a, b in zip(rests[:-1], rests[1:], strict=True):
+        smooth = b - a > 1
+        if smooth and box is not None:
+            curve = HermitePath(w[a : b + 1], smooth=True).curve
+            s = np.interp(np.arange((b - a) * _BOX_CHECKS + 1) / _BOX_CHECKS, np.arange(b - a + 1), curve.x)
+            smooth = bool(np.abs(curve(s)).max() <= box)
+            if not smooth:
+                log.debug("the spline through the waypoints leaves the box: the shape-preserving curve instead")
+        out.append((a, b, smooth))
+    return out
+
+
+#: Samples per waypoint interval on which the spline is checked to stay within the box.
+_BOX_CHECKS = 64
+
+
+class ExecutedCurve:
+    """The geometric curve that the task motion follows through the nodes (M+1, 2N), as pieces between
+    consecutive nodes for :func:`eqplan.planners.approach.failing_pieces`.
+
+    ``timing = "task"``: the shape-preserving Hermite curve of :func:`time_task` (in time; stretching
+    the time does not change it); ``"fastest"``: the parts of :func:`time_optimal` (splines or
+    shape-preserving curves on chord-length knots).  Piece ``i`` at fraction ``f`` is the curve
+    between node ``i`` and node ``i + 1``.
+    """
+
+    def __init__(self, nodes: np.ndarray, settings, node_time: float, box: float | None):
+        w = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
+        self.w = w
+        self.pieces = len(w) - 1
+        self._segments = []  # per piece: (curve, x0, x1) or None for a repeated node
+        if self.pieces < 1:
+            return
+        if settings.timing == "task":
+            curve = HermiteCurve(np.arange(len(w)) * node_time, w)
+            self._segments = [(curve, curve.x[i], curve.x[i + 1]) for i in range(self.pieces)]
+            return
+        keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
+        wd = w[keep]
+        where = {}  # distinct waypoint index -> (curve, knot) in its part
+        for a, b, smooth in _parts(wd, box, False) if len(wd) > 1 else []:
+            curve = HermitePath(wd[a : b + 1], smooth=smooth).curve
+            for k in range(a, b):
+                where[k] = (curve, curve.x[k - a], curve.x[k - a + 1])
+        index = np.cumsum(keep) - 1  # node -> its distinct waypoint
+        for i in range(self.pieces):
+            self._segments.append(None if not keep[i + 1] else where[int(index[i])])
+
+    def at(self, piece: np.ndarray, frac: np.ndarray) -> np.ndarray:
+        out = np.empty((len(piece), self.w.shape[1]))
+        for i in np.unique(piece):
+            m = piece == i
+            seg = self._segments[int(i)]
+            if seg is None:
+                out[m] = self.w[int(i)]
+            else:
+                curve, x0, x1 = seg
+                out[m] = curve(x0 + frac[m] * (x1 - x0))
+        return out
+
+
+def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
     """toppra on the path through ``w`` (no interior stop), checked and corrected."""
     path = HermitePath(w, cables, smooth=smooth)
     pieces = len(w) - 1
@@ -191,9 +259,6 @@ def _time_optimal_part(w: np.ndarray, settings, cables, box: float | None, smoot
     # check and correct: the exact rates on a dense sampling, and the smallest slow-down
     dense = np.unique(np.concatenate([np.linspace(0, duration, len(grid) * _CHECK_PER_INTERVAL), ts]))
     q, dq, ddq = raw(dense)
-    if smooth and box is not None and len(w) > 2 and np.abs(q).max() > box:
-        log.debug("the spline through the waypoints leaves the box: the shape-preserving curve instead")
-        return _time_optimal_part(w, settings, cables, box, smooth=False)
     rv, ra, rc = rate_ratios(q, dq, ddq, settings, cables)
     slow = max(1.0, rv, math.sqrt(ra), rc) * (1 + 1e-9)
     if slow > 1 + 1e-6:

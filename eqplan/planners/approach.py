@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..motion.timing import ExecutedCurve
+
 log = logging.getLogger(__name__)
 
 #: Smallest check step [m] when the margin is 0 (or tiny).
@@ -46,11 +48,20 @@ MAX_STEP = 0.01
 ARC = 1.05
 #: Halvings of an interval between two samples before its line is given up as not certified.
 MAX_HALVINGS = 40
-#: OMPL's planning time per attempt [s], and the attempts (each with a 4x finer validity resolution).
-PLAN_TIME = 5.0
-ATTEMPTS = 3
-#: OMPL's validity checking resolution of the first attempt, as a fraction of the box's extent.
-RESOLUTION = 0.01
+#: The retractions tried in turn: (cushion [m] or None for the default, pull towards the straight arm).
+RETRACTIONS = ((None, 0.0), (None, 0.1))
+#: Intervals at most that wait to be halved at once (beyond it, their pieces fail: a curve that runs
+#: along the margin for a stretch cannot be certified, and halving it would never end).
+MAX_PENDING = 4_000
+#: OMPL's planning time per attempt [s], and the attempts: OMPL's own motion checks at a resolution
+#: (a fraction of the box's extent) with the cushioned margin, then the dense certificate as OMPL's
+#: motion validator.  Every path is certified before it is used.
+PLAN_TIME = 4.0
+ATTEMPTS = (("cushioned", 0.01), ("cushioned", 0.0025), ("certified", 0.01))
+#: Clearance over the margin [m] that OMPL's states keep (the start and goals excepted).
+CUSHION = 0.003
+#: The planner's range [rad] with the certified motion validator (short motions are cheap to certify).
+CERTIFIED_RANGE = 0.1
 #: OMPL's global seed.  OMPL accepts a seed once per process, before its first sample: the
 #: first approach planned in a process is reproducible, later ones continue the same stream.
 OMPL_SEED = 1
@@ -77,28 +88,50 @@ def check_step(margin: float) -> float:
     return min(max(0.5 * margin, MIN_STEP), MAX_STEP)
 
 
-def failing_lines(clear, waypoints: np.ndarray) -> list[int]:
-    """The lines ``i`` (waypoint ``i`` to ``i + 1``) of a path (M, ...) that break the margin at a dense sample.
+class Lines:
+    """The straight lines between waypoints (M, 2N) as the pieces of a curve: piece ``i`` at fraction
+    ``f`` is ``w[i] + f (w[i + 1] - w[i])``."""
 
-    All lines are sampled and checked together: per line, the samples are
-    refined until no joint centre moves more than :func:`check_step` between
-    consecutive ones (measured), then every sample's clearance is checked.
+    def __init__(self, waypoints: np.ndarray):
+        self.w = np.asarray(waypoints, dtype=float).reshape(len(waypoints), -1)
+        self.pieces = len(self.w) - 1
+
+    def at(self, piece: np.ndarray, frac: np.ndarray) -> np.ndarray:
+        return self.w[piece] + frac[:, None] * (self.w[piece + 1] - self.w[piece])
+
+
+def failing_lines(clear, waypoints: np.ndarray) -> list[int]:
+    """The lines ``i`` (waypoint ``i`` to ``i + 1``) of a path (M, ...) that break the margin (:func:`failing_pieces`)."""
+    if len(waypoints) < 2:
+        return []
+    return failing_pieces(clear, Lines(waypoints))
+
+
+def failing_pieces(clear, curve) -> list[int]:
+    """The pieces ``i`` of a curve that are not certified to keep the margin all along.
+
+    curve: ``pieces`` and ``at(piece, frac) -> (S, 2N)`` configurations for
+    fractions in [0, 1] of each piece (:class:`Lines`, or the executed task
+    curve :class:`eqplan.motion.timing.ExecutedCurve`).  All pieces are
+    sampled and checked together: per piece, the samples are refined until no
+    joint centre moves more than :func:`check_step` between consecutive ones
+    (measured), then every sample's clearance is checked and the intervals
+    between samples are certified (:func:`_certify`).
     """
-    w = np.asarray(waypoints, dtype=float).reshape(len(waypoints), -1)
-    if len(w) < 2:
+    count = curve.pieces
+    if count < 1:
         return []
     step = check_step(clear.margin)
     centres = clear.body.centres
-    ends = centres(w)
-    need = np.maximum(1, np.ceil(np.linalg.norm(np.diff(ends, axis=0), axis=2).max(axis=1) / step)).astype(int)
+    need = np.full(count, 4)
     while True:
-        line = np.repeat(np.arange(len(w) - 1), need + 1)
+        line = np.repeat(np.arange(count), need + 1)
         frac = np.concatenate([np.linspace(0.0, 1.0, n + 1) for n in need])
-        q = w[line] + frac[:, None] * (w[line + 1] - w[line])
+        q = curve.at(line, frac)
         c = centres(q)
         moved = np.linalg.norm(np.diff(c, axis=0), axis=2).max(axis=1)
-        moved[np.cumsum(need + 1)[:-1] - 1] = 0.0  # from the end of one line to the start of the next
-        worst = np.zeros(len(w) - 1)
+        moved[np.cumsum(need + 1)[:-1] - 1] = 0.0  # from the end of one piece to the start of the next
+        worst = np.zeros(count)
         np.maximum.at(worst, line[1:], moved)
         over = worst > step
         if not over.any():
@@ -106,19 +139,19 @@ def failing_lines(clear, waypoints: np.ndarray) -> list[int]:
         if need.max() >= MAX_SAMPLES:
             raise ValueError(f"a line of the path needs more than {MAX_SAMPLES} checks")
         need[over] = np.minimum(MAX_SAMPLES, np.ceil(need[over] * worst[over] / step * 1.05).astype(int) + 1)
-    return _certify(clear, q, c, line, moved, step)
+    return _certify(clear, curve, frac, c, line, moved, step)
 
 
-def _certify(clear, q, c, line, moved, step) -> list[int]:
-    """The lines whose clearance is not certified at least the margin between their samples.
+def _certify(clear, curve, frac, c, line, moved, step) -> list[int]:
+    """The pieces whose clearance is not certified at least the margin between their samples.
 
     Between two samples whose joint centres move at most ``d`` (the chord,
     times :data:`ARC` for the arc), no point of the body is farther than ``d``
     from where it is at either sample, so the clearance is at least
     ``max(c_a, c_b) - L d`` (``L``: :attr:`BodyClearance.lipschitz`).  Intervals whose
     bound is below the margin are halved (at most :data:`MAX_HALVINGS`
-    times); a line fails where a sample is below the margin or an interval
-    stays uncertified.
+    times, at the curve's own mid-parameter); a piece fails where a sample is
+    below the margin or an interval stays uncertified.
     """
     margin, lip = clear.margin, clear.lipschitz
     cap = margin + lip * ARC * step  # clearances above this certify any interval of the grid
@@ -126,21 +159,24 @@ def _certify(clear, q, c, line, moved, step) -> list[int]:
     failed = set(line[val < margin].tolist())
     j = np.flatnonzero((line[:-1] == line[1:]) & (np.maximum(val[:-1], val[1:]) - lip * ARC * moved < margin))
     j = j[~np.isin(line[j], list(failed))]
-    qa, qb, ca, cb, va, vb, lines = q[j], q[j + 1], c[j], c[j + 1], val[j], val[j + 1], line[j]
+    fa, fb, ca, cb, va, vb, lines = frac[j], frac[j + 1], c[j], c[j + 1], val[j], val[j + 1], line[j]
     for _ in range(MAX_HALVINGS):
         if not len(lines):
             return sorted(int(i) for i in failed)
-        qm = 0.5 * (qa + qb)
-        cm = clear.body.centres(qm)
+        if len(lines) > MAX_PENDING:  # a stretch that stays at the margin: not certifiable
+            failed |= set(lines.tolist())
+            break
+        fm = 0.5 * (fa + fb)
+        cm = clear.body.centres(curve.at(lines, fm))
         vm = np.minimum(clear.along(cm, cap), cap)
         failed |= set(lines[vm < margin].tolist())
         d1 = np.linalg.norm(cm - ca, axis=2).max(axis=1)
         d2 = np.linalg.norm(cb - cm, axis=2).max(axis=1)
         parts = []
-        for a_, b_, c1, c2, v1, v2, d in ((qa, qm, ca, cm, va, vm, d1), (qm, qb, cm, cb, vm, vb, d2)):
+        for a_, b_, c1, c2, v1, v2, d in ((fa, fm, ca, cm, va, vm, d1), (fm, fb, cm, cb, vm, vb, d2)):
             keep = (np.maximum(v1, v2) - lip * ARC * d < margin) & ~np.isin(lines, list(failed))
             parts.append((a_[keep], b_[keep], c1[keep], c2[keep], v1[keep], v2[keep], lines[keep]))
-        qa, qb, ca, cb, va, vb, lines = (np.concatenate([p1, p2]) for p1, p2 in zip(*parts, strict=True))
+        fa, fb, ca, cb, va, vb, lines = (np.concatenate([p1, p2]) for p1, p2 in zip(*parts, strict=True))
     failed |= set(lines.tolist())
     return sorted(int(i) for i in failed)
 
@@ -154,7 +190,7 @@ def path_free(clear, waypoints: np.ndarray) -> bool:
     return not failing_lines(clear, waypoints)
 
 
-def plan_approach(problem, clear, goal: np.ndarray, limits, solver=None, target=None) -> Approach:
+def plan_approach(problem, clear, goal: np.ndarray, limits, solver=None, target=None, sampling: bool = True) -> Approach:
     """The approach from ``problem.start`` to the flat configuration ``goal`` within ``limits``.
 
     clear: the problem's :class:`eqplan.constraints.clearance.BodyClearance`;
@@ -167,7 +203,8 @@ def plan_approach(problem, clear, goal: np.ndarray, limits, solver=None, target=
     In order: the straight line; the retraction, joined to the start by a
     straight line; OMPL's RRTConnect from the start to any station of the
     retraction (a goal set), with the dense certificate as its motion
-    validator, so that every path it returns is certified.
+    validator, so that every path it returns is certified.  ``sampling=False`` stops before OMPL
+    (a quick test of a candidate node).
     """
     from .insertion import retraction, shortcut, to_start
 
@@ -179,50 +216,73 @@ def plan_approach(problem, clear, goal: np.ndarray, limits, solver=None, target=
     info: dict = {"attempts": []}
     stations = goal[None]
     if solver is not None and target is not None:
-        stations = retraction(solver, clear, goal, *target)
+        for cushion, posture in RETRACTIONS:
+            found = retraction(solver, clear, goal, *target, cushion=cushion, posture=posture)
+            stations = found if len(found) > len(stations) else stations
+            route = to_start(clear, start, found)
+            if route is not None:
+                info["retraction_stations"] = len(found)
+                info["waypoints"] = len(route)
+                return Approach(route.reshape(len(route), -1, 2), "retraction", True, info)
         info["retraction_stations"] = len(stations)
-        route = to_start(clear, start, stations)
-        if route is not None:
-            info["waypoints"] = len(route)
-            return Approach(route.reshape(len(route), -1, 2), "retraction", True, info)
-    resolution = RESOLUTION
-    for _ in range(ATTEMPTS):
-        path, stats = _rrt_connect(clear, start, stations, limits, resolution)
+    if not sampling:
+        return Approach(line.reshape(2, -1, 2), "retraction", False, info)
+    cushioned = clear.with_margin(clear.margin + CUSHION)
+    for mode, resolution in ATTEMPTS:
+        path, stats = _rrt_connect(clear, cushioned, start, stations, limits, resolution, mode == "certified")
         info["attempts"].append(stats)
         if path is not None and path_free(clear, path):
             path = shortcut(clear, path)
             info["waypoints"] = len(path)
             return Approach(path.reshape(len(path), -1, 2), "RRTConnect", True, info)
-        resolution /= 4
     log.info("no collision-free approach found: %s", info)
     return Approach(line.reshape(2, -1, 2), "RRTConnect", False, info)
 
 
-class _Certified:
-    """OMPL motion validator: a motion is valid when its straight line is certified (:func:`failing_lines`)."""
+def _validators():
+    """OMPL motion validators (defined on first use: OMPL is imported only when an approach needs it).
 
-    @staticmethod
-    def make(si, clear, dof):
+    ``Certified``: a motion is valid when its straight line is certified (:func:`failing_lines`).
+    ``Free``: accepts every motion; it replaces ``Certified`` after planning, built on a spare
+    ``SpaceInformation``, so that no reference cycle between OMPL's objects and Python's outlives
+    the planning (nanobind reports such cycles as leaks at exit).
+    """
+    global _VALIDATORS
+    if _VALIDATORS is None:
         from ompl import base as ob
 
-        class Validator(ob.MotionValidator):
-            def __init__(self):
+        class Certified(ob.MotionValidator):
+            def __init__(self, si, clear, dof):
                 super().__init__(si)
-                self.calls = 0
+                self.clear, self.dof, self.calls = clear, dof, 0
 
             def checkMotion(self, s1, s2, *rest):  # noqa: N802 (OMPL's name)
                 self.calls += 1
+                dof = self.dof
                 a = np.fromiter((s1[i] for i in range(dof)), float, dof)
                 b = np.fromiter((s2[i] for i in range(dof)), float, dof)
-                return not failing_lines(clear, np.stack([a, b]))
+                return not failing_lines(self.clear, np.stack([a, b]))
 
-        return Validator()
+        class Free(ob.MotionValidator):
+            def checkMotion(self, s1, s2, *rest):  # noqa: N802
+                return True
+
+        _VALIDATORS = (Certified, Free)
+    return _VALIDATORS
 
 
-def _rrt_connect(clear, start, goals, limits, resolution: float):
-    """OMPL's RRTConnect from ``start`` to any of ``goals`` (G, 2N) (the last goal first: the node), then
+_VALIDATORS = None
+
+
+def _rrt_connect(clear, cushioned, start, goals, limits, resolution: float, certified: bool):
+    """OMPL's RRTConnect from ``start`` to any of ``goals`` (G, 2N) (``goals[0]``: the node), then
     its simplifier; ``(waypoints (K, 2N) ending at goals[0] or None, stats)``.  A path that reaches
-    goal ``j`` is continued through ``goals[j - 1], ..., goals[0]`` (the retraction's certified lines)."""
+    goal ``j`` is continued through ``goals[j - 1], ..., goals[0]`` (the retraction's certified lines).
+
+    States are valid when they keep the cushioned margin (``cushioned``, except the goals and the
+    start, which keep the margin); motions are checked by OMPL at ``resolution`` (a fraction of the
+    box's extent), or, ``certified``, by the dense certificate (:func:`failing_lines`) as OMPL's
+    motion validator, with :data:`CERTIFIED_RANGE` as the planner's range."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -248,13 +308,20 @@ def _rrt_connect(clear, start, goals, limits, resolution: float):
     def valid(state) -> bool:
         checks[0] += 1
         q = np.fromiter((state[i] for i in range(dof)), float, dof)
-        return bool(np.array_equal(limits.project(q), q)) and clear.free(q)
+        if not np.array_equal(limits.project(q), q):
+            return False
+        return cushioned.free(q) or (ends(q) and clear.free(q))
+
+    def ends(q) -> bool:
+        return bool(np.abs(q - start).max() == 0 or (np.abs(goals - q).max(axis=1) == 0).any())
 
     setup.setStateValidityChecker(valid)
     si = setup.getSpaceInformation()
     si.setStateValidityCheckingResolution(resolution)
-    validator = _Certified.make(si, clear, dof)
-    si.setMotionValidator(validator)
+    certifier, free = _validators()
+    validator = certifier(si, clear, dof) if certified else None
+    if validator is not None:
+        si.setMotionValidator(validator)
     s = space.allocState()
     for i in range(dof):
         s[i] = float(start[i])
@@ -268,7 +335,10 @@ def _rrt_connect(clear, start, goals, limits, resolution: float):
         states.append(g)
     setup.setStartState(s)
     setup.setGoal(goal_set)
-    setup.setPlanner(og.RRTConnect(si))
+    planner = og.RRTConnect(si)
+    if certified:
+        planner.setRange(CERTIFIED_RANGE)
+    setup.setPlanner(planner)
     try:
         solved = setup.solve(PLAN_TIME)
         exact = bool(solved) and str(solved) == "Exact solution"
@@ -283,13 +353,17 @@ def _rrt_connect(clear, start, goals, limits, resolution: float):
         stats = {
             "status": str(solved),
             "validity_checks": checks[0],
-            "motion_checks": validator.calls,
+            "motion_checks": None if validator is None else validator.calls,
+            "certified": certified,
             "goals": len(states),
             "resolution": resolution,
         }
     finally:
         setup.setStateValidityChecker(lambda _s: True)  # drop the callbacks (nanobind's leak warnings)
-        del setup, si, space, bounds, s, goal_set, states, validator
+        if validator is not None:
+            spare = ob.RealVectorStateSpace(dof)
+            si.setMotionValidator(free(ob.SpaceInformation(spare)))
+        del setup, si, space, bounds, s, goal_set, states, validator, planner
         gc.collect()
     return path, stats
 
@@ -305,31 +379,34 @@ class PathCheck:
     approach: np.ndarray | None
     """(K, N, 2) approach waypoints, or None when the first node was not reached."""
     crossing: list[int]
-    """Nodes ``k`` (both ends reached) whose line to node ``k + 1`` breaks the margin."""
+    """Nodes ``k`` (both ends reached) whose executed curve to node ``k + 1`` is not certified to keep the margin."""
     info: dict
     """For the plan's summary: ``approach`` (method, waypoints, OMPL's attempts) and ``node_lines_below_margin``."""
     no_approach: str = ""
     """Why the first node has no collision-free approach, or ''."""
 
 
-def check_path(problem, clear, nodes: np.ndarray, unreachable, limits, solver=None) -> PathCheck:
-    """The approach to the first node (when reached) and the dense checks of the lines between nodes.
+def check_path(problem, clear, nodes: np.ndarray, unreachable, limits, solver=None, approach=None) -> PathCheck:
+    """The approach to the first node (when reached) and the dense checks of the motion between nodes:
+    the curve that the task motion executes (:class:`eqplan.motion.timing.ExecutedCurve`), certified.
 
     nodes: the planned configurations (nodes, 2N); unreachable: the nodes
     not reached (their lines are not judged); solver: the node solver, for
-    the retraction (:func:`plan_approach`).
+    the retraction (:func:`plan_approach`); approach: the first node's :class:`Approach` when the
+    planner already has it.
     """
     nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
     info: dict = {}
-    approach, why = None, ""
+    given, approach, why = approach, None, ""
     if 0 not in unreachable:
         target = (problem.targets.positions[0], problem.targets.directions[0])
-        app = plan_approach(problem, clear, nodes[0], limits, solver, target)
+        app = given if given is not None else plan_approach(problem, clear, nodes[0], limits, solver, target)
         approach = app.waypoints
         info["approach"] = {"method": app.method, "waypoints": len(app.waypoints), **app.info}
         if not app.ok:
             why = f"no collision-free approach from the start found ({app.method})"
     missed = set(unreachable)
-    crossing = [k for k in failing_lines(clear, nodes) if k not in missed and k + 1 not in missed]
+    executed = ExecutedCurve(nodes, problem.motion, problem.node_time, problem.arm.joint_limit)
+    crossing = [k for k in failing_pieces(clear, executed) if k not in missed and k + 1 not in missed]
     info["node_lines_below_margin"] = crossing
     return PathCheck(approach, crossing, info, why)

@@ -52,6 +52,14 @@ class ClearanceConstraint:
             self._last = (np.array(q, dtype=float), near)
         return near
 
+    def with_margin(self, margin: float) -> ClearanceConstraint:
+        """The same scene's constraint with another margin [m] (sharing the compiled kernels)."""
+        out = object.__new__(ClearanceConstraint)
+        out.body = self.body.with_margin(margin)
+        out.margin = margin
+        out._last = (None, None)
+        return out
+
     @property
     def checks(self) -> int:
         return self.body.checks

@@ -61,7 +61,8 @@ from ..interrupt import interruptible
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem, Targets
 from ..scene import checks_anything
-from .approach import check_path
+from .approach import Approach, check_path, failing_lines, plan_approach
+from .insertion import shortcut
 from .base import Plan, Status, tip_model
 from .options import at_least, check_types, one_of, positive
 from .qp import QPOptions, _Limits, _NodeSolver, _tangent_basis, plan_qp, prepare_qp
@@ -115,8 +116,11 @@ class NLPOptions:
 #: Pairs whose clearance at the guess (or at the last answer) is below margin + this [m]
 #: get a constraint at their node.
 INFLUENCE = 0.05
-#: Clearance constraints ask for this much more than the margin [m] (IPOPT's constraint tolerance).
-CLEAR_SLACK = 1e-9
+#: Clearance constraints ask for this much more than the margin [m]: a standoff.  IPOPT meets its
+#: constraints only to its tolerance, and the motion next to a node exactly at the margin cannot be
+#: certified by the Lipschitz bound of :mod:`.approach` (the clearance would have to grow as fast as
+#: the fastest joint centre moves); 1 mm leaves the certificate room at a few halvings.
+CLEAR_SLACK = 1e-3
 #: Solves with more pairs, when an answer leaves a node below the margin, before giving up.
 CLEAR_ROUNDS = 3
 #: Weight of the tensions' sum of squares (relative to the cap) in the objective: tiny, it only makes
@@ -346,14 +350,29 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         plan.info["unholdable_nodes"] = unheld
     body = _scene_body(problem, opts)
     if body is not None and plan.status in (Status.OK, Status.UNREACHABLE):
-        _check_path(problem, opts, body, plan)
+        _check_path(problem, opts, body, plan, None if seed is None else seed.approach)
     return plan
 
 
-def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan) -> None:
-    """The approach to the first node and the dense checks of the lines between nodes, into ``plan``."""
+def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_approach=None) -> None:
+    """The approach to the first node and the dense checks of the lines between nodes, into ``plan``.
+
+    The first node's approach: the straight line or a retraction from it; else the qp seed's approach
+    (``seed_approach``, to the seed's first node) continued by the straight line to the NLP's first
+    node, where that line is certified; else the sampling planner (:func:`.approach.plan_approach`)."""
     solver = _NodeSolver(problem, QPOptions(limits=opts.limits, scene=True, tensions=False))
-    checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver)
+    given = None
+    if 0 not in plan.unreachable_nodes:
+        first = plan.active[0].reshape(-1)
+        target = (problem.targets.positions[0], problem.targets.directions[0])
+        given = plan_approach(problem, body, first, solver.limits, solver, target, sampling=False)
+        if not given.ok and seed_approach is not None:
+            way = np.vstack([np.asarray(seed_approach, dtype=float).reshape(len(seed_approach), -1), first[None]])
+            if not failing_lines(body, way[-2:]):
+                given = Approach(shortcut(body, way).reshape(-1, problem.arm.segments, 2), "qp seed's approach")
+        if not given.ok:
+            given = None
+    checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver, given)
     plan.approach = checked.approach
     plan.info.update(checked.info)
     if checked.no_approach:

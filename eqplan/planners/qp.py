@@ -71,6 +71,7 @@ DAQP's steps were measured to lose the accuracy that such steps need.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import warnings
@@ -85,7 +86,7 @@ from ..constraints.tension import TensionLimit, plan_within_margins
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
-from .approach import check_path
+from .approach import check_path, plan_approach
 from .base import Plan, Status, tip_model
 from .clearance import HALVINGS, ClearanceConstraint
 from .options import at_least, check_types, one_of, positive
@@ -378,6 +379,10 @@ class _NodeSolver:
         ok = s.pos_err <= pos_tol and s.dir_err <= dir_tol
         return q, ok, it, s.pos_err, s.dir_err
 
+    def task_rows(self, q, p_t, a_t) -> tuple[np.ndarray, np.ndarray]:
+        """The tip task at ``q`` linearised as 5 independent rows ``rows dq = rhs`` (see :func:`_task_rows`)."""
+        return _task_rows(self.model(q, p_t, a_t), a_t)
+
     def _inside(self, q, lb, ub) -> np.ndarray:
         """``q`` clipped to the node's bounds and, with the relaxed limit, projected onto it."""
         q = np.clip(q, lb, ub)
@@ -528,6 +533,47 @@ def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng, direc
     return best[1], False, total, best[2], best[3]
 
 
+def _first_node_approach(problem, solver, q1, p_t, a_t, bounds, opts, rng):
+    """The first node and its approach: ``(q, Approach or None)``.
+
+    The node reached is kept when the straight line or a retraction along the tip's axis joins it to
+    the start (:func:`.approach.plan_approach` without sampling).  Otherwise other configurations at
+    the same target are sought, from collision-free random seeds (at most :data:`ALTERNATIVES`, each
+    with :data:`ALTERNATIVE_BUDGET` Gauss-Newton steps), and the first that such an approach joins to
+    the start is the node.  None: no quick approach; :func:`.approach.check_path` then samples one.
+    """
+    clear = solver.clear
+    target = (p_t, a_t)
+    app = plan_approach(problem, clear.body, q1, solver.limits, solver, target, sampling=False)
+    if app.ok:
+        return q1, app
+    lb, ub = bounds
+    search = dataclasses.replace(opts, search_budget=ALTERNATIVE_BUDGET, restarts=0)
+    tried = [q1]
+    for _ in range(ALTERNATIVES):
+        for _ in range(RESTART_DRAWS):
+            q0 = solver.limits.project(rng.uniform(lb, ub))
+            if clear.free(q0):
+                break
+        else:
+            continue
+        q2, ok = _reach(solver, q0, p_t, a_t, bounds, search, rng)[:2]
+        if not ok or min(np.abs(q2 - t).max() for t in tried) < 1e-3:
+            continue
+        tried.append(q2)
+        app = plan_approach(problem, clear.body, q2, solver.limits, solver, target, sampling=False)
+        if app.ok:
+            app.info["node_candidates"] = len(tried)
+            return q2, app
+    return q1, None
+
+
+#: Other configurations of the first node tried when its own has no quick approach, and the
+#: Gauss-Newton steps of each search.
+ALTERNATIVES = 12
+ALTERNATIVE_BUDGET = 300
+
+
 #: Random draws for one collision-free restart before that restart is skipped.
 RESTART_DRAWS = 50
 
@@ -578,6 +624,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     out = np.zeros((tg.nodes, problem.arm.dof))
     node_it = np.zeros(tg.nodes, dtype=int)
     history: list = []
+    first_approach = None
     unreachable, unholdable, strategies = [], [], {"direct": 0, "search": 0, "refused": 0}
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
@@ -625,6 +672,8 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
                 if not held:
                     unholdable.append(k)
                     log.info("node %d: no configuration found that the cables hold", k)
+        if k == 0 and ok and solver.clear is not None:
+            q1, first_approach = _first_node_approach(problem, solver, q1, p_t, a_t, (lb, ub), opts, rng)
         out[k] = q1
         node_it[k] = it
         if ok:
@@ -637,11 +686,13 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     info: dict = {}
     approach, crossing, no_approach = None, [], ""
     if solver.clear is not None and with_path:
-        checked = check_path(problem, solver.clear.body, out, unreachable, solver.limits, solver)
+        checked = check_path(problem, solver.clear.body, out, unreachable, solver.limits, solver, first_approach)
         approach, crossing, no_approach = checked.approach, checked.crossing, checked.no_approach
         info.update(checked.info)
         if no_approach:
             unreachable.insert(0, 0)
+    if not with_path and first_approach is not None:
+        approach = first_approach.waypoints  # for the caller (nlp's seed): the first node's quick approach
     status = Status.UNREACHABLE if unreachable else Status.COLLISION if crossing else Status.OK
     if unholdable and not unreachable:
         status = Status.TENSION_INFEASIBLE
