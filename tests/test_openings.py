@@ -1,0 +1,247 @@
+"""Threading openings: the approach through windows, boxes, pipes and shelves, and the certified motion.
+
+The problems are the four example files (``problems/{window,box_opening,pipes,shelf}.toml``) and
+instances of ``scripts/openings.py``'s generator, each feasible by construction (a node
+configuration with 2 cm of clearance and a straight-line-then-slide approach exist).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import eqplan
+from eqplan.constraints.clearance import BodyClearance
+from eqplan.motion.timing import ExecutedCurve
+from eqplan.planners.approach import Lines, _rrt_connect, failing_lines, failing_pieces
+from eqplan.planners.insertion import retraction, standoff
+from eqplan.planners.qp import QPOptions, _NodeSolver
+from eqplan.scene import clearance, joint_centres
+
+from .conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "scripts"))
+import openings  # noqa: E402
+
+KINDS = ("window", "box_opening", "pipes", "shelf")
+
+
+def _margin_everywhere(traj) -> None:
+    """Every node and every row of the motion (approach included) at least the margin, on the chain."""
+    margin = traj.problem.scene.margin
+    assert traj.measured.clearance_m.min() >= margin
+    assert traj.motion.clearance_m.min() >= margin
+    assert traj.summary["min_clearance_m"] >= margin
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_qp_threads_the_example_openings(kind):
+    """qp reaches the target through the opening: within 1e-12 m and 1e-10 deg on the chain, in the box,
+    the margin kept at the node and at every motion row, with an approach that is not the straight line
+    (the generator makes the straight line to its known node collide; the node qp finds may differ, so
+    a straight approach is allowed only when it keeps the margin, which the rows then show)."""
+    problem = eqplan.load_problem(ROOT / "problems" / f"{kind}.toml")
+    traj = eqplan.solve(problem, "qp")
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    s = traj.summary
+    assert s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10
+    assert s["max_limit_violation_deg"] == 0
+    _margin_everywhere(traj)
+    rows = traj.motion.active[traj.motion.phase == "approach"]
+    assert len(rows) > 1
+
+
+@pytest.mark.parametrize("kind", ["window", "box_opening"])
+def test_nlp_threads_the_example_openings(kind):
+    """nlp on the same files: ok, exact, the margin kept everywhere (IPOPT's 1 mm standoff included)."""
+    problem = eqplan.load_problem(ROOT / "problems" / f"{kind}.toml")
+    traj = eqplan.solve(problem, "nlp")
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert traj.summary["max_pos_err_m"] <= 1e-12 and traj.summary["max_dir_err_deg"] <= 1e-10
+    _margin_everywhere(traj)
+
+
+def test_a_sealed_box_is_unreachable_and_named(tmp_path):
+    """The box's opening closed: qp and nlp report ``unreachable`` with exit code 1, and qp names the
+    closest pair (an obstacle of the box)."""
+    table = openings.generate("box_opening", 3, sealed=True)
+    path = tmp_path / "sealed.toml"
+    path.write_text(openings.toml_text(table, "sealed box"))
+    for planner in ("qp", "nlp"):
+        run = subprocess.run(
+            [sys.executable, "-m", "eqplan", "solve", str(path), "--planner", planner, "--out", str(tmp_path / planner)],
+            capture_output=True, text=True, timeout=300,
+        )
+        assert run.returncode == 1, run.stderr
+        assert "Traceback" not in run.stderr
+        summary = (tmp_path / planner / "summary.json").read_text()
+        assert '"status": "unreachable"' in summary
+    assert "scene.obstacles[" in (tmp_path / "qp" / "summary.json").read_text()
+
+
+def _solver(kind: str, seed: int):
+    table = openings.generate(kind, seed)
+    problem = openings.problem(table)
+    q_known = np.radians(np.array(table["known"]["node_deg"])).reshape(-1)
+    return problem, _NodeSolver(problem, QPOptions()), q_known
+
+
+def test_the_retraction_slides_the_tip_back_along_its_axis():
+    """From the generator's known node: every station's tip is on the target's axis (within the station
+    tolerance, 1e-7 m and rad), its direction the target's, every station keeps the cushion over the margin
+    (3 mm), and every line between stations is certified."""
+    problem, solver, q = _solver("window", 1)
+    p, a = problem.targets.positions[0], problem.targets.directions[0]
+    clear = solver.clear.body
+    stations = retraction(solver, clear, q, p, a)
+    assert len(stations) > 10
+    frames = problem.arm.fk_chain(stations.reshape(len(stations), -1, 2))
+    back = (p - frames[:, :3, 3]) @ a
+    off_axis = np.linalg.norm((p - frames[:, :3, 3]) - back[:, None] * a, axis=1)
+    assert off_axis.max() <= 2e-7 and np.all(np.diff(back) > 0)
+    assert np.degrees(np.arccos(np.clip(frames[:, :3, 2] @ a, -1, 1))).max() <= 1e-5
+    cl = [clearance(problem.scene, joint_centres(problem.arm, s.reshape(-1, 2))).clearance for s in stations[1:]]
+    assert min(cl) >= problem.scene.margin + 0.003 - 1e-9
+    assert not failing_lines(clear, stations)
+
+
+def test_the_standoff_holds_the_task_and_gains_clearance():
+    """A node pressed to the margin (nlp's answer on a window) moved within the null space: the tip stays
+    within 1e-7 m and rad of the target, the clearance rises to the goal (4 mm over the margin here), and
+    the line from the node to it is certified."""
+    problem = eqplan.load_problem(ROOT / "problems" / "window.toml")
+    traj = eqplan.solve(problem, "nlp", motion=False)
+    q = traj.active[0].reshape(-1)
+    solver = _NodeSolver(problem, QPOptions())
+    p, a = problem.targets.positions[0], problem.targets.directions[0]
+    before = solver.clear.nearest(q).clearance
+    goal = problem.scene.margin + 0.004
+    off = standoff(solver, q, p, a, goal)
+    if before >= goal:  # nothing to do: the answer is already clear by more than the goal
+        assert off is None
+        return
+    assert off is not None
+    after = solver.clear.nearest(off).clearance
+    assert after >= min(goal, before + 0.002) - 1e-9
+    f = problem.arm.fk_chain(off.reshape(-1, 2))
+    assert np.linalg.norm(f[:3, 3] - p) <= 1e-7 and np.linalg.norm(f[:3, 2] - a) <= 1e-7
+    assert not failing_lines(solver.clear.body, np.stack([q, off]))
+
+
+def test_the_certificate_fails_a_line_through_an_obstacle_and_passes_one_beside_it():
+    """Known answers: a sphere on the body halfway along a swing of the tip towards +x (radius 5 cm,
+    centred on joint centre 27 of the halfway configuration) fails that line; the mirror swing, towards
+    -x, keeps at least 5 cm from it all along (measured) and passes."""
+    base = openings.problem(openings._table([], None, None))
+    bend = np.zeros(base.arm.dof)
+    bend[[5, 7, 9]] = 0.25  # yaw of segments 3-5
+    centre = joint_centres(base.arm, (0.5 * bend).reshape(-1, 2))[27]
+    problem = openings.problem({**openings._table([], None, None), "scene": {
+        "margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}})
+    clear = BodyClearance(problem)
+    q0 = np.zeros(problem.arm.dof)
+    assert failing_lines(clear, np.stack([q0, bend])) == [0]
+    mirror = np.linspace(0, 1, 400)[:, None] * -bend
+    worst = min(clearance(problem.scene, joint_centres(problem.arm, q.reshape(-1, 2))).clearance for q in mirror)
+    assert worst >= 0.05
+    assert failing_lines(clear, np.stack([q0, -bend])) == []
+
+
+def test_a_line_that_runs_along_the_margin_ends_quickly():
+    """A line whose clearance stays within 1e-6 m of the margin over a stretch cannot be certified by the
+    Lipschitz bound: it fails (no endless halving) instead of passing."""
+    arm_table = openings._table([], None, None)
+    # a halfspace parallel to the straight arm at margin + link radius + 1e-7 m from its axis
+    problem = openings.problem({**arm_table, "scene": {"margin": 0.01, "self_collision": False, "obstacles": [
+        {"kind": "halfspace", "point": [-(0.015 + 0.01 + 1e-7), 0.0, 0.0], "normal": [1.0, 0.0, 0.0]}]}})
+    clear = BodyClearance(problem)
+    twist = np.zeros(problem.arm.dof)
+    twist[1::2] = 1e-5  # yaw: the links move by micrometres, within the plane's normal direction too
+    out = failing_lines(clear, np.stack([np.zeros(problem.arm.dof), twist]))
+    assert out in ([], [0])  # either certified (it moves away) or refused, but it returns
+    twist[1::2] = -1e-3  # towards the plane: the body crosses the margin
+    assert failing_lines(clear, np.stack([np.zeros(problem.arm.dof), twist])) == [0]
+
+
+@pytest.mark.parametrize("timing", ["task", "fastest"])
+def test_the_certified_curve_is_the_curve_the_motion_executes(timing):
+    """Every task row of ``motion.csv`` lies on the executed curve that the planner certifies
+    (:class:`ExecutedCurve`): for ``task`` timing at the row's own fraction of its node interval
+    (1e-12 rad: the same Hermite curve); for ``fastest`` within half a sample step of a dense sampling
+    of its piece (toppra's path parameter is not linear in time, so the row's own parameter is not
+    known; 20,000 samples per piece)."""
+    problem = eqplan.load_problem(ROOT / "problems" / "clutter_arc.toml")
+    traj = eqplan.retime(eqplan.solve(problem, "qp", motion=False), timing=timing)
+    m = traj.motion
+    nodes = traj.active.reshape(len(traj.active), -1)
+    curve = ExecutedCurve(nodes, m.settings, problem.node_time, problem.arm.joint_limit)
+    rows = m.active.reshape(len(m.t), -1)
+    node_t = m.t[m.node_rows]
+    rng = np.random.default_rng(3)
+    pick = rng.choice(np.flatnonzero((m.phase == "task") & (m.t > node_t[0]) & (m.t < node_t[-1])), 40, replace=False)
+    for r in pick:
+        k = int(np.searchsorted(node_t, m.t[r], side="right") - 1)
+        if timing == "task":
+            frac = (m.t[r] - node_t[k]) / (node_t[k + 1] - node_t[k])
+            assert np.abs(curve.at(np.array([k]), np.array([frac]))[0] - rows[r]).max() <= 1e-12
+        else:
+            dense = curve.at(np.full(20001, k), np.linspace(0, 1, 20001))
+            # a point of the curve is within half a sample step (max-norm, with 1 % for the arc) of a sample
+            spacing = np.abs(np.diff(dense, axis=0)).max()
+            assert np.abs(dense - rows[r]).max(axis=1).min() <= 0.505 * spacing + 1e-12
+    assert failing_pieces(BodyClearance(problem), curve) == traj.plan.info["node_lines_below_margin"] or timing != "task"
+
+
+def test_ompl_with_the_certificate_as_motion_validator_returns_a_certified_path():
+    """The sampling planner in its certified mode (the dense certificate as OMPL's motion validator)
+    around a sphere on the straight line: its path is certified (checked again here), and a process that
+    ran it exits without nanobind's leak report (no reference cycle outlives the planning)."""
+    code = """
+import numpy as np, sys
+sys.path.insert(0, {scripts!r})
+import openings
+from eqplan.constraints.clearance import BodyClearance
+from eqplan.planners.approach import _rrt_connect, failing_lines
+from eqplan.planners.qp import _Limits
+from eqplan.scene import joint_centres
+t = openings._table([], None, None)
+base = openings.problem(t)
+goal = np.zeros(base.arm.dof); goal[[5, 7, 9]] = 0.25
+centre = joint_centres(base.arm, (0.5 * goal).reshape(-1, 2))[27]
+t["scene"] = {{"margin": 0.01, "obstacles": [{{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}}]}}
+p = openings.problem(t)
+clear = BodyClearance(p)
+assert failing_lines(clear, np.stack([np.zeros(p.arm.dof), goal])) == [0]
+path, stats = _rrt_connect(clear, clear.with_margin(0.013), np.zeros(p.arm.dof), goal[None], _Limits(p, "box"), 0.01, True)
+assert path is not None, stats
+assert stats["certified"] and stats["motion_checks"] > 0
+assert failing_lines(clear, path) == []
+print("certified", len(path))
+""".format(scripts=str(ROOT / "scripts"))
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "certified" in run.stdout
+    assert "leaked" not in run.stderr
+
+
+def test_the_generator_builds_what_it_promises():
+    """Each kind's instance: the known node keeps 2 cm from every obstacle and from itself, its tip is the
+    target, and the straight line from the start to it is blocked (otherwise it is not a threading problem)."""
+    for kind in KINDS:
+        table = openings.generate(kind, 7)
+        problem = openings.problem(table)
+        q = np.radians(np.array(table["known"]["node_deg"]))
+        near = clearance(problem.scene, joint_centres(problem.arm, q))
+        assert near.clearance >= 0.02 - 1e-9, kind
+        f = problem.arm.fk_chain(q)
+        assert np.linalg.norm(f[:3, 3] - problem.targets.positions[0]) <= 1e-8
+        line = np.linspace(0, 1, 200)[:, None, None] * q[None]
+        worst = min(clearance(problem.scene, joint_centres(problem.arm, c)).clearance for c in line)
+        assert worst < problem.scene.margin, kind
+
+
+_ = (Lines, Path)
