@@ -22,7 +22,7 @@ straight lines); solved as above, with every line of that path certified by
 eqplan's dense check.
 
 Writes ``results/bench_threading.json`` and prints a table.
-Usage: ``python scripts/bench_threading.py [--count 25] [--seed 0] [--sealed 5] [--no-pink]``.
+Usage: ``python scripts/bench_threading.py [--count 25] [--seed 0] [--sealed 5] [--no-pink] [--out NAME.json]``.
 """
 
 from __future__ import annotations
@@ -188,6 +188,7 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sealed", type=int, default=5)
     ap.add_argument("--no-pink", action="store_true")
+    ap.add_argument("--out", default="bench_threading.json", help="file name in results/")
     args = ap.parse_args()
     problems = []
     for kind in openings.KINDS:
@@ -255,7 +256,7 @@ def main() -> int:
                           str(v["failures"])])
         o = out["planners"][pl]
         lines.append([pl, "all", f"{o['solved']}/{o['count']}", f"{o['median_time_s']:.2f}", f"{o['p95_time_s']:.2f}", ""])
-    path = write_json("bench_threading.json", out)
+    path = write_json(args.out, out)
     print(table(head, lines))
     print(table(["planner", "sealed seed", "status", "planning [s]"],
                 [[s["planner"], s["seed"], s["status"], f"{s['solve_time_s']:.2f}"] for s in sealed]))
