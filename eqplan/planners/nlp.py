@@ -330,6 +330,10 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         missed = sorted(out_of_reach | set(plan.unreachable_nodes))
         first = missed[0]
         why = refused.get(first, "the qp seed found no configuration within the limits")
+        body = _scene_body(problem, opts)
+        if first not in refused and body is not None and seed is not None:
+            near = body.minimum(seed.active[first].reshape(-1))  # where the seed's search ended
+            why += f"; closest pair there: link {near.link} and {near.other}, {near.clearance:.4g} m"
         plan.unreachable_nodes = missed
         prefix = f"{len(missed)} node(s) unreachable: {missed[:10]}; node {first}: {why}"
         plan.message = prefix + (f"; the NLP over the other {len(keep)}: {plan.message}" if keep else "")

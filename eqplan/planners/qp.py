@@ -568,6 +568,60 @@ def _first_node_approach(problem, solver, q1, p_t, a_t, bounds, opts, rng):
     return q1, None
 
 
+def _smoothed(problem, solver, nodes: np.ndarray, opts: QPOptions):
+    """In a scene: the nodes moved, within the task's null space, towards the midpoint of their
+    neighbours until the task's timing needs no slowing (or :data:`SMOOTH_PASSES` passes).
+
+    qp's clearance acts per step, so its dodge of an obstacle comes late and hard: the node sequence
+    bends sharply where it meets one.  Each pass moves every interior node (Gauss-Seidel) by the QP
+    ``min |dq - d|^2 / 2`` with ``d`` the way to its neighbours' midpoint, the task's 5 rows held to
+    first order, the clearance rows and the node's bounds (trust region :data:`SMOOTH_STEP`), then
+    converges it back onto its target to the planner's tolerance with the clearance kept; a node
+    that does not converge stays where it was.  Returns ``(nodes, info)``.
+    """
+    from ..motion.timing import time_task
+
+    settings = problem.motion
+    need = time_task(nodes, problem.node_time, settings).slowdown
+    info = {"slowdown_before": need, "passes": 0}
+    if need <= 1.0 + 1e-9 or len(nodes) < 3:
+        info["slowdown_after"] = need
+        return nodes, info
+    tg = problem.targets
+    lb, ub = solver.limits.lb, solver.limits.ub
+    tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    q = nodes.copy()
+    n = q.shape[1]
+    for _ in range(SMOOTH_PASSES):
+        info["passes"] += 1
+        for k in range(1, len(q) - 1):
+            p_t, a_t = tg.positions[k], tg.directions[k]
+            d = SMOOTH_RELAX * (0.5 * (q[k - 1] + q[k + 1]) - q[k])
+            rows, rhs = solver.task_rows(q[k], p_t, a_t)
+            gin, hin = solver.linear_rows(q[k])
+            dlb = np.maximum(lb - q[k], -SMOOTH_STEP)
+            dub = np.minimum(ub - q[k], SMOOTH_STEP)
+            dq = solver.qp(np.eye(n), -d, dlb, dub, gin, hin, rows, rhs)
+            if dq is None:
+                continue
+            q2, ok = solver.converge(solver._inside(q[k] + dq, lb, ub), p_t, a_t, (lb, ub), posture=False,
+                                     max_iter=opts.max_iter, **tol)[:2]
+            if ok and solver.clear.free(q2):
+                q[k] = q2
+        need = time_task(q, problem.node_time, settings).slowdown
+        if need <= 1.0 + 1e-9:
+            break
+    info["slowdown_after"] = need
+    return q, info
+
+
+#: Passes of :func:`_smoothed` at most, and its trust region per node and pass [rad].
+SMOOTH_PASSES = 30
+SMOOTH_STEP = 0.05
+#: Over-relaxation of each move towards the midpoint (successive over-relaxation converges faster).
+SMOOTH_RELAX = 1.7
+
+
 #: Other configurations of the first node tried when its own has no quick approach, and the
 #: Gauss-Newton steps of each search.
 ALTERNATIVES = 12
@@ -684,6 +738,8 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             unreachable.append(k)
             log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
     info: dict = {}
+    if solver.clear is not None and not unreachable and solver.tension is None and not solver.limits.coupled:
+        out, info["smoothing"] = _smoothed(problem, solver, out, opts)
     approach, crossing, no_approach = None, [], ""
     if solver.clear is not None and with_path:
         checked = check_path(problem, solver.clear.body, out, unreachable, solver.limits, solver, first_approach)
