@@ -65,7 +65,7 @@ from .approach import Approach, check_path, failing_lines, plan_approach
 from .insertion import shortcut
 from .base import Plan, Status, tip_model
 from .options import at_least, check_types, one_of, positive
-from .qp import QPOptions, _Limits, _NodeSolver, _tangent_basis, plan_qp, prepare_qp
+from .qp import QPOptions, _Limits, _NodeSolver, _tangent_basis, plan_qp, prepare_qp, repair_crossings
 
 log = logging.getLogger(__name__)
 
@@ -365,6 +365,12 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
     (``seed_approach``, to the seed's first node) continued by the straight line to the NLP's first
     node, where that line is certified; else the sampling planner (:func:`.approach.plan_approach`)."""
     solver = _NodeSolver(problem, QPOptions(limits=opts.limits, scene=True, tensions=False))
+    if plan.status is Status.OK and TensionLimit.of(problem) is None and opts.max_rate is None:
+        # nodes whose executed curve cuts into an obstacle moved off it in the null space (as qp's)
+        flat, moved = repair_crossings(problem, solver, plan.active.reshape(len(plan.active), -1))
+        if moved:
+            plan.active = flat.reshape(plan.active.shape)
+            plan.info["repaired_nodes"] = moved
     given = None
     if 0 not in plan.unreachable_nodes:
         first = plan.active[0].reshape(-1)

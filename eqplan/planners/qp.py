@@ -86,7 +86,7 @@ from ..constraints.tension import TensionLimit, plan_within_margins
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
-from .approach import check_path, plan_approach
+from .approach import check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .clearance import HALVINGS, ClearanceConstraint
 from .options import at_least, check_types, one_of, positive
@@ -568,6 +568,79 @@ def _first_node_approach(problem, solver, q1, p_t, a_t, bounds, opts, rng):
     return q1, None
 
 
+def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> np.ndarray:
+    """Node ``k`` in the homotopy of node ``k - 1``: ``q1`` when the straight line from ``q_prev`` to it is
+    certified, else the node reached by continuation from ``q_prev`` (:data:`CONTINUATION` intermediate
+    targets on the line and great circle between the two targets, each converged with the clearance
+    rows), when its line is certified; else ``q1``.
+
+    A node that the search reached from elsewhere (a restart) may be in another homotopy class: every
+    node is clear, but the motion between them crosses an obstacle.
+    """
+    body = solver.clear.body
+    if not failing_lines(body, np.stack([q_prev, q1])):
+        return q1
+    p0, a0 = tg.positions[k - 1], tg.directions[k - 1]
+    p1, a1 = tg.positions[k], tg.directions[k]
+    loose = dict(pos_tol=1e-7, dir_tol=1e-7)
+    tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    q = q_prev
+    for i in range(1, CONTINUATION + 1):
+        f = i / CONTINUATION
+        final = i == CONTINUATION
+        q, ok = solver.converge(q, p0 + f * (p1 - p0), _slerp(a0, a1, f), bounds, posture=False,
+                                max_iter=opts.max_iter, **(tol if final else loose))[:2]
+        if not ok:
+            return q1
+    if failing_lines(body, np.stack([q_prev, q])):
+        return q1
+    log.debug("node %d: reached by continuation from node %d (the search's answer crossed an obstacle)", k, k - 1)
+    return q
+
+
+def repair_crossings(problem, solver, nodes: np.ndarray):
+    """Nodes whose executed curve to the next is not certified, moved off the obstacles.
+
+    Two consecutive nodes that both hug a convex obstacle at the margin have a motion between them that
+    cuts into it (the chord of a curve around it).  Both ends of each such piece (not the first node,
+    whose approach is planned) are moved within the task's null space to :data:`REPAIR_STANDOFFS` over
+    the margin in turn (:func:`.insertion.standoff`), until the piece is certified.  Returns
+    ``(nodes, [repaired node indices])``.
+    """
+    from ..motion.timing import ExecutedCurve
+    from .approach import failing_pieces
+    from .insertion import standoff
+
+    tg = problem.targets
+    body = solver.clear.body
+    margin = solver.clear.margin
+    box = problem.arm.joint_limit
+    q = nodes.copy()
+    moved: set[int] = set()
+    for extra in REPAIR_STANDOFFS:
+        bad = failing_pieces(body, ExecutedCurve(q, problem.motion, problem.node_time, box))
+        if not bad:
+            break
+        for j in sorted({j for k in bad for j in (k, k + 1) if j > 0}):
+            off = standoff(solver, q[j], tg.positions[j], tg.directions[j], margin + extra)
+            if off is not None:
+                q2, ok = solver.converge(off, tg.positions[j], tg.directions[j], (solver.limits.lb, solver.limits.ub),
+                                         posture=False, max_iter=solver.opts.max_iter,
+                                         pos_tol=solver.opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)[:2]
+                if ok and solver.clear.free(q2):
+                    q[j] = q2
+                    moved.add(j)
+    return q, sorted(moved)
+
+
+#: Clearances over the margin [m] that :func:`repair_crossings` moves the ends of an uncertified piece to.
+REPAIR_STANDOFFS = (0.005, 0.012, 0.025)
+
+
+#: Intermediate targets of :func:`_continuous`.
+CONTINUATION = 8
+
+
 def _smoothed(problem, solver, nodes: np.ndarray, opts: QPOptions):
     """In a scene: the nodes moved, within the task's null space, towards the midpoint of their
     neighbours until the task's timing needs no slowing (or :data:`SMOOTH_PASSES` passes).
@@ -728,6 +801,8 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
                     log.info("node %d: no configuration found that the cables hold", k)
         if k == 0 and ok and solver.clear is not None:
             q1, first_approach = _first_node_approach(problem, solver, q1, p_t, a_t, (lb, ub), opts, rng)
+        elif ok and solver.clear is not None and history and history[-1][0] == k - 1 and solver.tension is None:
+            q1 = _continuous(solver, out[k - 1], q1, tg, k, (lb, ub), opts)
         out[k] = q1
         node_it[k] = it
         if ok:
@@ -740,6 +815,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     info: dict = {}
     if solver.clear is not None and not unreachable and solver.tension is None and not solver.limits.coupled:
         out, info["smoothing"] = _smoothed(problem, solver, out, opts)
+        out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
     approach, crossing, no_approach = None, [], ""
     if solver.clear is not None and with_path:
         checked = check_path(problem, solver.clear.body, out, unreachable, solver.limits, solver, first_approach)
