@@ -30,11 +30,17 @@ MARGIN = 0.01
 
 
 def make(rng, segments: int, joints: int):
-    arm_t = {"segments": segments, "joints_per_segment": joints, "link_length": 0.1, "joint_limit_deg": 15.0,
-             "link_radius": 0.015}
+    arm_t = {
+        "segments": segments,
+        "joints_per_segment": joints,
+        "link_length": 0.1,
+        "joint_limit_deg": 15.0,
+        "link_radius": 0.015,
+    }
     lim = np.radians(15.0)
-    base = problem_from_dict({"arm": arm_t, "task": {"kind": "waypoints", "points": [[0, 0, 1.0]],
-                                                     "direction": [0, 0, 1], "node_time": 0.1}})
+    base = problem_from_dict(
+        {"arm": arm_t, "task": {"kind": "waypoints", "points": [[0, 0, 1.0]], "direction": [0, 0, 1], "node_time": 0.1}}
+    )
     arm = base.arm
     qa, qb = rng.uniform(-lim, lim, (2, arm.dof))
     ref = qa + np.linspace(0, 1, 41)[:, None] * (qb - qa)
@@ -60,8 +66,12 @@ def make(rng, segments: int, joints: int):
             obstacles.append(ob)
     if not obstacles:
         return None
-    data = {"arm": arm_t, "task": task, "motion": {"control_period": 0.002},
-            "scene": {"margin": MARGIN, "obstacles": obstacles}}
+    data = {
+        "arm": arm_t,
+        "task": task,
+        "motion": {"control_period": 0.002},
+        "scene": {"margin": MARGIN, "obstacles": obstacles},
+    }
     try:
         return problem_from_dict(data, name=f"{segments}x{joints}")
     except eqplan.ProblemError:
@@ -86,8 +96,11 @@ def main() -> int:
                 traj = eqplan.solve(problem, planner)
                 s = traj.summary
                 rec = {
-                    "arm": problem.name, "planner": planner, "status": s["status"],
-                    "slowdown": traj.motion.slowdown, "solve_time_s": traj.solve_time_s,
+                    "arm": problem.name,
+                    "planner": planner,
+                    "status": s["status"],
+                    "slowdown": traj.motion.slowdown,
+                    "solve_time_s": traj.solve_time_s,
                     "min_clearance_nodes_m": s.get("min_clearance_nodes_m"),
                     "min_clearance_motion_m": s.get("min_clearance_motion_m"),
                     "rows": len(traj.motion.t),
@@ -95,13 +108,37 @@ def main() -> int:
                     "obstacles": len(problem.scene.obstacles),
                 }
                 out["problems"].append(rec)
-                rows.append([rec["arm"], planner, rec["status"], f"{rec['slowdown']:.3f}",
-                             f"{rec['min_clearance_nodes_m']:.4f}", f"{rec['min_clearance_motion_m']:.4f}",
-                             rec["rows"], str(rec["uncertified_pieces"]), f"{rec['solve_time_s']:.2f}"])
+                rows.append(
+                    [
+                        rec["arm"],
+                        planner,
+                        rec["status"],
+                        f"{rec['slowdown']:.3f}",
+                        f"{rec['min_clearance_nodes_m']:.4f}",
+                        f"{rec['min_clearance_motion_m']:.4f}",
+                        rec["rows"],
+                        str(rec["uncertified_pieces"]),
+                        f"{rec['solve_time_s']:.2f}",
+                    ]
+                )
                 print(*rows[-1], flush=True)
     path = write_json("bench_dense_motion.json", out)
-    print(table(["arm", "planner", "status", "slowdown", "min clear. nodes", "motion rows", "rows",
-                 "uncertified", "planning [s]"], rows))
+    print(
+        table(
+            [
+                "arm",
+                "planner",
+                "status",
+                "slowdown",
+                "min clear. nodes",
+                "motion rows",
+                "rows",
+                "uncertified",
+                "planning [s]",
+            ],
+            rows,
+        )
+    )
     print(f"wrote {path}")
     return 0
 

@@ -90,7 +90,9 @@ class Pink:
                 f = model.frames[model.getFrameId(f"s{i}_j{j}_link")]
                 place = f.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, length / 2]))
                 shape = coal.Capsule(scene.link_radius, length)
-                links.append(geom.addGeometryObject(pin.GeometryObject(f"link{len(links)}", f.parentJoint, place, shape)))
+                links.append(
+                    geom.addGeometryObject(pin.GeometryObject(f"link{len(links)}", f.parentJoint, place, shape))
+                )
         obs = []
         for k, ob in enumerate(scene.obstacles):
             shape, place = self._shape(coal, pin, ob)
@@ -170,8 +172,11 @@ def pink_solved(problem, clear, status: str, path: np.ndarray) -> tuple[bool, st
     lim = problem.arm.joint_limit
     if np.abs(q).max() > lim + 1e-12:
         return False, "box"
-    m = eqplan.verify.measure(problem.arm, q[None], type(problem.targets)(
-        problem.targets.positions[:1], problem.targets.directions[:1], problem.targets.times[:1]))
+    m = eqplan.verify.measure(
+        problem.arm,
+        q[None],
+        type(problem.targets)(problem.targets.positions[:1], problem.targets.directions[:1], problem.targets.times[:1]),
+    )
     if m.pos_err_m.max() > POS_TOL or m.dir_err_deg.max() > DIR_TOL_DEG:
         return False, "accuracy"
     near = clearance(problem.scene, joint_centres(problem.arm, q))
@@ -219,17 +224,33 @@ def main() -> int:
                 r["solved"] += 1
             else:
                 r["failures"][why] = r["failures"].get(why, 0) + 1
-        print(f"{n + 1}/{len(problems)} {kind} {seed}: " + ", ".join(
-            f"{pl} {rows[pl][kind]['solved']}/{rows[pl][kind]['count']}" for pl in planners), flush=True)
+        print(
+            f"{n + 1}/{len(problems)} {kind} {seed}: "
+            + ", ".join(f"{pl} {rows[pl][kind]['solved']}/{rows[pl][kind]['count']}" for pl in planners),
+            flush=True,
+        )
     sealed = []
     for s in range(args.sealed):
         problem = openings.problem(openings.generate("box_opening", 1000 + s, sealed=True), name=f"sealed_{s}")
         for pl in ("qp", "nlp"):
             traj = eqplan.solve(problem, pl, motion=False)
-            sealed.append({"seed": 1000 + s, "planner": pl, "status": traj.plan.status.value,
-                           "solve_time_s": traj.solve_time_s, "message": traj.plan.message})
-    out = {"machine": machine(), "count_per_kind": args.count, "seed": args.seed, "planners": {}, "sealed": sealed,
-           "approach_methods": approach_methods}
+            sealed.append(
+                {
+                    "seed": 1000 + s,
+                    "planner": pl,
+                    "status": traj.plan.status.value,
+                    "solve_time_s": traj.solve_time_s,
+                    "message": traj.plan.message,
+                }
+            )
+    out = {
+        "machine": machine(),
+        "count_per_kind": args.count,
+        "seed": args.seed,
+        "planners": {},
+        "sealed": sealed,
+        "approach_methods": approach_methods,
+    }
     head = ["planner", "kind", "solved", "median [s]", "p95 [s]", "failures"]
     lines = []
     for pl in planners:
@@ -252,14 +273,28 @@ def main() -> int:
             },
         }
         for k, v in out["planners"][pl]["kinds"].items():
-            lines.append([pl, k, f"{v['solved']}/{v['count']}", f"{v['median_time_s']:.2f}", f"{v['p95_time_s']:.2f}",
-                          str(v["failures"])])
+            lines.append(
+                [
+                    pl,
+                    k,
+                    f"{v['solved']}/{v['count']}",
+                    f"{v['median_time_s']:.2f}",
+                    f"{v['p95_time_s']:.2f}",
+                    str(v["failures"]),
+                ]
+            )
         o = out["planners"][pl]
-        lines.append([pl, "all", f"{o['solved']}/{o['count']}", f"{o['median_time_s']:.2f}", f"{o['p95_time_s']:.2f}", ""])
+        lines.append(
+            [pl, "all", f"{o['solved']}/{o['count']}", f"{o['median_time_s']:.2f}", f"{o['p95_time_s']:.2f}", ""]
+        )
     path = write_json(args.out, out)
     print(table(head, lines))
-    print(table(["planner", "sealed seed", "status", "planning [s]"],
-                [[s["planner"], s["seed"], s["status"], f"{s['solve_time_s']:.2f}"] for s in sealed]))
+    print(
+        table(
+            ["planner", "sealed seed", "status", "planning [s]"],
+            [[s["planner"], s["seed"], s["status"], f"{s['solve_time_s']:.2f}"] for s in sealed],
+        )
+    )
     print(f"wrote {path}")
     return 0
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ import pytest
 import eqplan
 from eqplan.constraints.clearance import BodyClearance
 from eqplan.motion.timing import ExecutedCurve
-from eqplan.planners.approach import Lines, _rrt_connect, failing_lines, failing_pieces
+from eqplan.planners.approach import failing_lines, failing_pieces
 from eqplan.planners.insertion import retraction, standoff
 from eqplan.planners.qp import QPOptions, _NodeSolver
 from eqplan.scene import clearance, joint_centres
@@ -73,8 +72,20 @@ def test_a_sealed_box_is_unreachable_and_named(tmp_path):
     path.write_text(openings.toml_text(table, "sealed box"))
     for planner in ("qp", "nlp"):
         run = subprocess.run(
-            [sys.executable, "-m", "eqplan", "solve", str(path), "--planner", planner, "--out", str(tmp_path / planner)],
-            capture_output=True, text=True, timeout=300,
+            [
+                sys.executable,
+                "-m",
+                "eqplan",
+                "solve",
+                str(path),
+                "--planner",
+                planner,
+                "--out",
+                str(tmp_path / planner),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
         )
         assert run.returncode == 1, run.stderr
         assert "Traceback" not in run.stderr
@@ -140,8 +151,12 @@ def test_the_certificate_fails_a_line_through_an_obstacle_and_passes_one_beside_
     bend = np.zeros(base.arm.dof)
     bend[[5, 7, 9]] = 0.25  # yaw of segments 3-5
     centre = joint_centres(base.arm, (0.5 * bend).reshape(-1, 2))[27]
-    problem = openings.problem({**openings._table([], None, None), "scene": {
-        "margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}})
+    problem = openings.problem(
+        {
+            **openings._table([], None, None),
+            "scene": {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]},
+        }
+    )
     clear = BodyClearance(problem)
     q0 = np.zeros(problem.arm.dof)
     assert failing_lines(clear, np.stack([q0, bend])) == [0]
@@ -151,20 +166,28 @@ def test_the_certificate_fails_a_line_through_an_obstacle_and_passes_one_beside_
     assert failing_lines(clear, np.stack([q0, -bend])) == []
 
 
-def test_a_line_that_runs_along_the_margin_ends_quickly():
-    """A line whose clearance stays within 1e-6 m of the margin over a stretch cannot be certified by the
-    Lipschitz bound: it fails (no endless halving) instead of passing."""
-    arm_table = openings._table([], None, None)
-    # a halfspace parallel to the straight arm at margin + link radius + 1e-7 m from its axis
-    problem = openings.problem({**arm_table, "scene": {"margin": 0.01, "self_collision": False, "obstacles": [
-        {"kind": "halfspace", "point": [-(0.015 + 0.01 + 1e-7), 0.0, 0.0], "normal": [1.0, 0.0, 0.0]}]}})
+def test_a_line_that_runs_along_the_margin_is_refused_without_endless_halving():
+    """The straight arm touches a halfspace at exactly the margin at its base (which never moves); a yaw
+    of segment 1 swings the arm away from it, so the clearance is exactly the margin all along (measured:
+    within 1e-15 m).  No interval of it can be certified by the Lipschitz bound (both ends at the
+    margin), so halving would never end: the line is refused once :data:`MAX_PENDING` intervals wait."""
+    problem = openings.problem(
+        {
+            **openings._table([], None, None),
+            "scene": {
+                "margin": 0.01,
+                "self_collision": False,
+                "obstacles": [{"kind": "halfspace", "point": [-0.025, 0.0, 0.0], "normal": [1.0, 0.0, 0.0]}],
+            },
+        }
+    )
     clear = BodyClearance(problem)
-    twist = np.zeros(problem.arm.dof)
-    twist[1::2] = 1e-5  # yaw: the links move by micrometres, within the plane's normal direction too
-    out = failing_lines(clear, np.stack([np.zeros(problem.arm.dof), twist]))
-    assert out in ([], [0])  # either certified (it moves away) or refused, but it returns
-    twist[1::2] = -1e-3  # towards the plane: the body crosses the margin
-    assert failing_lines(clear, np.stack([np.zeros(problem.arm.dof), twist])) == [0]
+    q1 = np.zeros(problem.arm.dof)
+    q1[1] = 0.1  # yaw of segment 1: towards +x, away from the plane
+    line = np.linspace(0, 1, 50)[:, None] * q1
+    values = [clearance(problem.scene, joint_centres(problem.arm, q.reshape(-1, 2))).clearance for q in line]
+    assert abs(min(values) - 0.01) <= 1e-15 and abs(max(values) - 0.01) <= 1e-15
+    assert failing_lines(clear, np.stack([np.zeros(problem.arm.dof), q1])) == [0]
 
 
 @pytest.mark.parametrize("timing", ["task", "fastest"])
@@ -193,7 +216,9 @@ def test_the_certified_curve_is_the_curve_the_motion_executes(timing):
             # a point of the curve is within half a sample step (max-norm, with 1 % for the arc) of a sample
             spacing = np.abs(np.diff(dense, axis=0)).max()
             assert np.abs(dense - rows[r]).max(axis=1).min() <= 0.505 * spacing + 1e-12
-    assert failing_pieces(BodyClearance(problem), curve) == traj.plan.info["node_lines_below_margin"] or timing != "task"
+    assert (
+        failing_pieces(BodyClearance(problem), curve) == traj.plan.info["node_lines_below_margin"] or timing != "task"
+    )
 
 
 def test_ompl_with_the_certificate_as_motion_validator_returns_a_certified_path():
@@ -216,7 +241,8 @@ t["scene"] = {{"margin": 0.01, "obstacles": [{{"kind": "sphere", "center": centr
 p = openings.problem(t)
 clear = BodyClearance(p)
 assert failing_lines(clear, np.stack([np.zeros(p.arm.dof), goal])) == [0]
-path, stats = _rrt_connect(clear, clear.with_margin(0.013), np.zeros(p.arm.dof), goal[None], _Limits(p, "box"), 0.01, True)
+start = np.zeros(p.arm.dof)
+path, stats = _rrt_connect(clear, clear.with_margin(0.013), start, goal[None], _Limits(p, "box"), 0.01, True)
 assert path is not None, stats
 assert stats["certified"] and stats["motion_checks"] > 0
 assert failing_lines(clear, path) == []
@@ -242,6 +268,3 @@ def test_the_generator_builds_what_it_promises():
         line = np.linspace(0, 1, 200)[:, None, None] * q[None]
         worst = min(clearance(problem.scene, joint_centres(problem.arm, c)).clearance for c in line)
         assert worst < problem.scene.margin, kind
-
-
-_ = (Lines, Path)

@@ -364,7 +364,8 @@ def _distance_to_polyline(q: np.ndarray, way: np.ndarray) -> np.ndarray:
 
 def test_the_approach_goes_around_an_obstacle_on_the_straight_line():
     """A sphere on the body halfway along the straight line from the straight start to the first node:
-    the approach (a retraction along the tip's axis, or OMPL) goes around it; the motion keeps the margin at every row (measured on the chain)
+    the approach (a retraction along the tip's axis, or OMPL) goes around it; the motion keeps the margin
+    at every row (measured on the chain)
     and moves exactly along the approach's lines (1e-9 rad: the motion's interpolation of a line)."""
     rng = np.random.default_rng(21)
     base = {"segments": 5, "joints_per_segment": 6, "link_length": 0.1, "joint_limit_deg": 15.0, "link_radius": 0.015}

@@ -120,10 +120,7 @@ def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None
     w = w[keep]  # a repeated waypoint adds nothing to the path
     if len(w) < 2:
         return Timed(0.0, np.zeros(len(keep)), lambda t: _rest(w[0], len(t)))
-    parts = [
-        _time_optimal_part(w[a : b + 1], settings, cables, smooth)
-        for a, b, smooth in _parts(w, box, stops)
-    ]
+    parts = [_time_optimal_part(w[a : b + 1], settings, cables, smooth) for a, b, smooth in _parts(w, box, stops)]
     starts = np.concatenate([[0.0], np.cumsum([p.duration for p in parts])])
     passes = np.concatenate([[0.0]] + [st + p.passes[1:] for st, p in zip(starts, parts, strict=False)])
     # waypoints that were repeated pass at the time of their twin

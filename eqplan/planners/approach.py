@@ -101,7 +101,8 @@ class Lines:
 
 
 def failing_lines(clear, waypoints: np.ndarray) -> list[int]:
-    """The lines ``i`` (waypoint ``i`` to ``i + 1``) of a path (M, ...) that break the margin (:func:`failing_pieces`)."""
+    """The lines ``i`` (waypoint ``i`` to ``i + 1``) of a path (M, ...) that are not certified to keep the
+    margin (:func:`failing_pieces`)."""
     if len(waypoints) < 2:
         return []
     return failing_pieces(clear, Lines(waypoints))
@@ -190,7 +191,9 @@ def path_free(clear, waypoints: np.ndarray) -> bool:
     return not failing_lines(clear, waypoints)
 
 
-def plan_approach(problem, clear, goal: np.ndarray, limits, solver=None, target=None, sampling: bool = True) -> Approach:
+def plan_approach(
+    problem, clear, goal: np.ndarray, limits, solver=None, target=None, sampling: bool = True
+) -> Approach:
     """The approach from ``problem.start`` to the flat configuration ``goal`` within ``limits``.
 
     clear: the problem's :class:`eqplan.constraints.clearance.BodyClearance`;

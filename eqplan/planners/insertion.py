@@ -52,9 +52,13 @@ def slide(solver, q, p, a, s_from: float, s_to: float, step: float = STEP) -> np
     count = max(1, math.ceil(abs(s_to - s_from) / step - 1e-9))
     out = [np.asarray(q, dtype=float)]
     for s in np.linspace(s_from, s_to, count + 1)[1:]:
-        q2, ok = solver.converge(out[-1], p - s * a, a, bounds, posture=posture, max_iter=solver.opts.max_iter, **tol)[:2]
+        q2, ok = solver.converge(out[-1], p - s * a, a, bounds, posture=posture, max_iter=solver.opts.max_iter, **tol)[
+            :2
+        ]
         if not ok and posture:
-            q2, ok = solver.converge(out[-1], p - s * a, a, bounds, posture=False, max_iter=solver.opts.max_iter, **tol)[:2]
+            q2, ok = solver.converge(
+                out[-1], p - s * a, a, bounds, posture=False, max_iter=solver.opts.max_iter, **tol
+            )[:2]
         if not ok:
             log.debug("slide stopped at s = %.3f m", s)
             break
@@ -78,7 +82,11 @@ def retraction(solver, clear, q_node, p, a, cushion: float | None = None, postur
     if cushion > 0:
         if clear.minimum(q0).clearance < margin + cushion:
             off = standoff(solver, q0, p, a, margin + cushion + 0.5 * STANDOFF)
-            if off is None or clear.minimum(off).clearance < margin + cushion or failing_lines(clear, np.stack([q0, off])):
+            if (
+                off is None
+                or clear.minimum(off).clearance < margin + cushion
+                or failing_lines(clear, np.stack([q0, off]))
+            ):
                 return q0[None]
             q0, first = off, 1
         solver = _with_margin(solver, margin + cushion)
@@ -127,8 +135,9 @@ def _refined(solver, clear, stations, slides, p, a) -> np.ndarray:
         for j in range(1, len(stations)):
             if j - 1 in bad and slides[j] > slides[j - 1]:
                 mid = 0.5 * (slides[j - 1] + slides[j])
-                q2, ok = solver.converge(stations[j - 1], p - mid * a, a, bounds, posture=False,
-                                         max_iter=solver.opts.max_iter, **tol)[:2]
+                q2, ok = solver.converge(
+                    stations[j - 1], p - mid * a, a, bounds, posture=False, max_iter=solver.opts.max_iter, **tol
+                )[:2]
                 if ok:
                     q_out.append(q2)
                     s_out.append(mid)

@@ -62,10 +62,10 @@ from ..kinematics.reach import ReachBounds
 from ..problem import Problem, Targets
 from ..scene import checks_anything
 from .approach import Approach, check_path, failing_lines, plan_approach
-from .insertion import shortcut
 from .base import Plan, Status, tip_model
+from .insertion import shortcut
 from .options import at_least, check_types, one_of, positive
-from .qp import QPOptions, _Limits, _NodeSolver, _tangent_basis, plan_qp, prepare_qp, repair_crossings
+from .qp import QPOptions, _NodeSolver, _tangent_basis, plan_qp, prepare_qp, repair_crossings
 
 log = logging.getLogger(__name__)
 

@@ -588,8 +588,15 @@ def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> np.ndarra
     for i in range(1, CONTINUATION + 1):
         f = i / CONTINUATION
         final = i == CONTINUATION
-        q, ok = solver.converge(q, p0 + f * (p1 - p0), _slerp(a0, a1, f), bounds, posture=False,
-                                max_iter=opts.max_iter, **(tol if final else loose))[:2]
+        q, ok = solver.converge(
+            q,
+            p0 + f * (p1 - p0),
+            _slerp(a0, a1, f),
+            bounds,
+            posture=False,
+            max_iter=opts.max_iter,
+            **(tol if final else loose),
+        )[:2]
         if not ok:
             return q1
     if failing_lines(body, np.stack([q_prev, q])):
@@ -624,9 +631,16 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
         for j in sorted({j for k in bad for j in (k, k + 1) if j > 0}):
             off = standoff(solver, q[j], tg.positions[j], tg.directions[j], margin + extra)
             if off is not None:
-                q2, ok = solver.converge(off, tg.positions[j], tg.directions[j], (solver.limits.lb, solver.limits.ub),
-                                         posture=False, max_iter=solver.opts.max_iter,
-                                         pos_tol=solver.opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)[:2]
+                q2, ok = solver.converge(
+                    off,
+                    tg.positions[j],
+                    tg.directions[j],
+                    (solver.limits.lb, solver.limits.ub),
+                    posture=False,
+                    max_iter=solver.opts.max_iter,
+                    pos_tol=solver.opts.pos_tol * 0.5,
+                    dir_tol=solver.dir_tol * 0.5,
+                )[:2]
                 if ok and solver.clear.free(q2):
                     q[j] = q2
                     moved.add(j)
@@ -677,8 +691,9 @@ def _smoothed(problem, solver, nodes: np.ndarray, opts: QPOptions):
             dq = solver.qp(np.eye(n), -d, dlb, dub, gin, hin, rows, rhs)
             if dq is None:
                 continue
-            q2, ok = solver.converge(solver._inside(q[k] + dq, lb, ub), p_t, a_t, (lb, ub), posture=False,
-                                     max_iter=opts.max_iter, **tol)[:2]
+            q2, ok = solver.converge(
+                solver._inside(q[k] + dq, lb, ub), p_t, a_t, (lb, ub), posture=False, max_iter=opts.max_iter, **tol
+            )[:2]
             if ok and solver.clear.free(q2):
                 q[k] = q2
         need = time_task(q, problem.node_time, settings).slowdown
