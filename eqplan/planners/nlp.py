@@ -19,7 +19,8 @@ Sections, in the order of the code:
 * limits: the hardware box as bounds on ``Q`` (``limits="box"``, default), or
   the paper's relaxed limit ``cos(p_i) cos(y_i) >= cos(alpha_max)``
   (``limits="relaxed"``);
-* clearance (with a scene, ``scene=true``): ``clearance(pair) >= margin`` at
+* clearance (with a scene, ``scene=true``): ``clearance(pair) >= margin +
+  CLEAR_SLACK`` (1 mm, so that the motion next to a node can be certified) at
   each node for each pair (link and obstacle, or two links) whose clearance
   at the guess is below ``margin + INFLUENCE``, the same CasADi distances as
   ``qp``'s rows (:mod:`eqplan.constraints.distance`).  Every node of the
