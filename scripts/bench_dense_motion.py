@@ -3,7 +3,9 @@
 must the task's timing be slowed?
 
 For each arm (segments x joints) and seed: a reference joint path (a straight line in the box between
-two random configurations) gives 41 targets (tip position and direction), feasible by construction;
+two random configurations, eased in and out in time, so that its timing needs no slowing: at most
+0.75 of the 30 deg/s default and, at 41 nodes 0.1 s apart, well within 60 deg/s^2) gives 41 targets
+(tip position and direction), feasible by construction;
 three spheres (4-7 cm) are placed 2 cm into the body of the scene-blind ``qp`` plan at random nodes,
 kept only where they stay 2 cm clear of the reference path's bodies.  ``qp`` and ``nlp`` then solve it
 with ``control_period = 0.002`` (every row of ``motion.csv`` measured on the chain).
@@ -43,7 +45,8 @@ def make(rng, segments: int, joints: int):
     )
     arm = base.arm
     qa, qb = rng.uniform(-lim, lim, (2, arm.dof))
-    ref = qa + np.linspace(0, 1, 41)[:, None] * (qb - qa)
+    u = np.linspace(0, 1, 41)
+    ref = qa + (3 * u**2 - 2 * u**3)[:, None] * (qb - qa)  # eased in and out: the task can start and end at rest
     f = arm.fk_chain(ref.reshape(41, -1, 2))
     task = {"kind": "waypoints", "points": f[:, :3, 3].tolist(), "directions": f[:, :3, 2].tolist(), "node_time": 0.1}
     blind = eqplan.solve(problem_from_dict({"arm": arm_t, "task": task}), "qp", motion=False)
