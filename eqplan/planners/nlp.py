@@ -117,6 +117,13 @@ class NLPOptions:
 #: Pairs whose clearance at the guess (or at the last answer) is below margin + this [m]
 #: get a constraint at their node.
 INFLUENCE = 0.05
+#: With at most this many nodes, when the rounds of :data:`CLEAR_ROUNDS` still leave a node below the
+#: margin, one more round gives every pair closer than margin + WIDE_INFLUENCE [m] at the guess a
+#: constraint: IPOPT's steps are not bounded, and a link that a step carries into a thin plate (a wall,
+#: the face of a box) has a zero clearance gradient there, so a constraint added at that answer cannot
+#: push it out again; a few nodes can afford the wider set.
+FEW_NODES = 5
+WIDE_INFLUENCE = 0.3
 #: Clearance constraints ask for this much more than the margin [m]: a standoff.  IPOPT meets its
 #: constraints only to its tolerance, and the motion next to a node exactly at the margin cannot be
 #: certified by the Lipschitz bound of :mod:`.approach` (the clearance would have to grow as fast as
@@ -438,7 +445,9 @@ def _plan_nodes(
             x0 = _initial_guess(problem, opts, guess)
         x0 = np.clip(x0, lbx, ubx)
         near = None if body is None else [body.near(x0[k], problem.scene.margin + INFLUENCE) for k in range(nodes)]
-        for round_ in range(CLEAR_ROUNDS if body is not None else 1):
+        wide = body is not None and nodes <= FEW_NODES  # a last round with the wider pairs is allowed
+        rounds = CLEAR_ROUNDS + (1 if wide else 0) if body is not None else 1
+        for round_ in range(rounds):
             if body is not None:  # the pairs near contact at the guess and at the answers so far
                 solver, bounds, form = _make(problem, opts, (body, near))
             start = x0.reshape(-1)
@@ -460,9 +469,12 @@ def _plan_nodes(
             # IPOPT returns bounds to the last bit (bound_relax_factor = 0); clip guards round-off.
             x = np.clip(np.asarray(sol["x"])[: nodes * dof].reshape(nodes, dof), lbx, ubx)
             below = [] if body is None else [k for k in range(nodes) if not body.free(x[k])]
-            if not below or round_ == CLEAR_ROUNDS - 1:
+            if not below or round_ == rounds - 1:
                 break
             log.debug("IPOPT's answer leaves %d node(s) below the margin: more pairs", len(below))
+            if wide and round_ == rounds - 2:  # the last round: every pair near the guess, widely
+                for k in range(nodes):
+                    near[k] = merge_pairs(near[k], body.near(x0[k], problem.scene.margin + WIDE_INFLUENCE))
             for k in below:
                 near[k] = merge_pairs(near[k], body.near(x[k], problem.scene.margin + INFLUENCE))
         if sol is None:
