@@ -13,13 +13,9 @@ then that line and the stations in reverse (straight lines between them,
 each certified the same way), shortened where a longer straight line is
 certified too (:func:`shortcut`).
 
-The same slide run forwards is a node search: from a configuration whose
-tip is outside the opening on the target's axis (reached from the start by
-the node solver's search), the tip slides in to the target (:func:`insert`).
-
-The solver is the ``qp`` node solver (:class:`eqplan.planners.qp.NodeSolver`
-or any object with its ``converge`` and ``limits``); all angles in [rad],
-lengths in [m].
+The solver is the ``qp`` node solver (``eqplan.planners.qp._NodeSolver``:
+its ``converge``, ``limits``, ``clear``, ``qp``, ``opts`` and ``task_rows``);
+all angles in [rad], lengths in [m].
 """
 
 from __future__ import annotations
@@ -207,15 +203,6 @@ def to_start(clear, start, stations) -> np.ndarray | None:
 
 #: Stations skipped between two tried by :func:`to_start`.
 STRIDE = 4
-
-
-def insert(solver, clear, q_out, p, a, s_out: float) -> np.ndarray | None:
-    """Stations (K, 2N) from ``q_out`` (tip at ``p - s_out a``) sliding in to the target ``(p, a)``, every
-    line between them certified; None when the slide stops short."""
-    stations = slide(solver, q_out, p, a, s_out, 0.0)
-    if len(stations) < math.ceil(s_out / STEP - 1e-9) + 1 or failing_lines(clear, stations):
-        return None
-    return stations
 
 
 def shortcut(clear, path: np.ndarray) -> np.ndarray:
