@@ -268,3 +268,16 @@ def test_the_generator_builds_what_it_promises():
         line = np.linspace(0, 1, 200)[:, None, None] * q[None]
         worst = min(clearance(problem.scene, joint_centres(problem.arm, c)).clearance for c in line)
         assert worst < problem.scene.margin, kind
+
+
+def test_nlp_gives_every_nearby_pair_a_constraint_when_a_link_lands_in_a_plate():
+    """A window whose first NLP rounds carry a link into the wall (where its clearance has no gradient):
+    the last round, with every pair within 0.3 m of the guess constrained, ends clear; the branch is
+    reached (4 rounds), and the node is exact and keeps the margin on the chain."""
+    problem = openings.problem(openings.generate("window", 206))
+    traj = eqplan.solve(problem, "nlp", motion=False)
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    first = traj.plan.info["attempts"][0]
+    assert first["rounds"] == 4
+    assert traj.measured.clearance_m.min() >= problem.scene.margin
+    assert traj.measured.pos_err_m.max() <= 1e-12
