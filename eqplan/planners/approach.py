@@ -2,13 +2,19 @@
 
 The path is a list of waypoints joined by straight lines in the active
 angles (the motion times each line from rest to rest, so the robot moves
-exactly along it).  When the straight line from the start to the first
-node's configuration keeps the margin, that line is the path.  Otherwise a
-sampling-based planner from OMPL (``RRTConnect`` in the 2N-dimensional box,
-eqplan's exact clearance as the validity check) finds one, OMPL's path
-simplifier shortens and smooths it, and every line of the result is checked
-again densely (:func:`line_free`); a path that fails that check is planned
-again with a finer validity resolution.
+exactly along it).  In order (:func:`plan_approach`): the straight line
+from the start to the first node's configuration; a retraction of the tip
+along its own axis from the node until a straight line from the start
+reaches a station (:mod:`.insertion`); OMPL's ``RRTConnect`` in the
+2N-dimensional box from the start to any station of the retraction (a goal
+set), its states 3 mm over the margin, OMPL's simplifier, and as the last
+attempt eqplan's dense certificate as OMPL's motion validator.  Every line
+of the result is certified (:func:`failing_lines`) before it is used.
+
+The same certificate checks any curve given as pieces
+(:func:`failing_pieces`): :func:`check_path` certifies the curve that the
+task motion executes between consecutive nodes
+(:class:`eqplan.motion.timing.ExecutedCurve`).
 
 Dense checks.  Between two checked configurations of a line no joint centre
 moves more than half the margin (within :data:`MIN_STEP` and
@@ -203,11 +209,11 @@ def plan_approach(
     along the tip's axis (:mod:`.insertion`) when the straight line is not
     clear.
 
-    In order: the straight line; the retraction, joined to the start by a
-    straight line; OMPL's RRTConnect from the start to any station of the
-    retraction (a goal set), with the dense certificate as its motion
-    validator, so that every path it returns is certified.  ``sampling=False`` stops before OMPL
-    (a quick test of a candidate node).
+    In order: the straight line; the retraction (:data:`RETRACTIONS`), joined
+    to the start by a straight line; OMPL's RRTConnect from the start to any
+    station of the retraction (a goal set), in the :data:`ATTEMPTS` modes;
+    every path is certified before it is returned.  ``sampling=False`` stops
+    before OMPL (a quick test of a candidate node).
     """
     from .insertion import retraction, shortcut, to_start
 
