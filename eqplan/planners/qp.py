@@ -540,13 +540,14 @@ def _first_node_approach(problem, solver, q1, p_t, a_t, bounds, opts, rng):
     the start (:func:`.approach.plan_approach` without sampling).  Otherwise other configurations at
     the same target are sought, from collision-free random seeds (at most :data:`ALTERNATIVES`, each
     with :data:`ALTERNATIVE_BUDGET` Gauss-Newton steps), and the first that such an approach joins to
-    the start is the node.  None: no quick approach; :func:`.approach.check_path` then samples one.
+    the start is the node (not under a tension cap, where the node reached is the one its cables
+    hold).  None: no quick approach; :func:`.approach.check_path` then samples one.
     """
     clear = solver.clear
     target = (p_t, a_t)
     app = plan_approach(problem, clear.body, q1, solver.limits, solver, target, sampling=False)
-    if app.ok:
-        return q1, app
+    if app.ok or solver.tension is not None:  # under a tension cap the node is the held one
+        return q1, app if app.ok else None
     lb, ub = bounds
     search = dataclasses.replace(opts, search_budget=ALTERNATIVE_BUDGET, restarts=0)
     tried = [q1]
