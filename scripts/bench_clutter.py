@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from benchlib import machine, table, write_json
+from benchlib import machine, obstacle, solved, table, write_json
 
 import eqplan
 from eqplan.problem import problem_from_dict
@@ -68,7 +68,7 @@ def random_problem(rng, arm):
     for _ in range(int(rng.integers(2, 7))):
         k = int(rng.integers(3, len(body)))
         ob = obstacle_near(rng, body[k], -0.02)  # 2 cm into the blind body
-        o = _obstacle(ob)
+        o = obstacle(ob)
         scene = Scene((o,), 0.0, False, ARM["link_radius"])
         # clear of the target configuration and of the approach line to it by 2-5 cm
         clear = min(clearance(scene, joint_centres(arm, c)).clearance for c in line)
@@ -80,18 +80,6 @@ def random_problem(rng, arm):
         return problem_from_dict({"arm": ARM, "task": task, "scene": {"margin": MARGIN, "obstacles": obstacles}})
     except eqplan.ProblemError:
         return None
-
-
-def _obstacle(t):
-    from eqplan.problem import _obstacle as parse
-
-    return parse(None, t, 0)
-
-
-def success(traj) -> bool:
-    s = traj.summary
-    ok = s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
-    return bool(ok and traj.plan.status is eqplan.Status.OK and s["min_clearance_m"] >= MARGIN)
 
 
 def main() -> int:
@@ -140,7 +128,7 @@ def main() -> int:
             t.append(traj.solve_time_s)
             method = traj.summary.get("approach", {}).get("method", "none")
             approach[method] = approach.get(method, 0) + 1
-            if success(traj):
+            if solved(traj):
                 ok += 1
             else:
                 s = traj.summary

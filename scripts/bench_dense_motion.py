@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from benchlib import machine, table, write_json
+from benchlib import machine, obstacle, table, write_json
 
 import eqplan
 from eqplan.problem import problem_from_dict
@@ -62,9 +62,7 @@ def make(rng, segments: int, joints: int):
         u /= np.linalg.norm(u)
         radius = float(rng.uniform(0.04, 0.07))
         ob = {"kind": "sphere", "center": (body[j] + (radius - 0.02) * u).tolist(), "radius": radius}
-        from eqplan.problem import _obstacle
-
-        scene = Scene((_obstacle(None, ob, 0),), 0.0, False, 0.015)
+        scene = Scene((obstacle(ob),), 0.0, False, 0.015)
         if min(clearance(scene, b).clearance for b in ref_bodies) >= 0.02:
             obstacles.append(ob)
     if not obstacles:

@@ -35,19 +35,13 @@ from pathlib import Path
 
 import numpy as np
 import openings
-from benchlib import machine, table, write_json
+from benchlib import machine, solved, table, write_json
 
 import eqplan
 from eqplan.planners.approach import failing_lines
 from eqplan.scene import clearance, joint_centres
 
 POS_TOL, DIR_TOL_DEG = 1e-12, 1e-10
-
-
-def solved(traj) -> bool:
-    s = traj.summary
-    ok = s["max_pos_err_m"] <= POS_TOL and s["max_dir_err_deg"] <= DIR_TOL_DEG and s["max_limit_violation_deg"] == 0
-    return bool(ok and traj.plan.status is eqplan.Status.OK and s["min_clearance_m"] >= traj.problem.scene.margin)
 
 
 def reason(traj) -> str:

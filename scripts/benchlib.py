@@ -67,3 +67,20 @@ def write_json(name: str, data: dict) -> Path:
     path = RESULTS / name
     path.write_text(json.dumps(data, indent=2) + "\n")
     return path
+
+
+def obstacle(table: dict):
+    """One ``[[scene.obstacles]]`` table as an :class:`eqplan.scene.Obstacle`, through the problem file's own parser."""
+    from eqplan.problem import _obstacle
+
+    return _obstacle(None, table, 0)
+
+
+def solved(traj) -> bool:
+    """A plan in a scene that keeps every promise: within 1e-12 m and 1e-10 deg on the chain, inside the box,
+    status ``ok``, and the clearance at least the margin at every node and every motion row."""
+    import eqplan
+
+    s = traj.summary
+    ok = s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
+    return bool(ok and traj.plan.status is eqplan.Status.OK and s["min_clearance_m"] >= traj.problem.scene.margin)

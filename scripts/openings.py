@@ -26,6 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchlib import obstacle  # noqa: E402
+
 from eqplan.planners.base import tip_model  # noqa: E402
 from eqplan.problem import problem_from_dict  # noqa: E402
 from eqplan.scene import Obstacle, joint_centres, link_obstacle_distances  # noqa: E402
@@ -107,12 +109,10 @@ def _line(arm, start, q) -> np.ndarray:
 
 def _clearance(scene_obs: list[dict], centres: np.ndarray, r: float) -> float:
     """The least clearance of bodies (S, K+1, 3) from the obstacles (problem-file tables)."""
-    from eqplan.problem import _obstacle
-
     a, b = centres[:, :-1].reshape(-1, 3), centres[:, 1:].reshape(-1, 3)
     best = np.inf
-    for i, t in enumerate(scene_obs):
-        ob: Obstacle = _obstacle("generated", t, i)
+    for t in scene_obs:
+        ob: Obstacle = obstacle(t)
         best = min(best, float((link_obstacle_distances(a, b, ob) - r).min()))
     return best
 

@@ -85,13 +85,7 @@ def retraction(solver, clear, q_node, p, a, cushion: float | None = None, postur
             ):
                 return q0[None]
             q0, first = off, 1
-        solver = _with_margin(solver, margin + cushion)
-    if posture > 0:
-        import copy
-        import dataclasses
-
-        solver = copy.copy(solver)
-        solver.opts = dataclasses.replace(solver.opts, posture_weight=posture)
+    solver = _variant(solver, margin + cushion if cushion > 0 else None, posture if posture > 0 else None)
     stations = slide(solver, q0, p, a, 0.0, LONGEST)
     if first:
         stations = np.vstack([np.asarray(q_node, dtype=float)[None], stations])
@@ -103,12 +97,19 @@ def retraction(solver, clear, q_node, p, a, cushion: float | None = None, postur
 CUSHION = 0.003
 
 
-def _with_margin(solver, margin: float):
-    """A shallow copy of the node solver whose clearance constraint keeps ``margin`` instead."""
+def _variant(solver, margin: float | None, posture: float | None):
+    """The node solver itself, or a shallow copy whose clearance constraint keeps ``margin`` and whose
+    ``posture_weight`` is ``posture`` (each where given)."""
+    if margin is None and posture is None:
+        return solver
     import copy
+    import dataclasses
 
     out = copy.copy(solver)
-    out.clear = solver.clear.with_margin(margin)
+    if margin is not None:
+        out.clear = solver.clear.with_margin(margin)
+    if posture is not None:
+        out.opts = dataclasses.replace(solver.opts, posture_weight=posture)
     return out
 
 
@@ -194,7 +195,7 @@ def to_start(clear, start, stations) -> np.ndarray | None:
     line from the start is certified, then the stations back to the node; None when there is none.
 
     The farthest stations are tried first (they are the likeliest to be out of the opening), every
-    :data:`STRIDE`-th one, then the node itself."""
+    :data:`STRIDE`-th one; the node itself is not (:func:`.approach.plan_approach` tried its line first)."""
     for j in [*range(len(stations) - 1, 0, -STRIDE)]:
         if not failing_lines(clear, np.stack([start, stations[j]])):
             return shortcut(clear, np.vstack([start[None], stations[j::-1]]))
