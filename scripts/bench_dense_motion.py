@@ -1,19 +1,23 @@
 #!/usr/bin/env python3
-"""Cluttered paths of other arms, with a dense motion: does every row keep the margin, and how much
-must the task's timing be slowed?
+"""Cluttered paths and arcs of other arms, with a dense motion: does every row keep the margin, and
+how much must the task's timing be slowed?
 
-For each arm (segments x joints) and seed: a reference joint path (a straight line in the box between
-two random configurations, eased in and out in time, so that its timing needs no slowing: at most
-0.75 of the 30 deg/s default and, at 41 nodes 0.1 s apart, well within 60 deg/s^2) gives 41 targets
-(tip position and direction), feasible by construction;
-three spheres (4-7 cm) are placed 2 cm into the body of the scene-blind ``qp`` plan at random nodes,
-kept only where they stay 2 cm clear of the reference path's bodies.  ``qp`` and ``nlp`` then solve it
-with ``control_period = 0.002`` (every row of ``motion.csv`` measured on the chain).
+Two families of problems per arm (segments x joints), seeded:
 
-Reports per problem and planner: the status, the slowdown factor of the task timing, the least
-clearance over the nodes and over every motion row, and the nodes whose executed curve is not
-certified.  Writes ``results/bench_dense_motion.json`` and prints a table.
-Usage: ``python scripts/bench_dense_motion.py [--per-arm 2] [--seed 7]``.
+* ``path``: a reference joint path (a straight line in the box between two random configurations,
+  eased in and out in time, so that its timing needs no slowing: at most 0.75 of the 30 deg/s default
+  and, at 41 nodes 0.1 s apart, well within 60 deg/s^2) gives 41 targets (tip position and direction),
+  feasible by construction; three spheres (4-7 cm) are placed 2 cm into the body of the scene-blind
+  ``qp`` plan at random nodes, kept only where they stay 2 cm clear of the reference path's bodies.
+* ``arc``: built as ``problems/clutter_arc.toml`` is (:func:`make_arc`): an arc at a constant tip
+  direction, and three 7 cm spheres centred on the scene-blind plan's body.  Not feasible by
+  construction: ``nlp`` needing no slowing there is the reference.
+
+``qp`` and ``nlp`` then solve each with ``control_period = 0.002`` (every row of ``motion.csv``
+measured on the chain).  Reports per problem and planner: the status, the slowdown factor of the
+task timing, the least clearance over the nodes and over every motion row, and the nodes whose
+executed curve is not certified.  Writes ``results/bench_dense_motion.json`` and prints a table.
+Usage: ``python scripts/bench_dense_motion.py [--per-arm 2] [--seed 7] [--family path|arc|both]``.
 """
 
 from __future__ import annotations
@@ -79,17 +83,107 @@ def make(rng, segments: int, joints: int):
         return None
 
 
+def make_arc(rng, segments: int, joints: int):
+    """A cluttered arc built as ``problems/clutter_arc.toml`` is: an arc of the tip at a constant
+    direction near a random pose of the arm (101 nodes 0.1 s apart), planned blind to the scene by
+    ``qp`` (kept only when that plan needs no slowing), then three spheres of 7 cm centred on joint
+    centres of the blind plan's body at random nodes, so that a plan blind to them runs its links
+    through them; spheres within 5 cm of a tip target (a target inside one is not reachable) or that
+    leave the start in collision are drawn again."""
+    arm_t = {
+        "segments": segments,
+        "joints_per_segment": joints,
+        "link_length": 0.1,
+        "joint_limit_deg": 15.0,
+        "link_radius": 0.015,
+    }
+    length = segments * joints * 0.1
+    for _ in range(20):
+        normal = rng.normal(size=3)
+        normal /= np.linalg.norm(normal)
+        radius_vector = np.cross(normal, rng.normal(size=3))
+        radius_vector *= rng.uniform(0.1, 0.3) * length / 3 / np.linalg.norm(radius_vector)
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        centre = np.array([0, 0, 0.55 * length]) + rng.uniform(-0.25, 0.25, 3) * length
+        task = {
+            "kind": "arc",
+            "center": centre.tolist(),
+            "radius_vector": radius_vector.tolist(),
+            "normal": normal.tolist(),
+            "angle_deg": [0.0, float(rng.uniform(60, 120))],
+            "nodes": 101,
+            "node_time": 0.1,
+            "direction": direction.tolist(),
+        }
+        try:
+            bare = problem_from_dict({"arm": arm_t, "task": task})
+        except eqplan.ProblemError:
+            continue
+        blind = eqplan.solve(bare, "qp")
+        if blind.summary["status"] != "ok":
+            continue
+        obstacles = []
+        for k in rng.permutation(np.arange(10, 95)):
+            if len(obstacles) == 3:
+                break
+            body = joint_centres(bare.arm, blind.active[k])
+            j = int(rng.integers(len(body) // 3, len(body) - 2))
+            if np.linalg.norm(bare.targets.positions - body[j], axis=1).min() < 0.07 + 0.05:
+                continue
+            obstacles.append({"kind": "sphere", "center": body[j].tolist(), "radius": 0.07})
+        data = {
+            "arm": arm_t,
+            "task": task,
+            "motion": {"control_period": 0.002},
+            "scene": {"margin": MARGIN, "self_collision": True, "obstacles": obstacles},
+        }
+        try:
+            return problem_from_dict(data, name=f"{segments}x{joints} arc")
+        except eqplan.ProblemError:
+            continue
+    return None
+
+
+FAMILIES = {"path": make, "arc": make_arc}
+
+
+def summary(records: list[dict]) -> dict:
+    """Per family and planner: problems, ``ok`` plans, plans with a collision, the largest slowdown, and
+    the plans needing at most 1.2x where ``nlp``'s plan of the same problem needs none (of how many)."""
+    out = {}
+    nlp_free = {
+        (r["family"], r["arm"], i): r["slowdown"] <= 1.0 + 1e-9 for i, r in enumerate(records) if r["planner"] == "nlp"
+    }
+    for i, r in enumerate(records):
+        empty = {"problems": 0, "ok": 0, "collision": 0, "max_slowdown": 1.0, "of": 0, "n": 0}
+        v = out.setdefault(f"{r['family']}/{r['planner']}", empty)
+        v["problems"] += 1
+        v["ok"] += r["status"] == "ok"
+        v["collision"] += r["status"] == "collision" or r["min_clearance_motion_m"] < MARGIN - 1e-12
+        v["max_slowdown"] = max(v["max_slowdown"], r["slowdown"])
+        j = i + 1 if r["planner"] == "qp" else i  # the nlp record of the same problem follows qp's
+        if nlp_free.get((r["family"], r["arm"], j)):
+            v["of"] += 1
+            v["n"] += r["slowdown"] <= 1.2
+    for v in out.values():
+        v["within_1.2_where_nlp_1"] = f"{v.pop('n')}/{v.pop('of')}"
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-arm", type=int, default=2)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--family", choices=[*FAMILIES, "both"], default="both")
     args = ap.parse_args()
+    families = list(FAMILIES) if args.family == "both" else [args.family]
     rng = np.random.default_rng(args.seed)
     rows, out = [], {"machine": machine(), "problems": []}
-    for segments, joints in ARMS:
+    for (segments, joints), family in ((arm, f) for f in families for arm in ARMS):
         made = 0
         while made < args.per_arm:
-            problem = make(rng, segments, joints)
+            problem = FAMILIES[family](rng, segments, joints)
             if problem is None:
                 continue
             made += 1
@@ -97,6 +191,7 @@ def main() -> int:
                 traj = eqplan.solve(problem, planner)
                 s = traj.summary
                 rec = {
+                    "family": family,
                     "arm": problem.name,
                     "planner": planner,
                     "status": s["status"],
@@ -123,6 +218,7 @@ def main() -> int:
                     ]
                 )
                 print(*rows[-1], flush=True)
+    out["summary"] = summary(out["problems"])
     path = write_json("bench_dense_motion.json", out)
     print(
         table(
@@ -138,6 +234,16 @@ def main() -> int:
                 "planning [s]",
             ],
             rows,
+        )
+    )
+    print()
+    print(
+        table(
+            ["family", "planner", "problems", "ok", "collision", "max slowdown", "<= 1.2x where nlp needs none"],
+            [
+                [f, p, v["problems"], v["ok"], v["collision"], f"{v['max_slowdown']:.3f}", v["within_1.2_where_nlp_1"]]
+                for (f, p), v in ((tuple(k.split("/")), v) for k, v in out["summary"].items())
+            ],
         )
     )
     print(f"wrote {path}")

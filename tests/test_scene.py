@@ -231,6 +231,8 @@ def test_qp_keeps_the_margin_on_the_clutter_arc():
     assert traj.measured.clearance_m.min() >= problem.scene.margin
     assert traj.motion.clearance_m.min() >= problem.scene.margin
     assert s["status"] != "collision"
+    # the nodes as first reached need the task slowed; smoothed over the whole path they need not
+    assert traj.plan.info["smoothing"]["slowdown_before"] > 1.2 and traj.motion.slowdown == 1.0
     blind = eqplan.solve(problem, "qp", scene=False, motion=False)
     assert blind.measured.clearance_m.min() < 0
 
@@ -424,15 +426,15 @@ def test_qp_keeps_the_self_margin_on_an_arm_that_curls_back():
 
 
 def test_nlp_keeps_the_margin_on_the_clutter_arc():
-    """nlp with a constraint per node and near pair: every node to 1e-12 m / 1e-10 deg, in the box,
-    every node and motion sample at least the margin (on the chain)."""
+    """nlp on the clutter arc: every node to 1e-12 m / 1e-10 deg, in the box, every node and motion
+    sample at least the margin (on the chain).  (Whether IPOPT needs clearance constraints here
+    depends on its seed; the test below puts an obstacle where its blind answer goes.)"""
     problem = eqplan.load_problem(CLUTTER)
     traj = eqplan.solve(problem, "nlp")
     assert traj.plan.status is eqplan.Status.OK, traj.plan.message
     s = traj.summary
     assert s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
     assert s["min_clearance_m"] >= problem.scene.margin
-    assert s["attempts"][-1]["clearance_constraints"] > 0
 
 
 @pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])

@@ -68,12 +68,13 @@ class ClearanceConstraint:
         values, _ = self._near(q)
         return not len(values) or values.min() >= self.margin
 
-    def rows(self, q) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """``(G, h)`` with ``G dq <= h`` for the pairs near contact, or ``(None, None)``."""
+    def rows(self, q, damper: float = DAMPER) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``(G, h)`` with ``G dq <= h`` for the pairs near contact, or ``(None, None)``; ``damper``: the
+        fraction of the gap to the margin that the step may close (1: the whole first-order gap)."""
         values, grads = self._near(q)
         if not len(values):
             return None, None
-        return -grads, DAMPER * (values - self.margin)
+        return -grads, damper * (values - self.margin)
 
     def nearest(self, q):
         """The :class:`eqplan.scene.Nearest` pair of ``q``."""

@@ -67,6 +67,7 @@ from .base import Plan, Status, tip_model
 from .insertion import shortcut
 from .options import at_least, check_types, one_of, positive
 from .qp import QPOptions, _NodeSolver, _tangent_basis, plan_qp, prepare_qp, repair_crossings
+from .smoothing import smooth_path
 
 log = logging.getLogger(__name__)
 
@@ -372,12 +373,18 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
     The first node's approach: the straight line or a retraction from it; else the qp seed's approach
     (``seed_approach``, to the seed's first node) continued by the straight line to the NLP's first
     node, where that line is certified; else the sampling planner (:func:`.approach.plan_approach`)."""
-    solver = _NodeSolver(problem, QPOptions(limits=opts.limits, scene=True, tensions=False))
+    qp_opts = QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg, tensions=False)
+    solver = _NodeSolver(problem, qp_opts)
     if plan.status is Status.OK and TensionLimit.of(problem) is None and opts.max_rate is None:
-        # nodes whose executed curve cuts into an obstacle moved off it in the null space (as qp's)
-        flat, moved = repair_crossings(problem, solver, plan.active.reshape(len(plan.active), -1))
+        # IPOPT's least joint motion ignores the timing: where the task's node times cannot be kept, the
+        # path smoothed as qp's is (its timing's own objective); then nodes whose executed curve cuts
+        # into an obstacle moved off it in the null space (as qp's)
+        flat, plan.info["smoothing"] = smooth_path(
+            problem, solver, plan.active.reshape(len(plan.active), -1), qp_opts, first_free=True
+        )
+        flat, moved = repair_crossings(problem, solver, flat)
+        plan.active = flat.reshape(plan.active.shape)
         if moved:
-            plan.active = flat.reshape(plan.active.shape)
             plan.info["repaired_nodes"] = moved
     given = None
     if 0 not in plan.unreachable_nodes:

@@ -55,8 +55,14 @@ every other back-end is called through qpsolvers.
 Constraints come from :mod:`eqplan.constraints` (one definition each, the
 same as ``nlp``'s): the box and the rate limit as bounds on the step, the
 relaxed limit linearised into rows; with a scene, the clearance rows of
-:mod:`.clearance`, and after the nodes the approach from the start and the
-dense checks of the lines between nodes (:mod:`.approach`).
+:mod:`.clearance`.  In a scene a node whose step from the last is more than
+:data:`JUMP` times the step before it is also converged from the last node
+itself, and the nearer answer kept (the predictor would amplify the bend
+of a dodge into an oscillation); after the nodes, the whole path is smoothed
+at once (:mod:`.smoothing`: every node moves in one sparse QP per iteration,
+so that a dodge starts early and consecutive nodes stay on one side of an
+obstacle), then come the approach from the start and the certificate of the
+executed motion between nodes (:mod:`.approach`).
 
 Convergence at singular solutions (the straight arm's tip, a pose at full
 reach, where ``J`` loses rank at the answer): Gauss-Newton converges only
@@ -90,6 +96,7 @@ from .approach import check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .clearance import HALVINGS, ClearanceConstraint
 from .options import at_least, check_types, one_of, positive
+from .smoothing import smooth_path
 
 log = logging.getLogger(__name__)
 
@@ -333,7 +340,7 @@ class _NodeSolver:
             if first:
                 a_eq, b_eq = _task_rows(s, a_t)
                 dq = solve(self.eye, opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
-            if slow and gin is None and self.clear is None and not held:
+            if slow and gin is None and not held:
                 # near a singular answer DAQP's steps lose accuracy (H's condition ~ |J|^2 / lambda):
                 # the exact unconstrained step, where it keeps the bounds
                 try:
@@ -606,6 +613,22 @@ def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> np.ndarra
     return q
 
 
+def _smooth(problem, solver, nodes: np.ndarray, opts: QPOptions, approach):
+    """The nodes smoothed (:func:`.smoothing.smooth_path`), the first node too; when the first node had a
+    quick approach and its new configuration has none, smoothed again with the first node kept.
+    Returns ``(nodes, info, approach of the first node or None)``."""
+    out, info = smooth_path(problem, solver, nodes, opts, first_free=True)
+    if np.array_equal(out[0], nodes[0]) or approach is None:
+        return out, info, approach if np.array_equal(out[0], nodes[0]) else None
+    target = (problem.targets.positions[0], problem.targets.directions[0])
+    moved = plan_approach(problem, solver.clear.body, out[0], solver.limits, solver, target, sampling=False)
+    if moved.ok:
+        return out, info, moved
+    out, info = smooth_path(problem, solver, nodes, opts)
+    info["first_node_kept"] = True  # its approach is the quick one found for it
+    return out, info, approach
+
+
 def repair_crossings(problem, solver, nodes: np.ndarray):
     """Nodes whose executed curve to the next is not certified, moved off the obstacles.
 
@@ -656,61 +679,6 @@ REPAIR_STANDOFFS = (0.005, 0.012, 0.025)
 CONTINUATION = 8
 
 
-def _smoothed(problem, solver, nodes: np.ndarray, opts: QPOptions):
-    """In a scene: the nodes moved, within the task's null space, towards the midpoint of their
-    neighbours until the task's timing needs no slowing (or :data:`SMOOTH_PASSES` passes).
-
-    qp's clearance acts per step, so its dodge of an obstacle comes late and hard: the node sequence
-    bends sharply where it meets one.  Each pass moves every interior node (Gauss-Seidel) by the QP
-    ``min |dq - d|^2 / 2`` with ``d`` the way to its neighbours' midpoint, the task's 5 rows held to
-    first order, the clearance rows and the node's bounds (trust region :data:`SMOOTH_STEP`), then
-    converges it back onto its target to the planner's tolerance with the clearance kept; a node
-    that does not converge stays where it was.  Returns ``(nodes, info)``.
-    """
-    from ..motion.timing import time_task
-
-    settings = problem.motion
-    need = time_task(nodes, problem.node_time, settings).slowdown
-    info = {"slowdown_before": need, "passes": 0}
-    if need <= 1.0 + 1e-9 or len(nodes) < 3:
-        info["slowdown_after"] = need
-        return nodes, info
-    tg = problem.targets
-    lb, ub = solver.limits.lb, solver.limits.ub
-    tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
-    q = nodes.copy()
-    n = q.shape[1]
-    for _ in range(SMOOTH_PASSES):
-        info["passes"] += 1
-        for k in range(1, len(q) - 1):
-            p_t, a_t = tg.positions[k], tg.directions[k]
-            d = SMOOTH_RELAX * (0.5 * (q[k - 1] + q[k + 1]) - q[k])
-            rows, rhs = solver.task_rows(q[k], p_t, a_t)
-            gin, hin = solver.linear_rows(q[k])
-            dlb = np.maximum(lb - q[k], -SMOOTH_STEP)
-            dub = np.minimum(ub - q[k], SMOOTH_STEP)
-            dq = solver.qp(np.eye(n), -d, dlb, dub, gin, hin, rows, rhs)
-            if dq is None:
-                continue
-            q2, ok = solver.converge(
-                solver._inside(q[k] + dq, lb, ub), p_t, a_t, (lb, ub), posture=False, max_iter=opts.max_iter, **tol
-            )[:2]
-            if ok and solver.clear.free(q2):
-                q[k] = q2
-        need = time_task(q, problem.node_time, settings).slowdown
-        if need <= 1.0 + 1e-9:
-            break
-    info["slowdown_after"] = need
-    return q, info
-
-
-#: Passes of :func:`_smoothed` at most, and its trust region per node and pass [rad].
-SMOOTH_PASSES = 30
-SMOOTH_STEP = 0.05
-#: Over-relaxation of each move towards the midpoint (successive over-relaxation converges faster).
-SMOOTH_RELAX = 1.7
-
-
 #: Other configurations of the first node tried when its own has no quick approach, and the
 #: Gauss-Newton steps of each search.
 ALTERNATIVES = 12
@@ -719,6 +687,20 @@ ALTERNATIVE_BUDGET = 300
 
 #: Random draws for one collision-free restart before that restart is skipped.
 RESTART_DRAWS = 50
+
+
+def _jumped(q1, q, history: list, k: int) -> bool:
+    """Whether node ``k`` at ``q1`` moved from the last node ``q`` by more than :data:`JUMP` times the step
+    before it (plus :data:`JUMP_FLOOR`)."""
+    if len(history) < 2 or history[-1][0] != k - 1 or history[-2][0] != k - 2:
+        return False
+    before = float(np.abs(history[-1][1] - history[-2][1]).max())
+    return float(np.abs(q1 - q).max()) > JUMP * before + JUMP_FLOOR
+
+
+#: A node's step that is this many times the step before it (plus the floor [rad]) is a jump.
+JUMP = 2.0
+JUMP_FLOOR = 1e-3
 
 
 def _extrapolate(history: list, k: int, degree: int):
@@ -796,6 +778,13 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             guess = q  # a predicted start in collision: from the last node reached, which is free
         posture = k > 0 and opts.posture_weight > 0
         q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=posture, max_iter=opts.max_iter, **tol)
+        if ok and solver.clear is not None and guess is not q and _jumped(q1, q, history, k):
+            # in a scene the clearance rows bend the node sequence, and the polynomial predictor amplifies
+            # a bend into an oscillation: from the last node itself, and the answer nearer to it
+            q2, ok2, it2 = solver.converge(q, p_t, a_t, (lb, ub), posture=posture, max_iter=opts.max_iter, **tol)[:3]
+            it += it2
+            if ok2 and np.abs(q2 - q).max() < np.abs(q1 - q).max():
+                q1 = q2
         if ok:
             strategies["direct"] += 1
         else:
@@ -830,7 +819,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
     info: dict = {}
     if solver.clear is not None and not unreachable and solver.tension is None and not solver.limits.coupled:
-        out, info["smoothing"] = _smoothed(problem, solver, out, opts)
+        out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
     approach, crossing, no_approach = None, [], ""
     if solver.clear is not None and with_path:

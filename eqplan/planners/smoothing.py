@@ -1,0 +1,287 @@
+"""Whole-path smoothing in a scene: every node moved at once, one sparse QP per iteration.
+
+``qp`` reaches its nodes one after another and its clearance acts within each node's own steps, so
+its dodge of an obstacle comes when the obstacle is met, late and hard, and a node found by a search
+may sit on the other side of an obstacle from its neighbours; ``nlp``'s least joint motion ignores
+the timing.  This stage anticipates over the whole path: each iteration (sequential quadratic
+programming) moves the nodes ``k >= f`` (``f = 1``: the first node, whose approach is planned,
+stays; ``f = 0``: it moves too) by the QP in the moves ``dq``
+
+    min   1/K |W (q + dq)|^2  +  PENALTY * sum(s)
+    s.t.  A_k dq_k = b_k                      the tip task, linearised (5 rows a node)
+          G_k dq_k <= h_k                     each node's own rows (qp's damped clearance): hard
+          G_j dq_(j) <= c_j - m' + s_j, s >= 0  every watched sample j, over the cushioned margin
+                                              m' = margin + CUSHION: soft, an exact penalty
+          box, and the trust region |dq_k| <= step
+
+where ``W q`` are the rates and accelerations that the task timing needs, as fractions of the
+limits: first differences over ``v T`` and second differences over ``a T^2`` (at rest at both
+ends, :data:`REST`), plus, with ``f = 0``, a light pull of the first node towards the start.  The
+watched samples are the moving nodes and :data:`FRACTIONS` of every piece of the curve that the
+motion executes (:class:`eqplan.motion.timing.ExecutedCurve`), each moving with its piece's two
+nodes (the chord's weights, to first order): a piece that cuts into an obstacle is pushed off it, so
+consecutive nodes stay on one side of it.
+
+After the QP every node is converged back onto its target to the planner's tolerance with its exact
+clearance at least the margin (a node for which that fails tries half its move, then stays); the
+iteration is kept only when the merit (the objective, plus :data:`PENALTY` times each sample's depth
+below the cushioned margin) falls, else shorter moves and then a smaller trust region are tried.
+The smoothing ends when the task timing needs no slowing and every sample keeps the margin, or when
+it stalls.  The QPs are solved by Clarabel (an interior-point method, through ``qpsolvers``) on
+sparse matrices; OSQP was measured to stall on them.  No promise rests on the QP: every node is
+checked exactly, and the executed curve is certified afterwards (:func:`.approach.check_path`).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import qpsolvers
+import scipy.sparse as sp
+
+log = logging.getLogger(__name__)
+
+#: SQP iterations at most (accepted or refused).
+ITERATIONS = 30
+#: Initial trust region of one iteration, per angle [rad]; halved when an iteration does not lower
+#: the merit, doubled (up to :data:`MAX_STEP`) after one that does; the smoothing ends below
+#: :data:`MIN_STEP`, or when an iteration lowers the merit by less than the fraction :data:`STALL`.
+STEP = 0.04
+MAX_STEP = 0.16
+MIN_STEP = 0.0025
+STALL = 1e-3
+#: Exact penalty of a watched sample below the cushioned margin, per metre (the objective is a mean
+#: of squared fractions of the limits).
+PENALTY = 1e4
+#: The rows keep this much over the margin [m], so that the motion next to a node can be certified
+#: (the certificate's Lipschitz bound cannot certify a curve that touches the margin).
+CUSHION = 3e-3
+#: Weight of the first node's offset from the start (``first_free``), relative to a step between
+#: nodes: a light pull (the approach covers the offset, at its own pace).
+START = 0.1
+#: The acceleration out of rest at the first node (and into rest at the last) per unit of the first
+#: (last) step over ``T^2``: a cubic Hermite piece from slope 0 to the chord's slope.
+REST = 4.0
+#: Points of each piece of the executed curve (fractions of it) whose clearance is watched.
+FRACTIONS = np.array([0.25, 0.5, 0.75])
+#: Fractions of an iteration's moves tried in turn, until every node converges back onto its target
+#: with its clearance and the merit falls (else the trust region is halved).
+LINE_SEARCH = (1.0, 0.5, 0.25)
+#: Halvings of one node's move that fails before the node stays where it was.
+NODE_HALVINGS = 2
+#: Gauss-Newton steps at most that bring a moved node back onto its target (near a singular answer
+#: the convergence is only linear).
+CONVERGE_STEPS = 100
+
+
+def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = False) -> tuple[np.ndarray, dict]:
+    """``nodes`` (K, 2N) smoothed as the module says; returns ``(nodes, info)``.
+
+    first_free: the first node moves too, pulled lightly towards the start (:data:`START`): its
+    approach must then be planned for the node returned.
+    """
+    from ..motion.timing import time_task
+
+    settings, node_time = problem.motion, problem.node_time
+
+    def slowdown(q):
+        return time_task(q, node_time, settings).slowdown
+
+    tg = problem.targets
+    # each node's rate and acceleration as fractions of the limits, at the task's own node times
+    rates = (1.0 / (settings.max_velocity * node_time), 1.0 / (settings.max_acceleration * node_time**2))
+    start = problem.start.reshape(-1) if first_free else None
+    path = _Path(problem, solver, start, rates)
+    q, merit = nodes.copy(), path.merit(nodes)
+    info = {"slowdown_before": slowdown(q), "merit_before": merit, "iterations": 0, "accepted": 0}
+    done = info["slowdown_before"] <= 1.0 and path.clear_enough(q)
+    if len(nodes) <= path.first or done:
+        info["slowdown_after"] = info["slowdown_before"]
+        return q, info
+    lb, ub = solver.limits.lb, solver.limits.ub
+    tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    step = STEP
+    for _ in range(ITERATIONS):
+        if step < MIN_STEP:
+            break
+        info["iterations"] += 1
+        dq = path.step(q, step, lb, ub)
+        if dq is None:
+            step *= 0.5
+            continue
+        for scale in LINE_SEARCH:
+            trial = _moved(solver, q, scale * dq, path.first, tg, (lb, ub), tol)
+            new = path.merit(trial)
+            log.debug("smoothing: step %.3g rad x %g, merit %.6g -> %.6g", step, scale, merit, new)
+            if new < merit - 1e-9 * merit:
+                break
+        else:
+            step *= 0.5
+            continue
+        q, merit, gain = trial, new, (merit - new) / merit
+        info["accepted"] += 1
+        if gain < STALL or (slowdown(q) <= 1.0 and path.clear_enough(q)):
+            break
+        step = min(2 * step, MAX_STEP)
+    info["merit_after"] = merit
+    info["slowdown_after"] = slowdown(q)
+    return q, info
+
+
+class _Path:
+    """The QP of one iteration and the merit it lowers, for one problem's nodes."""
+
+    def __init__(self, problem, solver, start, rates: tuple[float, float]):
+        nodes, dof = problem.targets.nodes, problem.arm.dof
+        self.solver, self.targets, self.start = solver, problem.targets, start
+        self.settings, self.node_time, self.box = problem.motion, problem.node_time, problem.arm.joint_limit
+        self.first = 1 if start is None else 0  # the first node that moves
+        self.nodes, self.dof = nodes, dof
+        self.cushioned = solver.clear.with_margin(solver.clear.margin + CUSHION)
+        self.m = (nodes - self.first) * dof
+        self.w1 = START * rates[0]
+        self.ops = _operators(nodes, dof, start is not None, rates)  # (K', K n): the motion's rows
+        moving = self.ops[:, self.first * dof :]
+        self.p = (moving.T @ moving).tocsc()
+        self.moving = moving.T.tocsr()
+
+    def _rows(self, q: np.ndarray) -> np.ndarray:
+        """The motion's rows at ``q``: the scaled rates and accelerations whose squares are summed."""
+        out = self.ops @ q.reshape(-1)
+        if self.start is not None:  # the first node's offset from the start
+            out[: self.dof] -= self.start * self.w1
+        return out
+
+    def _samples(self, q: np.ndarray) -> tuple[np.ndarray, list]:
+        """The configurations whose clearance the rows and the merit watch: every moving node, and
+        :data:`FRACTIONS` of every piece of the curve that the motion executes between nodes
+        (:class:`eqplan.motion.timing.ExecutedCurve`); with, for each, the nodes it moves with and
+        their weights (the chord's, to first order)."""
+        from ..motion.timing import ExecutedCurve
+
+        curve = ExecutedCurve(q, self.settings, self.node_time, self.box)
+        pieces = np.repeat(np.arange(len(q) - 1), len(FRACTIONS))
+        fracs = np.tile(FRACTIONS, len(q) - 1)
+        configs = np.vstack([q[self.first :], curve.at(pieces, fracs)]) if len(q) > 1 else q[self.first :]
+        weights = [((k, 1.0),) for k in range(self.first, len(q))]
+        weights += [((int(i), 1.0 - t), (int(i) + 1, float(t))) for i, t in zip(pieces, fracs, strict=True)]
+        return configs, weights
+
+    def _depths(self, q: np.ndarray) -> np.ndarray:
+        """How far each sample of :meth:`_samples` is below the margin itself [m] (0: not)."""
+        body = self.solver.clear.body
+        c = body.along(body.body.centres(self._samples(q)[0]), body.margin)
+        return np.where(np.isfinite(c), np.maximum(body.margin - c, 0.0), 0.0)
+
+    def merit(self, q: np.ndarray) -> float:
+        """The joint motion plus :data:`PENALTY` times the depths of :meth:`_depths` (the cushion is only
+        the rows' aim: the executed curve moves with its nodes nonlinearly, so the samples' clearance
+        within the cushion is not what the rows predict)."""
+        return float(np.sum(self._rows(q) ** 2) / self.nodes + PENALTY * self._depths(q).sum())
+
+    def clear_enough(self, q: np.ndarray) -> bool:
+        """Whether every sample keeps the margin."""
+        return not self._depths(q).any()
+
+    def step(self, q: np.ndarray, step: float, lb, ub):
+        """The moves (K - first, 2N) of the moving nodes that the QP asks for, or None."""
+        solver, tg, kk, n, m, f = self.solver, self.targets, self.nodes, self.dof, self.m, self.first
+        a_rows, b_rows, hard, hard_h, soft, soft_h = [], [], [], [], [], []
+        for k in range(f, kk):
+            rows, rhs = solver.task_rows(q[k], tg.positions[k], tg.directions[k])
+            a_rows.append((len(b_rows) * 5, k - f, rows))
+            b_rows.append(rhs)
+            gl, hl = solver.linear_rows(q[k])  # the node's own rows (qp's clearance, the relaxed limit): hard
+            if gl is not None:
+                hard.append((sum(map(len, hard_h)), k - f, gl))
+                hard_h.append(hl)
+        # every sample (nodes and points of the executed curve): its clearance rows, over the cushioned
+        # margin, softly
+        for config, weights in zip(*self._samples(q), strict=True):
+            gc, hc = self.cushioned.rows(config, damper=1.0)  # the whole gap: the penalty decides
+            if gc is None:
+                continue
+            r0 = sum(map(len, soft_h))
+            soft.extend((r0, j - f, w * gc) for j, w in weights if j >= f)
+            soft_h.append(hc)
+        ns = sum(map(len, soft_h))
+        width = m + ns
+        x_lb = np.concatenate([np.maximum(lb - q[f:], -step).reshape(-1), np.zeros(ns)])
+        x_ub = np.concatenate([np.minimum(ub - q[f:], step).reshape(-1), np.full(ns, np.inf)])
+        p = self.p / self.nodes
+        p_mat = sp.block_diag([p, sp.eye(ns) * 1e-9], format="csc") if ns else p
+        q_vec = np.concatenate([self.moving @ self._rows(q) / self.nodes, np.full(ns, PENALTY)])
+        a_mat = _stacked(a_rows, 5 * len(b_rows), n, width).tocsc()
+        g_parts = []
+        if hard:
+            g_parts.append(_stacked(hard, sum(map(len, hard_h)), n, width))
+        if ns:
+            slack = sp.hstack([sp.csr_matrix((ns, m)), sp.eye(ns)]).tocsr()
+            g_parts.append(_stacked(soft, ns, n, width) - slack)
+        g_mat = sp.vstack(g_parts).tocsc() if g_parts else None
+        h_vec = np.concatenate(hard_h + soft_h) if g_parts else None
+        problem = qpsolvers.Problem(p_mat, q_vec, g_mat, h_vec, a_mat, np.concatenate(b_rows), x_lb, x_ub)
+        solution = qpsolvers.solve_problem(problem, solver="clarabel")
+        x = solution.x if solution.found else None
+        if x is None:
+            info = solution.extras.get("info")
+            log.debug("smoothing: Clarabel: %s", getattr(info, "status", "?"))
+        return None if x is None else x[:m].reshape(kk - f, n)
+
+
+def _operators(nodes: int, dof: int, from_start: bool, rates: tuple[float, float]):
+    """The rows (sparse, acting on every node's angles) whose squares make the joint motion: the
+    first differences over ``v T`` and the second differences over ``a T^2`` (each node's rate and
+    acceleration as fractions of their limits), at rest at both ends; ``from_start``: the first
+    node's offset from the start too (the caller subtracts the start)."""
+    w1, w2 = rates
+    d1 = sp.eye(nodes - 1, nodes, k=1) - sp.eye(nodes - 1, nodes)
+    d2 = sp.lil_matrix((nodes, nodes))
+    for k in range(1, nodes - 1):
+        d2[k, k - 1], d2[k, k], d2[k, k + 1] = 1.0, -2.0, 1.0
+    # at rest at both ends: the Hermite curve out of rest at node 0 towards a node 1 passed at the
+    # chord's rate accelerates at 4 (q_1 - q_0) / T^2 (and so into the last node)
+    if nodes > 1:
+        d2[0, 0], d2[0, 1] = -REST, REST
+        d2[nodes - 1, nodes - 2], d2[nodes - 1, nodes - 1] = REST, -REST
+    parts = [w1 * d1, w2 * d2.tocsr()]
+    if from_start:
+        parts.insert(0, START * w1 * sp.eye(1, nodes))
+    return sp.kron(sp.vstack(parts), sp.eye(dof), format="csr")
+
+
+def _stacked(parts: list, height: int, n: int, width: int):
+    """A sparse (height, width) matrix with the blocks ``[(first row, moving node j, block (r, n)), ...]``
+    (blocks on the same rows add up)."""
+    if not parts:
+        return sp.csr_matrix((height, width))
+    ii, jj, vv = [], [], []
+    for r0, k, block in parts:
+        r, c = np.indices(block.shape)
+        ii.append((r0 + r).ravel())
+        jj.append((k * n + c).ravel())
+        vv.append(block.ravel())
+    return sp.csr_matrix((np.concatenate(vv), (np.concatenate(ii), np.concatenate(jj))), shape=(height, width))
+
+
+def _moved(solver, q, dq, first: int, targets, bounds, tol):
+    """Every node ``k >= first`` of ``q`` moved by ``dq[k - first]`` and converged back onto its target
+    with its clearance kept; a node for which that fails is tried with its move halved
+    (:data:`NODE_HALVINGS` times), then stays where it was."""
+    lb, ub = bounds
+    out = q.copy()
+    for k in range(first, len(q)):
+        p_t, a_t = targets.positions[k], targets.directions[k]
+        step = dq[k - first]
+        for _ in range(NODE_HALVINGS + 1):
+            q_try = solver._inside(q[k] + step, lb, ub)
+            if solver.clear.free(q_try):
+                q2, ok = solver.converge(q_try, p_t, a_t, bounds, posture=False, max_iter=CONVERGE_STEPS, **tol)[:2]
+                if ok and solver.clear.free(q2):
+                    out[k] = q2
+                    break
+            step = 0.5 * step
+        else:
+            log.debug("smoothing: node %d stays", k)
+    return out

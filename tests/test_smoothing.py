@@ -1,0 +1,74 @@
+"""The whole-path smoothing in a scene (:mod:`eqplan.planners.smoothing`): its objective's rows, and
+what it promises of the nodes it returns."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import eqplan
+from eqplan.motion.timing import time_task
+from eqplan.planners.qp import QPOptions, _NodeSolver
+from eqplan.planners.smoothing import REST, START, _operators, smooth_path
+
+from .conftest import ROOT
+
+CLUTTER = ROOT / "problems" / "clutter_arc.toml"
+
+
+def test_the_motion_rows_are_the_scaled_rates_and_accelerations():
+    """Known answers: on a ramp ``q_k = c k`` every first difference is ``w1 c`` and every interior
+    second difference 0; the ends, at rest, accelerate by ``REST c w2`` (a cubic Hermite piece from
+    slope 0 to the chord's slope: ``4 c / T^2``); ``from_start`` adds the first node's row ``START w1``.
+    Exact to round-off (1e-12 on values of order 10)."""
+    nodes, dof, c = 6, 2, np.array([0.3, -0.7])
+    w1, w2 = 2.0, 5.0
+    ramp = (np.arange(nodes)[:, None] * c).reshape(-1)
+    rows = (_operators(nodes, dof, False, (w1, w2)) @ ramp).reshape(-1, dof)
+    assert rows.shape == (nodes - 1 + nodes, dof)
+    np.testing.assert_allclose(rows[: nodes - 1], np.tile(w1 * c, (nodes - 1, 1)), atol=1e-12)
+    second = rows[nodes - 1 :]
+    np.testing.assert_allclose(second[1:-1], 0.0, atol=1e-12)
+    np.testing.assert_allclose(second[0], REST * w2 * c, atol=1e-12)
+    np.testing.assert_allclose(second[-1], -REST * w2 * c, atol=1e-12)
+    with_start = (_operators(nodes, dof, True, (w1, w2)) @ ramp).reshape(-1, dof)
+    np.testing.assert_allclose(with_start[0], START * w1 * ramp[:dof], atol=1e-12)
+    np.testing.assert_allclose(with_start[1:], rows, atol=1e-12)
+
+
+def test_smoothing_a_jerky_path_keeps_every_promise_and_removes_the_slowdown():
+    """qp's clutter-arc nodes, shaken within the task's null space (every interior node pushed by a
+    seeded random 0.03 rad and converged back onto its target, kept where it stays collision-free), need
+    the task slowed; smoothed, every moved node is on its target to the planner's tolerance
+    (1e-12 m, 1e-10 deg: the tolerance the planner promises), inside the box, at least the margin
+    (exactly, with the planner's own check), the first node is where it was, and the timing needs no
+    slowing."""
+    problem = eqplan.load_problem(CLUTTER)
+    opts = QPOptions()
+    solver = _NodeSolver(problem, opts)
+    nodes = eqplan.solve(problem, "qp", motion=False).active.reshape(problem.targets.nodes, -1)
+    rng = np.random.default_rng(3)
+    tg, lb, ub = problem.targets, solver.limits.lb, solver.limits.ub
+    shaken = nodes.copy()
+    for k in range(1, len(nodes) - 1):
+        q, ok = solver.converge(
+            np.clip(nodes[k] + rng.uniform(-0.03, 0.03, nodes.shape[1]), lb, ub),
+            tg.positions[k],
+            tg.directions[k],
+            (lb, ub),
+            posture=False,
+            max_iter=100,
+            pos_tol=0.5e-12,
+            dir_tol=solver.dir_tol * 0.5,
+        )[:2]
+        if ok and solver.clear.free(q):
+            shaken[k] = q
+    assert time_task(shaken, problem.node_time, problem.motion).slowdown > 1.2
+    out, info = smooth_path(problem, solver, shaken, opts)
+    assert info["slowdown_after"] <= 1.0 and info["merit_after"] < info["merit_before"]
+    assert time_task(out, problem.node_time, problem.motion).slowdown <= 1.0
+    np.testing.assert_array_equal(out[0], shaken[0])
+    assert np.all(out >= lb) and np.all(out <= ub)
+    for k in range(len(out)):
+        s = solver.model(out[k], tg.positions[k], tg.directions[k])
+        assert s.pos_err <= 1e-12 and np.degrees(s.dir_err) <= 1e-10
+        assert solver.clear.nearest(out[k]).clearance >= problem.scene.margin
