@@ -35,14 +35,19 @@ ARMS = ((4, 5), (3, 6), (6, 4), (5, 6))
 MARGIN = 0.01
 
 
-def make(rng, segments: int, joints: int):
-    arm_t = {
+def _arm(segments: int, joints: int) -> dict:
+    """The ``[arm]`` table of a segments x joints arm: 10 cm links, 15 deg box, 1.5 cm link radius."""
+    return {
         "segments": segments,
         "joints_per_segment": joints,
         "link_length": 0.1,
         "joint_limit_deg": 15.0,
         "link_radius": 0.015,
     }
+
+
+def make(rng, segments: int, joints: int):
+    arm_t = _arm(segments, joints)
     lim = np.radians(15.0)
     base = problem_from_dict(
         {"arm": arm_t, "task": {"kind": "waypoints", "points": [[0, 0, 1.0]], "direction": [0, 0, 1], "node_time": 0.1}}
@@ -90,13 +95,7 @@ def make_arc(rng, segments: int, joints: int):
     centres of the blind plan's body at random nodes, so that a plan blind to them runs its links
     through them; spheres within 5 cm of a tip target (a target inside one is not reachable) or that
     leave the start in collision are drawn again."""
-    arm_t = {
-        "segments": segments,
-        "joints_per_segment": joints,
-        "link_length": 0.1,
-        "joint_limit_deg": 15.0,
-        "link_radius": 0.015,
-    }
+    arm_t = _arm(segments, joints)
     length = segments * joints * 0.1
     for _ in range(20):
         normal = rng.normal(size=3)
@@ -149,7 +148,8 @@ FAMILIES = {"path": make, "arc": make_arc}
 
 
 def summary(records: list[dict]) -> dict:
-    """Per family and planner: problems, ``ok`` plans, plans with a collision, the largest slowdown, and
+    """Per family and planner: problems, ``ok`` plans, plans with a collision (status ``collision``, or
+    ``ok`` with a motion row below the margin), the largest slowdown, and
     the plans needing at most 1.2x where ``nlp``'s plan of the same problem needs none (of how many)."""
     out = {}
     nlp_free = {
@@ -160,7 +160,9 @@ def summary(records: list[dict]) -> dict:
         v = out.setdefault(f"{r['family']}/{r['planner']}", empty)
         v["problems"] += 1
         v["ok"] += r["status"] == "ok"
-        v["collision"] += r["status"] == "collision" or r["min_clearance_motion_m"] < MARGIN - 1e-12
+        # a plan that reached every node and still has a motion row below the margin (an unreachable
+        # plan's rows are not a motion to run)
+        v["collision"] += r["status"] == "collision" or (r["status"] == "ok" and r["min_clearance_motion_m"] < MARGIN)
         v["max_slowdown"] = max(v["max_slowdown"], r["slowdown"])
         j = i + 1 if r["planner"] == "qp" else i  # the nlp record of the same problem follows qp's
         if nlp_free.get((r["family"], r["arm"], j)):

@@ -16,13 +16,15 @@ CLUTTER = ROOT / "problems" / "clutter_arc.toml"
 
 
 def test_the_motion_rows_are_the_scaled_rates_and_accelerations():
-    """Known answers: on a ramp ``q_k = c k`` every first difference is ``w1 c`` and every interior
+    """Known answers: on a ramp ``q_k = q_0 + c k`` every first difference is ``w1 c`` and every interior
     second difference 0; the ends, at rest, accelerate by ``REST c w2`` (a cubic Hermite piece from
-    slope 0 to the chord's slope: ``4 c / T^2``); ``from_start`` adds the first node's row ``START w1``.
+    slope 0 to the chord's slope: ``4 c / T^2``); ``from_start`` adds the first node's row ``START w1 q_0``
+(the caller subtracts the start's).
     Exact to round-off (1e-12 on values of order 10)."""
     nodes, dof, c = 6, 2, np.array([0.3, -0.7])
     w1, w2 = 2.0, 5.0
-    ramp = (np.arange(nodes)[:, None] * c).reshape(-1)
+    q0 = np.array([0.1, 0.2])
+    ramp = (q0 + np.arange(nodes)[:, None] * c).reshape(-1)
     rows = (_operators(nodes, dof, False, (w1, w2)) @ ramp).reshape(-1, dof)
     assert rows.shape == (nodes - 1 + nodes, dof)
     np.testing.assert_allclose(rows[: nodes - 1], np.tile(w1 * c, (nodes - 1, 1)), atol=1e-12)
@@ -31,7 +33,7 @@ def test_the_motion_rows_are_the_scaled_rates_and_accelerations():
     np.testing.assert_allclose(second[0], REST * w2 * c, atol=1e-12)
     np.testing.assert_allclose(second[-1], -REST * w2 * c, atol=1e-12)
     with_start = (_operators(nodes, dof, True, (w1, w2)) @ ramp).reshape(-1, dof)
-    np.testing.assert_allclose(with_start[0], START * w1 * ramp[:dof], atol=1e-12)
+    np.testing.assert_allclose(with_start[0], START * w1 * q0, atol=1e-12)
     np.testing.assert_allclose(with_start[1:], rows, atol=1e-12)
 
 

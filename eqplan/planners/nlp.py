@@ -67,7 +67,7 @@ from .base import Plan, Status, tip_model
 from .insertion import shortcut
 from .options import at_least, check_types, one_of, positive
 from .qp import QPOptions, _NodeSolver, _tangent_basis, plan_qp, prepare_qp, repair_crossings
-from .smoothing import smooth_path
+from .smoothing import smooth_with_first
 
 log = logging.getLogger(__name__)
 
@@ -368,35 +368,36 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
 
 
 def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_approach=None) -> None:
-    """The approach to the first node and the dense checks of the lines between nodes, into ``plan``.
+    """The nodes smoothed (timing, clearance between nodes), the approach to the first node and the
+    certificate of the executed curve between nodes, into ``plan``.
 
     The first node's approach: the straight line or a retraction from it; else the qp seed's approach
     (``seed_approach``, to the seed's first node) continued by the straight line to the NLP's first
     node, where that line is certified; else the sampling planner (:func:`.approach.plan_approach`)."""
     qp_opts = QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg, tensions=False)
     solver = _NodeSolver(problem, qp_opts)
+    given = None
     if plan.status is Status.OK and TensionLimit.of(problem) is None and opts.max_rate is None:
         # IPOPT's least joint motion ignores the timing: where the task's node times cannot be kept, the
-        # path smoothed as qp's is (its timing's own objective); then nodes whose executed curve cuts
-        # into an obstacle moved off it in the null space (as qp's)
-        flat, plan.info["smoothing"] = smooth_path(
-            problem, solver, plan.active.reshape(len(plan.active), -1), qp_opts, first_free=True
+        # path smoothed as qp's is (its timing's own objective), the first node too unless that loses
+        # the quick approach it had; then nodes whose executed curve cuts into an obstacle moved off it
+        # in the null space (as qp's)
+        flat = plan.active.reshape(len(plan.active), -1)
+
+        def quick(q0):
+            return _quick_approach(problem, body, solver, q0, seed_approach)
+
+        smooth, plan.info["smoothing"], given = smooth_with_first(
+            problem, solver, flat, qp_opts, quick, lambda: quick(flat[0]) is not None
         )
-        flat, moved = repair_crossings(problem, solver, flat)
+        flat, moved = repair_crossings(problem, solver, smooth)
         plan.active = flat.reshape(plan.active.shape)
         if moved:
             plan.info["repaired_nodes"] = moved
-    given = None
-    if 0 not in plan.unreachable_nodes:
-        first = plan.active[0].reshape(-1)
-        target = (problem.targets.positions[0], problem.targets.directions[0])
-        given = plan_approach(problem, body, first, solver.limits, solver, target, sampling=False)
-        if not given.ok and seed_approach is not None:
-            way = np.vstack([np.asarray(seed_approach, dtype=float).reshape(len(seed_approach), -1), first[None]])
-            if not failing_lines(body, way[-2:]):
-                given = Approach(shortcut(body, way).reshape(-1, problem.arm.segments, 2), "qp seed's approach")
-        if not given.ok:
+        if given is not None and not np.array_equal(flat[0], given.waypoints[-1].reshape(-1)):
             given = None
+    if given is None and 0 not in plan.unreachable_nodes:
+        given = _quick_approach(problem, body, solver, plan.active[0].reshape(-1), seed_approach)
     checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver, given)
     plan.approach = checked.approach
     plan.info.update(checked.info)
@@ -407,6 +408,21 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
     elif checked.crossing and plan.status is Status.OK:
         plan.status = Status.COLLISION
         plan.message = f"the line from node {checked.crossing[0]} to the next breaks the margin; " + plan.message
+
+
+def _quick_approach(problem: Problem, body, solver, first: np.ndarray, seed_approach) -> Approach | None:
+    """The first node's approach without sampling: the straight line or a retraction from it; else the
+    qp seed's approach (``seed_approach``, to the seed's first node) continued by the straight line to
+    ``first``, where that line is certified; else None."""
+    target = (problem.targets.positions[0], problem.targets.directions[0])
+    found = plan_approach(problem, body, first, solver.limits, solver, target, sampling=False)
+    if found.ok:
+        return found
+    if seed_approach is not None:
+        way = np.vstack([np.asarray(seed_approach, dtype=float).reshape(len(seed_approach), -1), first[None]])
+        if not failing_lines(body, way[-2:]):
+            return Approach(shortcut(body, way).reshape(-1, problem.arm.segments, 2), "qp seed's approach")
+    return None
 
 
 def _subproblem(problem: Problem, keep: list[int]) -> Problem:

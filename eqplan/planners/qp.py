@@ -96,7 +96,7 @@ from .approach import check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .clearance import HALVINGS, ClearanceConstraint
 from .options import at_least, check_types, one_of, positive
-from .smoothing import smooth_path
+from .smoothing import smooth_with_first
 
 log = logging.getLogger(__name__)
 
@@ -614,19 +614,17 @@ def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> np.ndarra
 
 
 def _smooth(problem, solver, nodes: np.ndarray, opts: QPOptions, approach):
-    """The nodes smoothed (:func:`.smoothing.smooth_path`), the first node too; when the first node had a
-    quick approach and its new configuration has none, smoothed again with the first node kept.
-    Returns ``(nodes, info, approach of the first node or None)``."""
-    out, info = smooth_path(problem, solver, nodes, opts, first_free=True)
-    if np.array_equal(out[0], nodes[0]) or approach is None:
-        return out, info, approach if np.array_equal(out[0], nodes[0]) else None
+    """The nodes smoothed, the first node too unless its quick approach is lost
+    (:func:`.smoothing.smooth_with_first`).  Returns ``(nodes, info, approach of the first node or
+    None)``."""
     target = (problem.targets.positions[0], problem.targets.directions[0])
-    moved = plan_approach(problem, solver.clear.body, out[0], solver.limits, solver, target, sampling=False)
-    if moved.ok:
-        return out, info, moved
-    out, info = smooth_path(problem, solver, nodes, opts)
-    info["first_node_kept"] = True  # its approach is the quick one found for it
-    return out, info, approach
+
+    def quick(q0):
+        found = plan_approach(problem, solver.clear.body, q0, solver.limits, solver, target, sampling=False)
+        return found if found.ok else None
+
+    out, info, moved = smooth_with_first(problem, solver, nodes, opts, quick, lambda: approach is not None)
+    return out, info, moved if not np.array_equal(out[0], nodes[0]) else approach
 
 
 def repair_crossings(problem, solver, nodes: np.ndarray):

@@ -129,6 +129,25 @@ def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = 
     return q, info
 
 
+def smooth_with_first(problem, solver, nodes: np.ndarray, opts, quick, had_quick) -> tuple[np.ndarray, dict, object]:
+    """:func:`smooth_path` with the first node free, unless that costs the first node its quick approach.
+
+    quick: ``quick(q) -> approach or None``, the approach found without sampling to a first node at
+    ``q``; had_quick: ``had_quick() -> bool``, whether the first node of ``nodes`` has one.  When the
+    first node moves and its new configuration has no quick approach but its old one had, the nodes
+    are smoothed again with the first node kept.  Returns ``(nodes, info, approach)``: the quick
+    approach to the new first node, or None (none found, or the first node was kept).
+    """
+    out, info = smooth_path(problem, solver, nodes, opts, first_free=True)
+    if np.array_equal(out[0], nodes[0]):
+        return out, info, None
+    approach = quick(out[0])
+    if approach is None and had_quick():
+        out, info = smooth_path(problem, solver, nodes, opts)
+        info["first_node_kept"] = True  # its quick approach is kept
+    return out, info, approach
+
+
 class _Path:
     """The QP of one iteration and the merit it lowers, for one problem's nodes."""
 
