@@ -25,7 +25,7 @@ consecutive nodes stay on one side of it.
 After the QP every node is converged back onto its target to the planner's tolerance with its exact
 clearance at least the margin (a node for which that fails tries half its move, then stays); the
 iteration is kept only when the merit (the objective, plus :data:`PENALTY` times each sample's depth
-below the cushioned margin) falls, else shorter moves and then a smaller trust region are tried.
+below the margin itself) falls, else shorter moves and then a smaller trust region are tried.
 The smoothing ends when the task timing needs no slowing and every sample keeps the margin, or when
 it stalls.  The QPs are solved by Clarabel (an interior-point method, through ``qpsolvers``) on
 sparse matrices; OSQP was measured to stall on them.  No promise rests on the QP: every node is
@@ -51,8 +51,8 @@ STEP = 0.04
 MAX_STEP = 0.16
 MIN_STEP = 0.0025
 STALL = 1e-3
-#: Exact penalty of a watched sample below the cushioned margin, per metre (the objective is a mean
-#: of squared fractions of the limits).
+#: Exact penalty per metre of a watched sample's depth: below the cushioned margin in the QP, below the
+#: margin in the merit (the objective is a mean of squared fractions of the limits).
 PENALTY = 1e4
 #: The rows keep this much over the margin [m], so that the motion next to a node can be certified
 #: (the certificate's Lipschitz bound cannot certify a curve that touches the margin).
@@ -157,7 +157,6 @@ class _Path:
         self.settings, self.node_time, self.box = problem.motion, problem.node_time, problem.arm.joint_limit
         self.first = 1 if start is None else 0  # the first node that moves
         self.nodes, self.dof = nodes, dof
-        self.cushioned = solver.clear.with_margin(solver.clear.margin + CUSHION)
         self.m = (nodes - self.first) * dof
         self.w1 = START * rates[0]
         self.ops = _operators(nodes, dof, start is not None, rates)  # (K', K n): the motion's rows
@@ -211,19 +210,21 @@ class _Path:
             rows, rhs = solver.task_rows(q[k], tg.positions[k], tg.directions[k])
             a_rows.append((len(b_rows) * 5, k - f, rows))
             b_rows.append(rhs)
-            gl, hl = solver.linear_rows(q[k])  # the node's own rows (qp's clearance, the relaxed limit): hard
-            if gl is not None:
-                hard.append((sum(map(len, hard_h)), k - f, gl))
-                hard_h.append(hl)
-        # every sample (nodes and points of the executed curve): its clearance rows, over the cushioned
-        # margin, softly
-        for config, weights in zip(*self._samples(q), strict=True):
-            gc, hc = self.cushioned.rows(config, damper=1.0)  # the whole gap: the penalty decides
+        # every sample (the moving nodes, then points of the executed curve): its clearance rows over
+        # the cushioned margin, the whole gap (the penalty decides), softly; a node's own rows (qp's
+        # damped clearance, the relaxed limit) also hard
+        for i, (config, weights) in enumerate(zip(*self._samples(q), strict=True)):
+            gc, hc = solver.clear.rows(config, damper=1.0)
+            if i < kk - f:
+                gl, hl = solver.linear_rows(config)  # the clearance part from the same linearisation
+                if gl is not None:
+                    hard.append((sum(map(len, hard_h)), i, gl))
+                    hard_h.append(hl)
             if gc is None:
                 continue
             r0 = sum(map(len, soft_h))
             soft.extend((r0, j - f, w * gc) for j, w in weights if j >= f)
-            soft_h.append(hc)
+            soft_h.append(hc - CUSHION)
         ns = sum(map(len, soft_h))
         width = m + ns
         x_lb = np.concatenate([np.maximum(lb - q[f:], -step).reshape(-1), np.zeros(ns)])
