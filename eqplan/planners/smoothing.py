@@ -93,9 +93,10 @@ def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = 
     rates = (1.0 / (settings.max_velocity * node_time), 1.0 / (settings.max_acceleration * node_time**2))
     start = problem.start.reshape(-1) if first_free else None
     path = _Path(problem, solver, start, rates)
-    q, merit = nodes.copy(), path.merit(nodes)
+    q = nodes.copy()
+    merit, clear = path.merit(q)
     info = {"slowdown_before": slowdown(q), "merit_before": merit, "iterations": 0, "accepted": 0}
-    done = info["slowdown_before"] <= 1.0 and path.clear_enough(q)
+    done = info["slowdown_before"] <= 1.0 and clear
     if len(nodes) <= path.first or done:
         info["slowdown_after"] = info["slowdown_before"]
         return q, info
@@ -112,7 +113,7 @@ def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = 
             continue
         for scale in LINE_SEARCH:
             trial = _moved(solver, q, scale * dq, path.first, tg, (lb, ub), tol)
-            new = path.merit(trial)
+            new, clear = path.merit(trial)
             log.debug("smoothing: step %.3g rad x %g, merit %.6g -> %.6g", step, scale, merit, new)
             if new < merit - 1e-9 * merit:
                 break
@@ -121,7 +122,7 @@ def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = 
             continue
         q, merit, gain = trial, new, (merit - new) / merit
         info["accepted"] += 1
-        if gain < STALL or (slowdown(q) <= 1.0 and path.clear_enough(q)):
+        if gain < STALL or (slowdown(q) <= 1.0 and clear):
             break
         step = min(2 * step, MAX_STEP)
     info["merit_after"] = merit
@@ -192,15 +193,12 @@ class _Path:
         c = body.along(body.body.centres(self._samples(q)[0]), body.margin)
         return np.where(np.isfinite(c), np.maximum(body.margin - c, 0.0), 0.0)
 
-    def merit(self, q: np.ndarray) -> float:
+    def merit(self, q: np.ndarray) -> tuple[float, bool]:
         """The joint motion plus :data:`PENALTY` times the depths of :meth:`_depths` (the cushion is only
         the rows' aim: the executed curve moves with its nodes nonlinearly, so the samples' clearance
-        within the cushion is not what the rows predict)."""
-        return float(np.sum(self._rows(q) ** 2) / self.nodes + PENALTY * self._depths(q).sum())
-
-    def clear_enough(self, q: np.ndarray) -> bool:
-        """Whether every sample keeps the margin."""
-        return not self._depths(q).any()
+        within the cushion is not what the rows predict), and whether every sample keeps the margin."""
+        depths = self._depths(q)
+        return float(np.sum(self._rows(q) ** 2) / self.nodes + PENALTY * depths.sum()), not depths.any()
 
     def step(self, q: np.ndarray, step: float, lb, ub):
         """The moves (K - first, 2N) of the moving nodes that the QP asks for, or None."""
