@@ -151,6 +151,23 @@ def cmd_info(args) -> int:
     return EXIT_OK
 
 
+def cmd_cache(args) -> int:
+    from .kinematics import disk_cache
+
+    root = disk_cache.folder()
+    if root is None:
+        print(f"the disk cache of compiled models is off ({disk_cache.ENV}={os.environ[disk_cache.ENV]})")
+        return EXIT_OK
+    if args.clear:
+        removed = disk_cache.clear()
+        print(f"removed {removed} compiled models from {root}")
+        return EXIT_OK
+    entries = disk_cache.entries()
+    print(f"{len(entries)} compiled models, {disk_cache.size() / 1e6:.1f} MB, in {root}")
+    print(f"remove them with 'eqplan cache --clear'; {disk_cache.ENV}=off switches the cache off")
+    return EXIT_OK
+
+
 def cmd_solve(args) -> int:
     from .planners import planner_options, solve
     from .planners.base import Status
@@ -618,6 +635,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("folder", help="a result folder of 'eqplan solve' (or one planner's folder of 'compare')")
     p.add_argument("-o", "--output", help="HTML file to write (default: FOLDER/view.html)")
     p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("cache", help="the disk cache of compiled models: where it is, how big; --clear empties it")
+    p.add_argument("--clear", action="store_true", help="remove every compiled model from the cache")
+    p.set_defaults(func=cmd_cache)
 
     p = sub.add_parser("export-ros", help="the motion as a ROS 2 JointTrajectory in one MCAP file")
     p.add_argument("folder", help="a result folder with a motion.csv")

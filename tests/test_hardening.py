@@ -283,9 +283,9 @@ def test_solve_checks_limits_it_promises(paper):
 
 
 # ------------------------------------------------------------- interruptions
-def _run_until(args, tmp_path, ready, sig=signal.SIGINT, timeout=120):
+def _run_until(args, tmp_path, ready, sig=signal.SIGINT, timeout=120, **env_extra):
     """Start ``eqplan ARGS`` in a fresh process, send ``sig`` once ``ready(stderr_so_far)`` holds."""
-    env = dict(os.environ, TMPDIR=str(tmp_path / "tmp"), PYTHONUNBUFFERED="1")
+    env = dict(os.environ, TMPDIR=str(tmp_path / "tmp"), PYTHONUNBUFFERED="1", **env_extra)
     (tmp_path / "tmp").mkdir()
     proc = subprocess.Popen(
         [sys.executable, "-m", "eqplan", *args],
@@ -314,15 +314,18 @@ def _run_until(args, tmp_path, ready, sig=signal.SIGINT, timeout=120):
 
 
 def _sources_generated(_, tmp):
-    return any(tmp.glob("eqplan-jit-*/*.c"))
+    return any(tmp.glob("eqplan-jit-*/*/*.c"))
 
 
 def test_ctrl_c_during_compilation(tmp_path):
-    out = tmp_path / "out"
-    code, err = _run_until(["solve", PAPER, "--out", str(out)], tmp_path, _sources_generated)
+    out, cache = tmp_path / "out", tmp_path / "cache"  # an empty disk cache: the models must be compiled
+    code, err = _run_until(
+        ["solve", PAPER, "--out", str(out)], tmp_path, _sources_generated, EQPLAN_CACHE_DIR=str(cache)
+    )
     assert code == 130 and err[-1] == "eqplan: interrupted", err
     assert not out.exists()
     assert list((tmp_path / "tmp").iterdir()) == []  # compile folder removed
+    assert not list(cache.glob(".tmp-*"))  # no half-compiled model left in the cache
 
 
 def _big_arc(tmp_path) -> Path:

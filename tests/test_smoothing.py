@@ -17,10 +17,10 @@ CLUTTER = ROOT / "problems" / "clutter_arc.toml"
 
 def test_the_motion_rows_are_the_scaled_rates_and_accelerations():
     """Known answers: on a ramp ``q_k = q_0 + c k`` every first difference is ``w1 c`` and every interior
-    second difference 0; the ends, at rest, accelerate by ``REST c w2`` (a cubic Hermite piece from
-    slope 0 to the chord's slope: ``4 c / T^2``); ``from_start`` adds the first node's row ``START w1 q_0``
-(the caller subtracts the start's).
-    Exact to round-off (1e-12 on values of order 10)."""
+        second difference 0; the ends, at rest, accelerate by ``REST c w2`` (a cubic Hermite piece from
+        slope 0 to the chord's slope: ``4 c / T^2``); ``from_start`` adds the first node's row ``START w1 q_0``
+    (the caller subtracts the start's).
+        Exact to round-off (1e-12 on values of order 10)."""
     nodes, dof, c = 6, 2, np.array([0.3, -0.7])
     w1, w2 = 2.0, 5.0
     q0 = np.array([0.1, 0.2])

@@ -44,6 +44,8 @@ import threading
 import casadi as ca
 import numpy as np
 
+from . import disk_cache
+
 log = logging.getLogger(__name__)
 
 #: Configurations per compiled map call; a batch is cut into chunks of this size.
@@ -84,23 +86,61 @@ def _compiler() -> str | None:
 def compile_function(f: ca.Function, flags: list[str]) -> ca.Function:
     """``f`` as generated C code compiled into a shared library and loaded back.
 
+    The library is taken from the disk cache (:mod:`eqplan.kinematics.disk_cache`) when the same code
+    was compiled before by the same compiler with the same flags, and stored there otherwise.
+
     Raises :class:`RuntimeError` when there is no working compiler and
     :class:`KeyboardInterrupt` when the compiler was killed by SIGINT or SIGTERM.
     """
     cc = _compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC, or install gcc or clang)")
-    folder = jit_dir()
-    stem = f"{f.name()}_{os.getpid()}_{next(_names)}"
-    gen = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
+    # a folder of its own, so that the file (and the symbol prefix CasADi derives from it) is the
+    # Function's name alone: the same Function generates the same source in every process
+    work = tempfile.mkdtemp(prefix=f"{next(_names)}-", dir=jit_dir())
+    gen = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
     gen.add(f)
-    source = gen.generate(folder + os.sep)
-    library = os.path.join(folder, f"lib{stem}.so")
-    # the compiler's own temporary files go to the same folder, removed at exit whatever happens
-    env = dict(os.environ, TMPDIR=folder)
+    source = gen.generate(work + os.sep)
+    with open(source, encoding="utf-8") as fh:
+        digest = disk_cache.key(fh.read(), cc, flags)
+    cached = disk_cache.library(f.name(), digest)
+    if cached is not None and cached.is_file():
+        try:
+            loaded = ca.external(f.name(), str(cached))
+            log.debug("%s: compiled model from the disk cache %s", f.name(), cached)
+            return loaded
+        except RuntimeError as exc:  # damaged, or built elsewhere: compile it again
+            log.warning("cached model %s cannot be loaded (%s); compiling it again", cached, exc)
+            cached.unlink(missing_ok=True)
+    target = None
+    if cached is not None:
+        try:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            fd, target = tempfile.mkstemp(prefix=disk_cache.TEMPORARY, suffix=disk_cache.SUFFIX, dir=cached.parent)
+            os.close(fd)
+        except OSError as exc:  # a read-only home, say: compile for this process only
+            log.info("disk cache %s not writable (%s); compiling in a temporary folder", cached.parent, exc)
+            cached, target = None, None
+    output = target or os.path.join(work, f"lib{f.name()}.so")
+    try:
+        _run_compiler(cc, [*flags, "-shared", "-fPIC", source, "-o", output], work)
+        if cached is None:
+            return ca.external(f.name(), output)
+        os.replace(output, cached)
+        target = None
+        return ca.external(f.name(), str(cached))
+    finally:
+        if target is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(target)
+
+
+def _run_compiler(cc: str, arguments: list[str], work: str) -> None:
+    """Run ``cc arguments``; its own temporary files go to ``work`` (removed at exit whatever happens)."""
+    env = dict(os.environ, TMPDIR=work)
     try:
         proc = subprocess.Popen(
-            [cc, *flags, "-shared", "-fPIC", source, "-o", library],
+            [cc, *arguments],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -122,7 +162,6 @@ def compile_function(f: ca.Function, flags: list[str]) -> ca.Function:
         raise KeyboardInterrupt
     if proc.returncode != 0:
         raise RuntimeError(f"{cc} failed ({proc.returncode}): {err.strip()[-500:]}")
-    return ca.external(f.name(), library)
 
 
 @contextlib.contextmanager

@@ -1,0 +1,105 @@
+"""The compiled path, the interpreted path and the disk cache of compiled models (kinematics.evaluate).
+
+Every test here points the cache at its own temporary folder, so none depends on what earlier runs
+left in the user's cache.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from eqplan.kinematics import disk_cache, evaluate
+
+
+def _function(scale: float = 2.0) -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    return ca.Function("cache_probe", [x], [scale * ca.sin(x) + ca.dot(x, x)])
+
+
+#: Generated C evaluates the same IEEE operations as CasADi's virtual machine in the same order except
+#: where the C compiler contracts them (-O2 may fuse a multiply-add): a few ulps of values of order 1.
+ULPS = 1e-14
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    root = tmp_path / "cache"
+    monkeypatch.setenv(disk_cache.ENV, str(root))
+    monkeypatch.delenv("EQPLAN_NO_JIT", raising=False)
+    return root
+
+
+def _values(f: ca.Function, x) -> np.ndarray:
+    return np.asarray(f(x)).ravel()
+
+
+def test_compiled_path_is_machine_code_with_the_interpreters_values(cache):
+    f = _function()
+    g = evaluate.compiled(f)
+    assert g.class_name() == "External", "compiled() fell back to the virtual machine on a machine with a compiler"
+    x = np.random.default_rng(1).uniform(-2, 2, 3)
+    np.testing.assert_allclose(_values(g, x), _values(f, x), rtol=0, atol=ULPS * 10)
+
+
+def test_second_compile_is_read_from_the_disk_cache_without_a_compiler(cache, monkeypatch):
+    f = _function()
+    first = evaluate.compile_function(f, evaluate.SINGLE_FLAGS)
+    assert len(disk_cache.entries()) == 1
+    assert not [p for p in cache.iterdir() if p.name.startswith(".tmp-")], "a temporary file was left"
+
+    def no_compiler(*args):
+        raise AssertionError("the compiler ran although the model was cached")
+
+    monkeypatch.setattr(evaluate, "_run_compiler", no_compiler)
+    second = evaluate.compile_function(_function(), evaluate.SINGLE_FLAGS)  # built afresh, same code
+    x = np.array([0.3, -1.1, 0.7])
+    assert np.array_equal(_values(first, x), _values(second, x))
+
+
+def test_another_model_or_other_flags_get_another_entry(cache):
+    evaluate.compile_function(_function(2.0), evaluate.SINGLE_FLAGS)
+    evaluate.compile_function(_function(3.0), evaluate.SINGLE_FLAGS)
+    evaluate.compile_function(_function(2.0), ["-O1"])
+    assert len(disk_cache.entries()) == 3
+    three = evaluate.compile_function(_function(3.0), evaluate.SINGLE_FLAGS)
+    np.testing.assert_allclose(_values(three, [0.0, 0.0, 1.0]), 3 * np.sin([0.0, 0.0, 1.0]) + 1.0, atol=ULPS)
+
+
+def test_a_damaged_cached_model_is_compiled_again(cache, caplog):
+    evaluate.compile_function(_function(), evaluate.SINGLE_FLAGS)
+    (entry,) = disk_cache.entries()
+    entry.write_bytes(b"not a shared library")
+    with caplog.at_level(logging.WARNING, logger=evaluate.__name__):
+        g = evaluate.compile_function(_function(), evaluate.SINGLE_FLAGS)
+    assert "cannot be loaded" in caplog.text
+    np.testing.assert_allclose(_values(g, [1.0, 2.0, 3.0]), _values(_function(), [1.0, 2.0, 3.0]), atol=ULPS * 100)
+    assert entry.read_bytes()[:4] == b"\x7fELF"
+
+
+def test_cache_off_writes_nothing_and_clear_removes_only_models(cache, monkeypatch):
+    monkeypatch.setenv(disk_cache.ENV, "off")
+    assert disk_cache.folder() is None
+    evaluate.compile_function(_function(), evaluate.SINGLE_FLAGS)
+    assert not cache.exists()
+    monkeypatch.setenv(disk_cache.ENV, str(cache))
+    evaluate.compile_function(_function(), evaluate.SINGLE_FLAGS)
+    (cache / "notes.txt").write_text("mine")
+    (cache / ".tmp-killed.so").write_bytes(b"")
+    assert disk_cache.clear() == 1
+    assert sorted(p.name for p in cache.iterdir()) == ["notes.txt"]
+
+
+def test_interpreted_path_when_asked_or_when_compiling_fails(cache, monkeypatch, caplog):
+    f = _function()
+    monkeypatch.setenv("EQPLAN_NO_JIT", "1")
+    assert evaluate.compiled(f) is f
+    monkeypatch.delenv("EQPLAN_NO_JIT")
+    monkeypatch.setenv("CC", "false")  # a compiler that always fails
+    with caplog.at_level(logging.WARNING, logger=evaluate.__name__):
+        g = evaluate.compiled(f)
+    assert g is f and "could not compile cache_probe" in caplog.text
+    assert not disk_cache.entries() and not [p for p in cache.glob(".tmp-*")]
