@@ -111,9 +111,9 @@ def _advance(q, p, pitch, yaw, n, length):
 
 
 def chain_joint_centres(arm, active) -> np.ndarray:
-    """(N n + 1, 3) joint centres through the 2Nn-axis chain for one configuration (N, 2): for verification."""
-    frames = arm.chain_frames(active)
-    return np.array([np.zeros(3)] + [t[:3, 3] for kind, _, _, t in frames if kind == "link"])
+    """(..., N n + 1, 3) joint centres through the 2Nn-axis chain for configurations (..., N, 2): for
+    verification (:meth:`eqplan.kinematics.arm.Arm.chain_centres`, one compiled call for all)."""
+    return arm.chain_centres(active)
 
 
 # ------------------------------------------------------------- distances
@@ -229,21 +229,69 @@ class Nearest:
 
 def clearance(scene: Scene, centres: np.ndarray) -> Nearest | None:
     """The clearance of a body with joint centres (N n + 1, 3), or None when nothing is checked."""
-    a, b = centres[:-1], centres[1:]
-    best = None
+    return clearances(scene, np.asarray(centres, dtype=float)[None])[0]
+
+
+#: Pair distances held at once by :func:`clearances` (samples x self pairs); bounds its memory.
+PAIR_BLOCK = 1_000_000
+
+
+def clearances(scene: Scene, centres: np.ndarray) -> list[Nearest | None]:
+    """The :class:`Nearest` of each of many bodies, joint centres (S, N n + 1, 3): all at once.
+
+    The same distances and broad phase as one body at a time, vectorised over the samples; ties go to
+    the first obstacle, then to the first self pair, as for one body.
+    """
+    c = np.asarray(centres, dtype=float)
+    samples, links = c.shape[0], c.shape[1] - 1
+    a, b = c[:, :-1], c[:, 1:]
     r = scene.link_radius
+    best = np.zeros(samples)
+    link = np.zeros(samples, dtype=int)
+    other = np.zeros(samples, dtype=int)  # index into names
+    names: list[str] = []
+
+    def offer(d: np.ndarray, k: np.ndarray, links_of: np.ndarray, names_of: np.ndarray) -> None:
+        """Candidates ``d`` (S, C) with each sample's least ``k``: kept where strictly nearer (all first)."""
+        v = d[np.arange(samples), k]
+        take = np.full(samples, True) if not names else v < best
+        best[take], link[take], other[take] = v[take], links_of[k[take]], names_of[k[take]]
+
+    each_link = np.arange(links)
     for ob in scene.obstacles:
-        d = link_obstacle_distances(a, b, ob) - r
-        k = int(np.argmin(d))
-        if best is None or d[k] < best.clearance:
-            best = Nearest(float(d[k]), k, ob.name or ob.kind)
-    if scene.self_collision and len(a) > SELF_GAP:
-        pairs = near_pairs(a, b, self_pairs(len(a)))
-        d = segment_segment(a[pairs[:, 0]], b[pairs[:, 0]], a[pairs[:, 1]], b[pairs[:, 1]]) - 2 * r
-        k = int(np.argmin(d))
-        if best is None or d[k] < best.clearance:
-            best = Nearest(float(d[k]), int(pairs[k, 0]), f"link {int(pairs[k, 1])}")
-    return best
+        d = (link_obstacle_distances(a.reshape(-1, 3), b.reshape(-1, 3), ob) - r).reshape(samples, links)
+        offer(d, np.argmin(d, axis=1), each_link, np.full(links, len(names)))
+        names.append(ob.name or ob.kind)
+    if scene.self_collision and links > SELF_GAP:
+        pairs = self_pairs(links)
+        d, k = _self_clearances(a, b, pairs, r)
+        offer(d, k, pairs[:, 0], len(names) + np.arange(len(pairs)))
+        names.extend(f"link {int(l_)}" for l_ in pairs[:, 1])
+    if not names:
+        return [None] * samples
+    return [Nearest(float(best[s]), int(link[s]), names[other[s]]) for s in range(samples)]
+
+
+def _self_clearances(a: np.ndarray, b: np.ndarray, pairs: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """(S, P) self-pair clearances of links ``a b`` (S, L, 3) and each sample's nearest pair (S,).
+
+    The broad phase, per sample: a pair's distance lies between its midpoints' distance less both half
+    lengths and its midpoints' distance; a pair whose lower bound exceeds the sample's least upper bound
+    cannot be the nearest, and gets ``inf`` and no exact distance.
+    """
+    samples, p0, p1 = len(a), pairs[:, 0], pairs[:, 1]
+    mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=-1)
+    out = np.full((samples, len(pairs)), np.inf)
+    block = max(1, PAIR_BLOCK // max(len(pairs), 1))
+    for start in range(0, samples, block):
+        sl = slice(start, min(start + block, samples))
+        gap = np.linalg.norm(mid[sl, p0] - mid[sl, p1], axis=-1)
+        keep = gap - half[sl, p0] - half[sl, p1] <= gap.min(axis=1, keepdims=True)
+        si, pi = np.nonzero(keep)
+        si = si + start
+        d = segment_segment(a[si, p0[pi]], b[si, p0[pi]], a[si, p1[pi]], b[si, p1[pi]]) - 2 * r
+        out[si, pi] = d
+    return out, np.argmin(out, axis=1)
 
 
 def link_clearances(scene: Scene, centres: np.ndarray) -> np.ndarray:
@@ -261,18 +309,6 @@ def link_clearances(scene: Scene, centres: np.ndarray) -> np.ndarray:
         np.minimum.at(out, pairs[:, 0], d)
         np.minimum.at(out, pairs[:, 1], d)
     return out
-
-
-def near_pairs(a, b, pairs) -> np.ndarray:
-    """The broad phase: the link pairs (P, 2) that can be the closest.
-
-    A pair's distance lies between its midpoints' distance less both half
-    lengths and its midpoints' distance; pairs whose lower bound exceeds the
-    least upper bound cannot matter.
-    """
-    mid, half = 0.5 * (a + b), 0.5 * np.linalg.norm(b - a, axis=1)
-    gap = np.linalg.norm(mid[pairs[:, 0]] - mid[pairs[:, 1]], axis=1)
-    return pairs[gap - half[pairs[:, 0]] - half[pairs[:, 1]] <= gap.min()]
 
 
 def checks_anything(scene: Scene | None, arm=None) -> bool:

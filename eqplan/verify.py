@@ -51,10 +51,10 @@ class Measured:
 
 def body_clearances(arm: Arm, scene, active: np.ndarray) -> list:
     """The :class:`eqplan.scene.Nearest` of each configuration (..., N, 2), joint centres from the chain."""
-    from .scene import chain_joint_centres, clearance
+    from .scene import chain_joint_centres, clearances
 
     flat = np.asarray(active, dtype=float).reshape(-1, arm.segments, 2)
-    return [clearance(scene, chain_joint_centres(arm, q)) for q in flat]
+    return clearances(scene, chain_joint_centres(arm, flat))
 
 
 def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None, statics=None) -> Measured:

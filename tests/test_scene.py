@@ -21,9 +21,12 @@ from eqplan.problem import problem_from_dict
 from eqplan.scene import (
     Obstacle,
     Scene,
+    _self_clearances,
     chain_joint_centres,
     clearance,
+    clearances,
     joint_centres,
+    link_clearances,
     link_obstacle_distances,
     rpy_matrix,
     segment_segment,
@@ -174,6 +177,46 @@ def test_joint_centres_closed_form_equal_the_chain(segments, joints):
     closed = joint_centres(arm, qs)
     for q, c in zip(qs, closed, strict=True):
         np.testing.assert_allclose(c, chain_joint_centres(arm, q), atol=1e-13, rtol=0)
+
+
+@pytest.mark.parametrize("count", [5, 300], ids=["row by row", "compiled map"])
+def test_batched_chain_centres_equal_the_chain_frames(count):
+    """The verifier's batch of joint centres against the chain's frames one configuration at a time.
+    Both evaluate the same products, in compiled code and in CasADi's VM: round-off of 1 m lengths."""
+    rng = np.random.default_rng(count)
+    arm = eqplan.Arm(4, 5, tuple(rng.uniform(0.05, 0.2, 4)), math.radians(20))
+    qs = random_active(rng, arm, count)
+    batch = chain_joint_centres(arm, qs)
+    assert batch.shape == (count, 21, 3)
+    for q, c in zip(qs, batch, strict=True):
+        frames = arm.chain_frames(q)
+        tips = np.array([np.zeros(3)] + [t[:3, 3] for kind, _, _, t in frames if kind == "link"])
+        np.testing.assert_allclose(c, tips, atol=1e-14, rtol=0)
+
+
+def test_batched_clearances_equal_brute_force_and_the_broad_phase_culls():
+    """Every kind of obstacle and self-collision, many bodies at once, against every pair of each body
+    computed without a broad phase (:func:`link_clearances`): the same pair formulas, so the same
+    floats; and the nearest pair named is one that has that clearance."""
+    rng = np.random.default_rng(7)
+    arm = eqplan.Arm(5, 6, (0.1,) * 5, math.radians(40))
+    obstacles = tuple(
+        Obstacle(**{**random_obstacle(rng, kind).__dict__, "name": f"scene.obstacles[{i}]"})
+        for i, kind in enumerate(["sphere", "capsule", "box", "halfspace", "sphere"])
+    )
+    scene = Scene(obstacles, 0.01, True, 0.015)
+    centres = chain_joint_centres(arm, random_active(rng, arm, 200))
+    nearest = clearances(scene, centres)
+    for c, n in zip(centres, nearest, strict=True):
+        brute = link_clearances(scene, c)
+        assert n.clearance == brute.min()
+        assert brute[n.link] == n.clearance
+        if n.other.startswith("link"):
+            assert brute[int(n.other.split()[1])] == n.clearance
+    kinds = {n.other.startswith("link") for n in nearest}
+    assert kinds == {True, False}, "both obstacles and self pairs must set some body's clearance"
+    d, _ = _self_clearances(centres[:, :-1], centres[:, 1:], self_pairs(30), 0.015)
+    assert np.isinf(d).mean() > 0.5, "the broad phase culled less than half of the self pairs"
 
 
 CLUTTER = ROOT / "problems" / "clutter_arc.toml"

@@ -28,6 +28,9 @@ from .evaluate import BatchFunction, FastFunction, compiled
 from .limits import BoxLimit, RelaxedLimit
 from .rotations import CASADI, qmatrix
 
+#: Columns of the compiled map of :meth:`Arm.chain_centres` (a batch is padded to a multiple of it).
+CENTRES_CHUNK = 1024
+
 _SHARED: dict[tuple, object] = {}
 #: Held while a model is built: two threads asking for the same model build it once.
 #: Re-entrant, since a model's build asks for the models it is made of.
@@ -227,6 +230,18 @@ class Arm:
         return ca.Function("paper_jacobian", [e], [p, r[:, 2], ca.densify(jac)])
 
     @shared_property
+    def chain_centres_function(self) -> ca.Function:
+        """CasADi Function ``q (2N) -> (3, N n + 1)`` joint centres through the 2Nn-axis chain: the base
+        origin, then the tip of every link (ARM.md section 7's body), for verification."""
+        links = [t[:3, 3] for kind, _, _, t in self.chain_frames_sym(self.q_sym) if kind == "link"]
+        return ca.Function("chain_centres", [self.q_sym], [ca.horzcat(ca.SX.zeros(3, 1), *links)])
+
+    @shared_property
+    def _batch_chain_centres(self) -> BatchFunction:
+        # motion samples come in thousands: a map of CENTRES_CHUNK columns pads little
+        return BatchFunction(self.chain_centres_function, chunk=CENTRES_CHUNK, compile_one=True)
+
+    @shared_property
     def _fast_fk(self) -> FastFunction:
         return FastFunction(self.fk_function)
 
@@ -276,6 +291,13 @@ class Arm:
             raise ValueError("tip_jacobian takes one configuration of shape (N, 2)")
         p, r, jp, jw = (v.copy() for v in self._fast_jacobian(flat[0]))
         return p, r.reshape(3, 3, order="F"), jp.reshape(3, -1, order="F"), jw.reshape(3, -1, order="F")
+
+    def chain_centres(self, active) -> np.ndarray:
+        """Joint centres (..., N n + 1, 3) [m] through the 2Nn-axis chain for active angles (..., N, 2)
+        [rad]: the base origin, then every link's tip.  Many configurations in one compiled call."""
+        flat, lead = self._flat(active)
+        out = self._batch_chain_centres(flat).reshape(-1, self.segments * self.joints_per_segment + 1, 3)
+        return out.reshape(*lead, *out.shape[1:])
 
     def chain_frames(self, active) -> list[tuple[str, int, int, np.ndarray]]:
         """Every joint and link-tip frame of the 2Nn-axis chain at one configuration (N, 2) [rad].
