@@ -284,7 +284,7 @@ def _tip_problem(rng, kind, planner="qp"):
     """A reachable single target, and an obstacle of ``kind`` on the body of ``planner``'s scene-blind plan."""
     arm = eqplan.load_problem().arm
     base = {"segments": 5, "joints_per_segment": 6, "link_length": 0.1, "joint_limit_deg": 15.0, "link_radius": 0.015}
-    while True:
+    for _ in range(DRAWS):
         f = arm.fk_chain(rng.uniform(-0.2, 0.2, (5, 2)))
         task = {"kind": "waypoints", "points": [f[:3, 3].tolist()], "direction": f[:3, 2].tolist(), "node_time": 1.0}
         blind = eqplan.solve(problem_from_dict({"arm": base, "task": task}), planner, motion=False)
@@ -310,13 +310,35 @@ def _tip_problem(rng, kind, planner="qp"):
                 "size": [0.08, 0.08, 0.08],
                 "rpy_deg": [10, 20, 30],
             }
-        else:  # a wall through the blind body, the tip on its free side
-            n = (tip - x) / np.linalg.norm(tip - x)
-            ob = {"kind": "halfspace", "point": (x + 0.02 * n).tolist(), "normal": n.tolist()}
+        else:  # a wall 2 cm into the blind body, with the tip, the base and the straight start clear of it
+            wall = _wall_beside(x, tang, tip, clear=0.04)
+            if wall is None:
+                continue
+            ob = {"kind": "halfspace", "point": wall[0].tolist(), "normal": wall[1].tolist()}
         try:
             return problem_from_dict({"arm": base, "task": task, "scene": {"margin": 0.01, "obstacles": [ob]}}), blind
         except eqplan.ProblemError:  # the straight start would be in collision: another draw
             continue
+    raise AssertionError(f"no {kind} problem in {DRAWS} draws")
+
+
+#: Draws of :func:`_tip_problem` before it gives up (each costs one scene-blind solve, about 0.1 s).
+DRAWS = 20
+
+
+def _wall_beside(x, tang, tip, clear):
+    """``(point, normal)`` of a halfspace whose solid holds ``x`` 2 cm deep, its boundary along the body's
+    tangent ``tang``, with the base, the straight arm's tip (0, 0, 3) and ``tip`` at least ``clear`` [m]
+    on its free side (so the straight start is clear by construction); None when no side of 72 does."""
+    u = np.cross(tang, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(tang, u)
+    for angle in np.linspace(0.0, 2 * np.pi, 72, endpoint=False):
+        n = np.cos(angle) * u + np.sin(angle) * v
+        point = x + 0.02 * n
+        if min((y - point) @ n for y in (np.zeros(3), np.array([0.0, 0.0, 3.0]), tip)) >= clear:
+            return point, n
+    return None
 
 
 @pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])

@@ -78,18 +78,39 @@ def test_reached_entries_hold_on_the_chain_and_refusals_hold():
         np.testing.assert_array_equal(getattr(other, key), getattr(w, key))
 
 
-def test_forward_check():
-    """Random configurations' tip poses, reachable for sure, fall in reached cells (the paper's arm, 0.3 m).
+def test_poses_the_arm_takes_fall_in_reached_cells():
+    """Random configurations' tip poses, reachable for sure, fall in reached cells (the paper's arm,
+    0.5 m grid, one direction).  The oracle is this test's own: tip poses through the 2Nn-axis chain,
+    and the grid point and map direction nearest each, within a quarter step and 5 deg; and it agrees
+    with :func:`forward_check`.
 
     (On arms whose reachable set is thin against the grid, e.g. 3 x 2 joints
     at 8 cm, the check was measured at 83 %: there the cell centres next to
     a reachable pose are themselves out of reach, which 100 restarts confirm.)
     """
-    spec = small_spec(step=0.3, k=1, seeds=1_000_000)
+    spec = small_spec(step=0.5, k=1, seeds=200_000)
     w = _map(spec, 1, size=256)
-    fc = forward_check(w, 1_000_000)
-    assert fc["cells_hit"] > 100
-    assert fc["fraction_reached"] >= 0.999, fc
+    arm = eqplan.load_problem(PAPER).arm
+    q = np.random.default_rng(5).uniform(-arm.joint_limit, arm.joint_limit, (1_000_000, arm.segments, 2))
+    frames = arm.fk_chain(q)
+    tips, axes = frames[:, :3, 3], frames[:, :3, 2]
+    dirs = np.asarray(spec.directions)
+    grid = np.asarray(w.points[:: len(dirs)])
+    nearest_dir = np.argmax(axes @ dirs.T, axis=1)
+    angle = np.degrees(np.arccos(np.clip(np.sum(axes * dirs[nearest_dir], axis=1), -1, 1)))
+    snapped = np.round(tips / 0.5) * 0.5
+    close = (angle <= 5.0) & (np.linalg.norm(tips - snapped, axis=1) <= 0.125)
+    cell = {tuple(np.round(g / 0.5).astype(int)): i for i, g in enumerate(grid)}
+    hit = set()
+    for tip, j in zip(snapped[close], nearest_dir[close], strict=True):
+        i = cell.get(tuple(np.round(tip / 0.5).astype(int)))
+        if i is not None:
+            hit.add((i, int(j)))
+    assert len(hit) > 50, "too few cells hit for the check to mean anything"
+    missed = [(i, j) for i, j in hit if not w.per_point[i, j]]
+    assert not missed, missed[:10]
+    fc = forward_check(w, 1_000_000, seed=9)
+    assert fc["cells_hit"] > 50 and fc["fraction_reached"] == 1.0, fc
 
 
 def test_one_worker_and_two_give_the_same_map_even_when_a_worker_dies():
