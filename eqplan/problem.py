@@ -38,6 +38,7 @@ names the file, the key, what was found and what was expected.
 from __future__ import annotations
 
 import math
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -58,6 +59,14 @@ from .statics import STANDARD_GRAVITY, Masses
 MAX_MAGNITUDE = 1e9
 #: Most nodes a task may have (a trajectory of a million nodes is already 100 MB of results).
 MAX_NODES = 1_000_000
+#: Largest arm a problem file may describe: segments, joints per segment, and links (N n) in all.  The
+#: models grow with the links (a 30-link arm builds in seconds); the caps are checked before anything
+#: is allocated.
+MAX_SEGMENTS = 200
+MAX_JOINTS_PER_SEGMENT = 200
+MAX_LINKS = 2000
+#: Largest problem file read [bytes] (a million waypoints with directions is about 100 MB of TOML).
+MAX_FILE_BYTES = 256 * 2**20
 
 
 class ProblemError(EqplanError, ValueError):
@@ -178,6 +187,11 @@ class _Reader:
             self.fail(name, f"expected {expected}, found {v}")
         return v
 
+    def choice(self, name, options, default=None):
+        """One of the strings ``options`` (a list or a table is refused like any other wrong value)."""
+        v = self.get(name, default)
+        return _choice(self.path, self.key(name), v, options)
+
     def vector(self, name, value=None, *, nonzero=False, length=3):
         v = self.get(name) if value is None else value
         if not isinstance(v, list) or len(v) != length:
@@ -186,6 +200,13 @@ class _Reader:
         if nonzero and not np.abs(out).max() > 0:
             self.fail(name, f"expected a non-zero vector, found {v!r}")
         return out
+
+
+def _choice(path, key: str, value, options):
+    """``value`` when it is one of the strings ``options``, else a :class:`ProblemError` naming ``key``."""
+    if not isinstance(value, str) or value not in options:
+        raise ProblemError(path, key, f"expected one of {', '.join(map(repr, options))}, found {value!r}")
+    return value
 
 
 def unit_vector(v):
@@ -225,8 +246,13 @@ def _arm(path, data) -> Arm:
         key = sorted(t.keys() & _TENSION_KEYS)[0]
         raise ProblemError(path, f"arm.{key}", "a tension bound belongs in the [cables] table")
     r = _Reader(path, t, "arm", _ARM_KEYS | _MASS_KEYS)
-    n_seg = r.integer("segments", minimum=1)
-    n_joint = r.integer("joints_per_segment", minimum=1)
+    n_seg = r.integer("segments", minimum=1, maximum=MAX_SEGMENTS)
+    n_joint = r.integer("joints_per_segment", minimum=1, maximum=MAX_JOINTS_PER_SEGMENT)
+    if n_seg * n_joint > MAX_LINKS:
+        r.fail(
+            "joints_per_segment",
+            f"expected segments x joints_per_segment <= {MAX_LINKS} links, found {n_seg * n_joint}",
+        )
     ll = r.get("link_length")
     if isinstance(ll, list):
         if len(ll) != n_seg:
@@ -322,9 +348,7 @@ def _task(path, data) -> tuple[dict, Targets, float]:
     t = data.get("task")
     if not isinstance(t, dict):
         raise ProblemError(path, "[task]", "missing table; it is required")
-    kind = t.get("kind")
-    if kind not in _TASKS:
-        raise ProblemError(path, "[task] kind", f"expected one of {sorted(_TASKS)}, found {kind!r}")
+    kind = _choice(path, "[task] kind", t.get("kind"), _TASKS)
     allowed, build = _TASKS[kind]
     r = _Reader(path, t, "task", allowed)
     pos, dirs, nodes = build(r)
@@ -352,9 +376,7 @@ def motion_settings(table: dict, base: MotionSettings | None = None, path=None) 
     period = r.number("control_period", minimum=0.0, maximum=10.0, default=d.control_period)
     if period < 1e-6:
         r.fail("control_period", f"expected a period of at least 1e-06 s, found {period:g}")
-    timing = r.get("timing", d.timing)
-    if timing not in TIMINGS:
-        r.fail("timing", f"expected one of {', '.join(map(repr, TIMINGS))}, found {timing!r}")
+    timing = r.choice("timing", TIMINGS, d.timing)
     return MotionSettings(math.radians(vel), math.radians(acc), period, timing)
 
 
@@ -375,9 +397,7 @@ def _cables(path, data, arm: Arm) -> Cables | None:
     offset = r.number("disk_offset", minimum=0.0, strict=False)
     first = r.number("first_angle_deg", default=0.0)
     stagger = r.number("stagger_deg", default=360.0 / (m * arm.segments))
-    routing = r.get("routing", "active")
-    if routing not in ROUTINGS:
-        r.fail("routing", f"expected one of {', '.join(map(repr, ROUTINGS))}, found {routing!r}")
+    routing = r.choice("routing", ROUTINGS, "active")
     speed = r.number("max_speed", minimum=0.0) if "max_speed" in t else None
     low = r.number("min_tension", minimum=0.0, strict=False, default=0.0)
     high = r.number("max_tension", minimum=0.0) if "max_tension" in t else None
@@ -398,9 +418,7 @@ def _obstacle(path, t, i: int) -> Obstacle:
     name = f"scene.obstacles[{i}]"
     if not isinstance(t, dict):
         raise ProblemError(path, name, f"expected a table with a kind, found {t!r}")
-    kind = t.get("kind")
-    if kind not in KINDS:
-        raise ProblemError(path, f"{name}.kind", f"expected one of {', '.join(map(repr, KINDS))}, found {kind!r}")
+    kind = _choice(path, f"{name}.kind", t.get("kind"), KINDS)
     r = _Reader(path, t, name, {"kind"} | _OBSTACLE_KEYS[kind], dotted=True)
     if kind == "sphere":
         return Obstacle(kind, center=tuple(r.vector("center")), radius=r.number("radius", minimum=0.0), name=name)
@@ -498,9 +516,17 @@ def load_problem(path=None) -> Problem:
     """
     path = packaged_problem() if path is None else Path(path)
     try:
-        text = path.read_bytes()
+        info = path.stat()  # before opening: opening a FIFO would wait for a writer
+        if not stat.S_ISREG(info.st_mode):
+            raise ProblemError(path, None, "not a regular file (a directory, device or pipe); expected a TOML file")
+        if info.st_size > MAX_FILE_BYTES:
+            raise ProblemError(path, None, f"{info.st_size} bytes; expected a file of at most {MAX_FILE_BYTES} bytes")
+        with open(path, "rb") as fh:
+            text = fh.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
         raise ProblemError(path, None, f"cannot read the file ({exc.strerror or exc})") from exc
+    if len(text) > MAX_FILE_BYTES:  # it grew while being read
+        raise ProblemError(path, None, f"expected a file of at most {MAX_FILE_BYTES} bytes")
     try:
         data = tomllib.loads(text.decode("utf-8"))
     except UnicodeDecodeError as exc:

@@ -103,3 +103,21 @@ def test_interpreted_path_when_asked_or_when_compiling_fails(cache, monkeypatch,
         g = evaluate.compiled(f)
     assert g is f and "could not compile cache_probe" in caplog.text
     assert not disk_cache.entries() and not [p for p in cache.glob(".tmp-*")]
+
+
+@pytest.mark.parametrize("chunk", [4096, 512])
+@pytest.mark.parametrize("rows", [10, 511, 513, 1023, 1024, 1025, 4096, 4097, 9000])
+def test_batches_on_both_maps_equal_the_formula(rows, chunk):
+    """Rows around the maps' sizes (a large map of ``chunk`` columns and the small one of 1024, or one
+    map when ``chunk`` is smaller), against numpy: a product and a sine, the same double operations
+    (the sine to libm's last bit)."""
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("batch_probe", [x], [ca.vertcat(x[0] * x[1], ca.sin(x[0]))])
+    batch = _probe_batches.setdefault(chunk, evaluate.BatchFunction(f, chunk=chunk))
+    rows_in = np.random.default_rng(rows).normal(size=(rows, 2))
+    out = batch(rows_in)
+    np.testing.assert_allclose(out[:, 0], rows_in[:, 0] * rows_in[:, 1], rtol=0, atol=0)
+    np.testing.assert_allclose(out[:, 1], np.sin(rows_in[:, 0]), rtol=0, atol=1e-16)
+
+
+_probe_batches: dict = {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import os
 import subprocess
 import sys
 import tomllib
@@ -95,10 +96,10 @@ BAD = {
     "unknown table": (lambda d: d.update(extra={"a": 1}), r"\[extra\]: unknown table"),
     "typo in a key": (lambda d: d["arm"].update(segmnets=5), r"arm\.segmnets: unknown key"),
     "missing key": (_del("task", "nodes"), r"\[task\] nodes: missing"),
-    "zero segments": (_set("arm", "segments", 0), r"\[arm\] segments: expected an integer >= 1, found 0"),
+    "zero segments": (_set("arm", "segments", 0), r"\[arm\] segments: expected an integer >= 1 and <= 200, found 0"),
     "fractional segments": (
         _set("arm", "segments", 2.5),
-        r"\[arm\] segments: expected an integer >= 1, found 2.5",
+        r"\[arm\] segments: expected an integer >= 1 and <= 200, found 2.5",
     ),
     "zero joints": (_set("arm", "joints_per_segment", 0), r"joints_per_segment: expected an integer >= 1"),
     "negative link": (_set("arm", "link_length", -0.1), r"link_length: expected a number > 0, found -0.1"),
@@ -126,7 +127,15 @@ BAD = {
     "bad angle range": (_set("task", "angle_deg", [0.0]), r"angle_deg: expected \[start, end\]"),
     "unknown task kind": (
         _set("task", "kind", "spline"),
-        r"\[task\] kind: expected one of \['arc', 'waypoints'\]",
+        r"\[task\] kind: expected one of 'arc', 'waypoints', found 'spline'",
+    ),
+    "task kind a list": (_set("task", "kind", ["arc"]), r"\[task\] kind: expected one of 'arc', 'waypoints'"),
+    "task kind a number": (_set("task", "kind", 3), r"\[task\] kind: expected one of 'arc', 'waypoints', found 3"),
+    "huge segments": (_set("arm", "segments", 10**12), r"segments: expected an integer >= 1 and <= 200"),
+    "float segments": (_set("arm", "segments", 1e20), r"segments: expected an integer >= 1 and <= 200"),
+    "too many links": (
+        lambda d: d["arm"].update(segments=20, joints_per_segment=101, link_length=0.001),
+        r"joints_per_segment: expected segments x joints_per_segment <= 2000 links, found 2020",
     ),
     "start outside limits": (
         _set("start", "active_deg", [[0, 0], [0, 0], [0, 16.0], [0, 0], [0, 0]]),
@@ -170,6 +179,16 @@ def test_not_toml(tmp_path):
     path = tmp_path / "x.toml"
     path.write_text("[arm\nsegments = ")
     with pytest.raises(eqplan.ProblemError, match="not valid TOML"):
+        eqplan.load_problem(path)
+
+
+@pytest.mark.parametrize("special", ["folder", "fifo", "device"])
+def test_a_file_that_is_not_regular_is_refused_at_once(special, tmp_path):
+    """A directory, a FIFO (opening it would wait for a writer) and /dev/zero (reading it never ends)."""
+    path = {"folder": tmp_path, "fifo": tmp_path / "pipe.toml", "device": Path("/dev/zero")}[special]
+    if special == "fifo":
+        os.mkfifo(path)
+    with pytest.raises(eqplan.ProblemError, match="not a regular file"):
         eqplan.load_problem(path)
 
 

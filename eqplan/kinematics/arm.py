@@ -28,9 +28,6 @@ from .evaluate import BatchFunction, FastFunction, compiled
 from .limits import BoxLimit, RelaxedLimit
 from .rotations import CASADI, qmatrix
 
-#: Columns of the compiled map of :meth:`Arm.chain_centres` (a batch is padded to a multiple of it).
-CENTRES_CHUNK = 1024
-
 _SHARED: dict[tuple, object] = {}
 #: Held while a model is built: two threads asking for the same model build it once.
 #: Re-entrant, since a model's build asks for the models it is made of.
@@ -238,8 +235,7 @@ class Arm:
 
     @shared_property
     def _batch_chain_centres(self) -> BatchFunction:
-        # motion samples come in thousands: a map of CENTRES_CHUNK columns pads little
-        return BatchFunction(self.chain_centres_function, chunk=CENTRES_CHUNK, compile_one=True)
+        return BatchFunction(self.chain_centres_function, compile_one=True)
 
     @shared_property
     def _fast_fk(self) -> FastFunction:
