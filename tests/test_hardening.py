@@ -229,6 +229,39 @@ def test_bad_values_in_problem_files(case, tmp_path, capsys):
     assert str(path) in err[0]
 
 
+BAD_MOTIONS = {
+    "node time of years": (
+        {"node_time": "1e8"},
+        "",
+        "the motion lasts 1e+09 s, 1e+11 samples of [motion] control_period = 0.01 s; expected at most 1,000,000",
+    ),
+    "control period of a microsecond": (
+        {},
+        "[motion]\ncontrol_period = 1e-6\n",
+        "samples of [motion] control_period = 1e-06 s; expected at most 1,000,000",
+    ),
+    "crawling rate limit": ({}, "[motion]\nmax_velocity_deg_s = 1e-8\n", "expected at most 1,000,000 samples"),
+    "cable limits toppra cannot meet": (
+        {},
+        "[cables]\nper_segment = 3\nradius = 1e8\ndisk_offset = 0.0\nmax_speed = 1e-9\n",
+        "the motion cannot be timed under these [motion] and [cables] limits: toppra found no parametrisation",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_MOTIONS))
+def test_a_motion_that_cannot_be_timed_or_sampled_is_one_line_exit_2(case, tmp_path, capsys):
+    """Limits whose motion toppra cannot time, or whose samples would not fit in memory: refused in one
+    line naming the file, before any array of that size, and nothing written."""
+    task, tables, message = BAD_MOTIONS[case]
+    path = _arc_file(tmp_path, **task)
+    path.write_text(path.read_text() + tables)
+    out = tmp_path / "out"
+    code, err = _cli(["solve", str(path), "--out", str(out)], tmp_path, capsys)
+    assert code == 2 and len(err) == 1 and message in err[0] and str(path) in err[0], err
+    assert not out.exists()
+
+
 def test_tiny_direction_is_normalised_not_dropped(tmp_path):
     """A direction of 1e-300 m scale is still a direction (no underflow to zero)."""
     problem = eqplan.load_problem(_arc_file(tmp_path, direction="[1e-300, 0.0, 0.0]"))

@@ -32,12 +32,14 @@ import numpy as np
 
 from ..kinematics.cables import cable_model
 from .settings import TIMINGS, MotionSettings
-from .timing import time_optimal, time_task
+from .timing import MotionError, time_optimal, time_task
 
 __all__ = ["TIMINGS", "Motion", "MotionSettings", "build_motion", "check_motion"]
 
 #: A grid row closer than this fraction of a control period to a node's time gives way to the node's row.
 MERGE = 0.05
+#: Most samples a motion may have (``motion.csv`` rows): about 0.5 GB of arrays on a 5-segment arm.
+MAX_SAMPLES = 1_000_000
 
 
 @dataclass
@@ -125,8 +127,16 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
     nodes = np.asarray(active, dtype=float).reshape(len(active), -1)
     start = problem.start.reshape(-1).astype(float)
     way = np.vstack([start, nodes[0]]) if approach is None else np.asarray(approach, dtype=float).reshape(-1, arm.dof)
-    period = settings.control_period
+    try:
+        return _build_motion(problem, arm, cables, nodes, way, settings, approach)
+    except MotionError as exc:
+        if problem.path is None:
+            raise
+        raise MotionError(f"{problem.path}: {exc}") from exc
 
+
+def _build_motion(problem, arm, cables, nodes, way, settings, approach) -> Motion:
+    period = settings.control_period
     # --- timing: the approach (as fast as the limits allow), then the task
     app = time_optimal(way, settings, cables, arm.joint_limit, stops=approach is not None)
     t_app, stretch = app.duration, 1.0
@@ -142,6 +152,12 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
     total = t_app + task.duration
 
     # --- samples
+    if not math.isfinite(total) or total / period > MAX_SAMPLES:
+        raise MotionError(
+            f"the motion lasts {total:.4g} s, {total / period:.3g} samples of [motion] control_period = "
+            f"{period:g} s; expected at most {MAX_SAMPLES:,} samples (a longer control_period, a shorter "
+            "node_time or higher rate limits)"
+        )
     times, node_rows = _sample_times(total, period, t_app + task.passes)
     q, dq, ddq = (np.empty((len(times), arm.dof)) for _ in range(3))
     in_app = times < t_app

@@ -27,6 +27,7 @@ import numpy as np
 import toppra.algorithm as algo
 import toppra.constraint as constraint
 
+from ..errors import EqplanError
 from .path import HermiteCurve, HermitePath
 
 log = logging.getLogger(__name__)
@@ -41,11 +42,14 @@ _GRID_PER_PIECE = 16
 _MIN_GRID = 2000
 _LINE_GRID = 256
 
-logging.getLogger("toppra").setLevel(logging.WARNING)  # its INFO lines are per call
+# its INFO lines are per call, and its warnings repeat a failure that MotionError reports in one line
+logging.getLogger("toppra").setLevel(logging.ERROR)
 
 
-class MotionError(RuntimeError):
-    """toppra found no parametrisation (never expected for positive limits; a bug otherwise)."""
+class MotionError(EqplanError, RuntimeError):
+    """The motion cannot be timed or sampled: toppra found no parametrisation (seen only for extreme
+    limits, e.g. a cable speed of 1e-9 m/s on a 1e8 m radius), or it would take more samples than
+    :data:`eqplan.motion.MAX_SAMPLES`.  Bad input: the CLI exits 2 and writes nothing."""
 
 
 @dataclass
@@ -233,7 +237,10 @@ def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
     data = solver.problem_data
     sd = data.sd_vec
     if data.return_code != algo.ParameterizationReturnCode.Ok or sd is None:
-        raise MotionError(f"toppra found no parametrisation ({data.return_code})")
+        raise MotionError(
+            f"the motion cannot be timed under these [motion] and [cables] limits: toppra found no "
+            f"parametrisation ({data.return_code.value})"
+        )
     sd = np.maximum(np.asarray(sd, dtype=float), 0.0)
     # toppra's own constant-acceleration parametrisation, evaluated vectorised:
     # s(t) = s_i + v_i tau + u_i tau^2 / 2 on each grid interval
