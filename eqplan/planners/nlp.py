@@ -215,7 +215,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
         unknowns = ca.vertcat(unknowns, ca.vec(tens))
     nlp = {"x": unknowns, "p": ca.vec(par), "f": f, "g": g}
     ipopt = {
-        "expand": True,  # evaluate as SX: about 1.7x faster than MX here
+        "expand": clearance is None,  # evaluate as SX: about 1.7x faster than MX here
         "calc_lam_p": False,  # multipliers are not used: skip their extra derivative pass
         "calc_lam_x": False,
         "ipopt.print_level": 0,
@@ -470,7 +470,8 @@ def _plan_nodes(
         rounds = CLEAR_ROUNDS + (1 if wide else 0) if body is not None else 1
         for round_ in range(rounds):
             if body is not None:  # the pairs near contact at the guess and at the answers so far
-                solver, bounds, form = _make(problem, opts, (body, near))
+                # none near: the scene-free program, built once for this arm and node count, is this one
+                solver, bounds, form = _make(problem, opts, (body, near)) if any(near) else _build(problem, opts)
             start = x0.reshape(-1)
             if limit is not None:  # the tensions' bounds, and their guess: the distributions of the guess
                 t_lo, t_hi = limit.bounds()
