@@ -215,7 +215,9 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
         unknowns = ca.vertcat(unknowns, ca.vec(tens))
     nlp = {"x": unknowns, "p": ca.vec(par), "f": f, "g": g}
     ipopt = {
-        "expand": clearance is None,  # evaluate as SX: about 1.7x faster than MX here
+        # SX evaluates about 2x faster than MX, but expanding costs 1-2 s: worth it for the scene-free
+        # program (built once per arm and node count), not for one with clearance rows (built per solve)
+        "expand": clearance is None,
         "calc_lam_p": False,  # multipliers are not used: skip their extra derivative pass
         "calc_lam_x": False,
         "ipopt.print_level": 0,
