@@ -267,3 +267,55 @@ def test_rr_box_mode_clips_to_the_box(paper):
     assert np.abs(traj.active).max() <= paper.arm.joint_limit + BOX
     assert traj.summary["max_limit_violation_deg"] == 0.0
     assert np.all(np.isfinite(traj.measured.pos_err_m))
+
+
+#: How far the compiled and the Python node loops may leave a node's angles apart [rad] where every node
+#: is reached directly.  Both run the same iteration with the same model, but two builds of DAQP and two
+#: LU factorisations: the step near a singular answer (the straight start: J'J of rank 5 with a damping
+#: of 1e-15) amplifies their round-off in the null space, measured 9e-7 rad on the paper arc, every node
+#: of both within 1e-12 m.  (After a search the two may settle on configurations 1e-2 rad apart: the
+#: homotopy from starts 1e-6 rad apart; both are then checked against the tolerances instead.)
+LOOPS_APART = 1e-5
+
+
+def _both_loops(problem, **options):
+    compiled = eqplan.solve(problem, "qp", motion=False, **options)
+    python = eqplan.solve(problem, "qp", motion=False, compiled_loop=False, **options)
+    assert compiled.plan.info["compiled_loop"] and not python.plan.info["compiled_loop"]
+    return compiled, python
+
+
+def test_compiled_node_loop_equals_the_python_loop_on_the_paper_arc(paper):
+    compiled, python = _both_loops(paper)
+    for traj in (compiled, python):
+        assert traj.status is eqplan.Status.OK, traj.plan.message
+        assert_within(traj)
+    np.testing.assert_allclose(compiled.active, python.active, atol=LOOPS_APART, rtol=0)
+    assert compiled.plan.info["node_strategies"] == python.plan.info["node_strategies"]
+
+
+def test_compiled_node_loop_hands_over_searched_and_refused_nodes(paper):
+    """With 4 Gauss-Newton steps per node, the first node (from the straight arm) and three more need the
+    search, which is Python's: the compiled loop stops at each and takes up again after it.  A node 5 m
+    away is refused the same way.  Both loops plan the same nodes the same way."""
+    compiled, python = _both_loops(paper, max_iter=4)
+    for traj in (compiled, python):
+        assert traj.status is eqplan.Status.OK, traj.plan.message
+        assert_within(traj)
+    strategies = compiled.plan.info["node_strategies"]
+    assert strategies == python.plan.info["node_strategies"] and strategies["search"] >= 2
+    assert compiled.plan.info["compiled_nodes"] == strategies["direct"] and python.plan.info["compiled_nodes"] == 0
+    np.testing.assert_array_equal(compiled.plan.node_iterations, python.plan.node_iterations)
+
+    rng = np.random.default_rng(1)
+    frames = paper.arm.fk_chain(rng.uniform(-0.1, 0.1, (3, paper.arm.segments, 2)))
+    points, dirs = frames[:, :3, 3].tolist(), frames[:, :3, 2].tolist()
+    points[1] = [5.0, 0.0, 0.0]
+    problem = make_problem(5, 6, task={"kind": "waypoints", "points": points, "directions": dirs, "node_time": 0.1})
+    compiled, python = _both_loops(problem)
+    for traj in (compiled, python):
+        assert traj.status is eqplan.Status.UNREACHABLE and traj.plan.unreachable_nodes == [1]
+        assert traj.measured.pos_err_m[[0, 2]].max() <= POS and traj.measured.dir_err_deg[[0, 2]].max() <= DIR
+    assert compiled.plan.info["compiled_nodes"] == 2  # the nodes on either side of the refused one
+    # (no comparison of the angles here: node 2 is a jump from node 0, which amplifies the 1e-6 rad by
+    # which the first node from the straight arm differs to 2e-5 rad, both within the tolerances above)

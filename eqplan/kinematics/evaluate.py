@@ -94,24 +94,47 @@ def compile_function(f: ca.Function, flags: list[str]) -> ca.Function:
     Raises :class:`RuntimeError` when there is no working compiler and
     :class:`KeyboardInterrupt` when the compiler was killed by SIGINT or SIGTERM.
     """
+    work = work_folder()
+    source = generate_source(f, work)
+    return compile_library(f.name(), [source], flags, [], lambda path: ca.external(f.name(), path), work)
+
+
+def work_folder() -> str:
+    """A new folder inside :func:`jit_dir` for one compilation's sources and the compiler's files."""
+    return tempfile.mkdtemp(prefix=f"{next(_names)}-", dir=jit_dir())
+
+
+def generate_source(f: ca.Function, work: str) -> str:
+    """Path of ``f``'s C code generated in ``work``.  The file (and the symbol prefix CasADi derives from
+    it) is the Function's name alone, so the same Function generates the same source in every process."""
+    gen = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
+    gen.add(f)
+    return gen.generate(work + os.sep)
+
+
+def compile_library(name: str, sources: list[str], flags: list[str], link: list[str], load, work: str):
+    """``load(path)`` of the shared library compiled from the C files ``sources`` with ``flags`` and linked
+    with ``link`` (after the sources), from the disk cache when it holds the same build.
+
+    The cache key covers every source's text, the flags and the link arguments (with the compiler).
+    Raises :class:`RuntimeError` when there is no working compiler or the build fails, and
+    :class:`KeyboardInterrupt` when the compiler was killed by SIGINT or SIGTERM.
+    """
     cc = _compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC, or install gcc or clang)")
-    # a folder of its own, so that the file (and the symbol prefix CasADi derives from it) is the
-    # Function's name alone: the same Function generates the same source in every process
-    work = tempfile.mkdtemp(prefix=f"{next(_names)}-", dir=jit_dir())
-    gen = ca.CodeGenerator(f"{f.name()}.c", {"with_header": False})
-    gen.add(f)
-    source = gen.generate(work + os.sep)
-    with open(source, encoding="utf-8") as fh:
-        digest = disk_cache.key(fh.read(), cc, flags)
-    cached = disk_cache.library(f.name(), digest)
+    texts = []
+    for path in sources:
+        with open(path, encoding="utf-8") as fh:
+            texts.append(fh.read())
+    digest = disk_cache.key("\0".join(texts), cc, [*flags, "|", *link])
+    cached = disk_cache.library(name, digest)
     if cached is not None and cached.is_file():
         try:
-            loaded = ca.external(f.name(), str(cached))
-            log.debug("%s: compiled model from the disk cache %s", f.name(), cached)
+            loaded = load(str(cached))
+            log.debug("%s: compiled model from the disk cache %s", name, cached)
             return loaded
-        except RuntimeError as exc:  # damaged, or built elsewhere: compile it again
+        except (RuntimeError, OSError) as exc:  # damaged, or built elsewhere: compile it again
             log.warning("cached model %s cannot be loaded (%s); compiling it again", cached, exc)
             cached.unlink(missing_ok=True)
     target = None
@@ -123,14 +146,14 @@ def compile_function(f: ca.Function, flags: list[str]) -> ca.Function:
         except OSError as exc:  # a read-only home, say: compile for this process only
             log.info("disk cache %s not writable (%s); compiling in a temporary folder", cached.parent, exc)
             cached, target = None, None
-    output = target or os.path.join(work, f"lib{f.name()}.so")
+    output = target or os.path.join(work, f"lib{name}.so")
     try:
-        _run_compiler(cc, [*flags, "-shared", "-fPIC", source, "-o", output], work)
+        _run_compiler(cc, [*flags, "-shared", "-fPIC", *sources, "-o", output, *link], work)
         if cached is None:
-            return ca.external(f.name(), output)
+            return load(output)
         os.replace(output, cached)
         target = None
-        return ca.external(f.name(), str(cached))
+        return load(str(cached))
     finally:
         if target is not None:
             with contextlib.suppress(OSError):

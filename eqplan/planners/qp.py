@@ -95,6 +95,7 @@ from ..scene import checks_anything
 from .approach import check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .clearance import HALVINGS, ClearanceConstraint
+from .compiled_loop import LoopState, loop_of
 from .options import at_least, check_types, one_of, positive
 from .smoothing import smooth_with_first
 
@@ -144,6 +145,9 @@ class QPOptions:
     """Keep the body's clearance from the problem's obstacles and from itself (``false``: blind to the scene)."""
     tensions: bool = True
     """Keep every node holdable within ``[cables] max_tension`` when the arm has masses (``false``: blind)."""
+    compiled_loop: bool = True
+    """Plan runs of nodes with no rows besides the box in compiled code (:mod:`.compiled_loop`); ``false``:
+    every node in Python (the same algorithm, answers equal to round-off)."""
 
     def __post_init__(self):
         check_types(self)
@@ -701,6 +705,24 @@ JUMP = 2.0
 JUMP_FLOOR = 1e-3
 
 
+#: The damping limits of :meth:`_NodeSolver.converge`, for the compiled loop.
+_LOOP_LIMITS = {"max_damping": _MAX_DAMPING, "slow_damping": _SLOW_DAMPING}
+
+
+def _compiled_loop(problem: Problem, opts: QPOptions, solver: _NodeSolver):
+    """The compiled node loop when every node of this plan has no rows besides the box, else None."""
+    plain = (
+        opts.compiled_loop
+        and opts.solver == "daqp"
+        and solver.box_only
+        and solver.clear is None
+        and solver.tension is None
+        and not solver.limits.coupled
+        and opts.posture_weight == 0
+    )
+    return loop_of(problem.arm) if plain else None
+
+
 def _extrapolate(history: list, k: int, degree: int):
     """The polynomial extrapolation to node ``k`` of the last consecutive nodes reached, or None.
 
@@ -751,7 +773,23 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     unreachable, unholdable, strategies = [], [], {"direct": 0, "search": 0, "refused": 0}
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
+    fast = _compiled_loop(problem, opts, solver)
+    state = None if fast is None else LoopState(tg.positions, tg.directions, refused, out, q, degree)
+    resume, stopped = 0, -1  # the compiled loop did the nodes before ``resume`` and could not do ``stopped``
+    compiled_nodes = 0
     for k in range(tg.nodes):
+        if k < resume:
+            continue
+        if fast is not None and k != stopped:
+            state.q[:] = q
+            state.put_history(history)
+            resume = stopped = fast.run(k, state, solver.limits.lb, solver.limits.ub, tol, opts, _LOOP_LIMITS)
+            node_it[k:resume] = state.iters[k:resume]
+            strategies["direct"] += resume - k
+            compiled_nodes += resume - k
+            if resume > k:
+                q, history = state.q.copy(), state.history()
+                continue
         if k in refused:
             out[k] = q  # held where it is; the next node starts from the last one reached
             unreachable.append(k)
@@ -853,17 +891,20 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         msg = f"every node converged, but the line from node {crossing[0]} to the next breaks the margin"
     else:
         msg = "every node converged"
+    qp_solves = solver.qp_solves + (0 if state is None else int(state.solves[0]))
     return Plan(
         active=out.reshape(tg.nodes, -1, 2),
         status=status,
         message=msg,
-        iterations=solver.qp_solves,
+        iterations=qp_solves,
         node_iterations=node_it,
         unreachable_nodes=unreachable,
         info={
             "options": asdict(opts),
             **({} if solver.tension is None else {"unholdable_nodes": unholdable}),
-            "qp_solves": solver.qp_solves,
+            "qp_solves": qp_solves,
+            "compiled_loop": fast is not None,
+            "compiled_nodes": compiled_nodes,
             "node_strategies": strategies,
             "refused_nodes": {str(k): v for k, v in sorted(refused.items())},
             **({} if solver.clear is None else {"clearance_checks": solver.clear.checks}),

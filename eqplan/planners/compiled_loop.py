@@ -1,0 +1,138 @@
+"""qp's node loop in compiled code (:file:`nodeloop.c`), for the free arc.
+
+Where a node has no rows besides its bounds (the hardware box; no scene, no tension cap, no rate limit,
+no posture pull, the DAQP back-end), :func:`eqplan.planners.qp.plan_qp` hands whole runs of nodes to
+one C call: the predictor, the Gauss-Newton iteration, the box QP (DAQP's C library, shipped with
+CasADi) and the tip task's model (CasADi-generated C, the same code as :class:`.base.TipModel`) with no
+Python in between.  The call releases the GIL (``ctypes``), so threads that plan other problems run at
+the same time.  It stops at the first node it cannot finish, and the Python loop goes on from there
+(the search of a node the direct iteration misses, refused nodes); then it takes over again.
+
+The library is compiled once per arm (and kept in the disk cache).  Without a compiler, with
+``EQPLAN_NO_JIT`` set, or when the build fails (logged), :func:`loop_of` returns None and the Python
+loop does every node: the same algorithm, with answers equal to round-off (the tests compare both).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..kinematics.arm import Arm, shared
+from ..kinematics.evaluate import SINGLE_FLAGS, compile_library, generate_source, work_folder
+from .base import tip_model
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("nodeloop.c")
+_P_DOUBLE = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+_P_INT = np.ctypeslib.ndpointer(dtype=np.intc, flags="C_CONTIGUOUS")
+_P_CHAR = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
+
+
+def _casadi_folder() -> Path:
+    return Path(ca.__file__).parent
+
+
+class CompiledLoop:
+    """The compiled node loop of one arm (thread-safe: the C code keeps no state between calls)."""
+
+    def __init__(self, arm: Arm):
+        self.dof = arm.dof
+        work = work_folder()
+        model = generate_source(tip_model(arm).function, work)
+        casadi = _casadi_folder()
+        flags = [*SINGLE_FLAGS, f"-I{casadi / 'include'}"]
+        link = [f"-L{casadi}", "-ldaqp", f"-Wl,-rpath,{casadi}", "-lm"]
+        self._lib = compile_library("nodeloop", [str(SOURCE), model], flags, link, ctypes.CDLL, work)
+        f = self._lib.eq_plan_nodes
+        f.restype = ctypes.c_int
+        i, d = ctypes.c_int, ctypes.c_double
+        f.argtypes = [i, i, i, _P_DOUBLE, _P_DOUBLE, _P_CHAR, _P_DOUBLE, _P_DOUBLE]
+        f.argtypes += [d, d, i, d, d, d, d, i, _P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT]
+        f.argtypes += [_P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT]
+        self._run = f
+
+    def run(self, k0: int, state: LoopState, lb: np.ndarray, ub: np.ndarray, tol: dict, opts, limits: dict) -> int:
+        """Plan nodes from ``k0`` on in C; returns the node the Python loop goes on with (``nodes`` when
+        all are done).  ``state`` holds the targets, the outputs and the last node and history."""
+        s = state
+        k = self._run(
+            self.dof,
+            s.nodes,
+            k0,
+            s.positions,
+            s.directions,
+            s.refused,
+            np.ascontiguousarray(lb, dtype=float),
+            np.ascontiguousarray(ub, dtype=float),
+            tol["pos_tol"],
+            tol["dir_tol"],
+            opts.max_iter,
+            opts.damping,
+            opts.max_step,
+            limits["max_damping"],
+            limits["slow_damping"],
+            s.degree,
+            s.q,
+            s.hist_k,
+            s.hist_q,
+            s.hist_len,
+            s.out,
+            s.iters,
+            s.errors,
+            s.solves,
+        )
+        if k < 0:
+            raise MemoryError("the compiled node loop could not allocate its work space")
+        return k
+
+
+class LoopState:
+    """Buffers shared by the compiled loop and the Python loop of one plan (C-contiguous)."""
+
+    def __init__(self, positions, directions, refused, out, q, degree: int):
+        self.nodes = len(out)
+        self.positions = np.ascontiguousarray(positions, dtype=float)
+        self.directions = np.ascontiguousarray(directions, dtype=float)
+        self.refused = np.zeros(self.nodes, dtype=np.uint8)
+        self.refused[list(refused)] = 1
+        self.out = out
+        self.iters = np.zeros(self.nodes, dtype=np.intc)
+        self.errors = np.zeros((self.nodes, 2))
+        self.q = np.array(q, dtype=float)
+        self.degree = degree
+        self.hist_k = np.zeros(degree + 1, dtype=np.intc)
+        self.hist_q = np.zeros((degree + 1, len(self.q)))
+        self.hist_len = np.zeros(1, dtype=np.intc)
+        self.solves = np.zeros(1, dtype=np.intc)
+
+    def put_history(self, history: list) -> None:
+        """The Python loop's history ``[(node, q), ...]`` into the buffers."""
+        self.hist_len[0] = len(history)
+        for i, (k, q) in enumerate(history):
+            self.hist_k[i], self.hist_q[i] = k, q
+
+    def history(self) -> list:
+        """The buffers' history as the Python loop keeps it."""
+        return [(int(self.hist_k[i]), self.hist_q[i].copy()) for i in range(int(self.hist_len[0]))]
+
+
+def loop_of(arm: Arm) -> CompiledLoop | None:
+    """The compiled node loop of ``arm`` (built once per arm and process), or None without it."""
+    if os.environ.get("EQPLAN_NO_JIT"):
+        return None
+    return shared(arm, "compiled_node_loop", _build)
+
+
+def _build(arm: Arm) -> CompiledLoop | None:
+    try:
+        return CompiledLoop(arm)
+    except (RuntimeError, OSError) as exc:
+        log.warning("could not compile qp's node loop, planning node by node in Python: %s", exc)
+        return None

@@ -1,0 +1,308 @@
+/* qp's node loop in C: the Gauss-Newton iteration of eqplan.planners.qp._NodeSolver.converge, and the
+ * loop over nodes of eqplan.planners.qp._plan_qp with its polynomial predictor, for the case with no
+ * rows besides the bounds (the hardware box, no scene, no tension cap, no rate limit, no posture).
+ *
+ * It is the same algorithm as the Python code, step for step: the same model (the tip task's
+ * CasADi-generated C, compiled into the same library as this file), the same box QP (DAQP, the library
+ * shipped with CasADi), the same damping rules and tolerances, the same predictor.  The loop stops at
+ * the first node it cannot finish (a node the direct iteration does not reach, or one the caller
+ * refuses), and the caller goes on from there in Python.  It holds no global state: any number of
+ * threads may run it at once (Python releases the GIL around the call).
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "daqp/api.h"
+
+#ifndef casadi_int
+#define casadi_int long long int
+#endif
+
+/* the tip task (eqplan.planners.base.TipModel): q, p_t, a_t -> [p, a, r, J, J'J, J'r, errors] */
+extern int tip_task(const double **arg, double **res, casadi_int *iw, double *w, int mem);
+extern int tip_task_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+
+/* what one evaluation of the model leaves (views into its output vector) */
+typedef struct {
+    double *v;
+    double pos_err, dir_err, cost;
+    const double *jtj, *jtr;
+} State;
+
+typedef struct {
+    int n;
+    const double *p_t, *a_t;
+    casadi_int *iw;
+    double *w;
+    int size; /* length of the model's output vector */
+    int solves; /* box QPs solved (as QPBackend.solves counts them) */
+} Model;
+
+static void evaluate(Model *m, const double *q, State *s) {
+    const double *arg[3] = {q, m->p_t, m->a_t};
+    double *res[1] = {s->v};
+    tip_task(arg, res, m->iw, m->w, 0);
+    int n = m->n;
+    s->jtj = s->v + 12 + 6 * n;
+    s->jtr = s->jtj + n * n;
+    s->pos_err = s->v[m->size - 3];
+    s->dir_err = s->v[m->size - 2];
+    s->cost = s->v[m->size - 1];
+}
+
+/* a x = b for a dense m x m matrix a (row-major, overwritten) and b in x (overwritten with the answer),
+ * by Gaussian elimination with partial pivoting, as LAPACK's dgesv (numpy.linalg.solve); 0 when a pivot
+ * is exactly zero or the answer is not finite. */
+static int solve_dense(int m, double *a, double *x) {
+    for (int j = 0; j < m; j++) {
+        int p = j;
+        for (int i = j + 1; i < m; i++)
+            if (fabs(a[i * m + j]) > fabs(a[p * m + j])) p = i;
+        if (a[p * m + j] == 0.0) return 0;
+        if (p != j) {
+            for (int k = 0; k < m; k++) {
+                double t = a[j * m + k];
+                a[j * m + k] = a[p * m + k];
+                a[p * m + k] = t;
+            }
+            double t = x[j];
+            x[j] = x[p];
+            x[p] = t;
+        }
+        double inv = 1.0 / a[j * m + j];
+        for (int i = j + 1; i < m; i++) {
+            double l = a[i * m + j] * inv;
+            for (int k = j + 1; k < m; k++) a[i * m + k] -= l * a[j * m + k];
+            x[i] -= l * x[j];
+        }
+    }
+    for (int i = m - 1; i >= 0; i--) {
+        double t = x[i];
+        for (int k = i + 1; k < m; k++) t -= a[i * m + k] * x[k];
+        x[i] = t / a[i * m + i];
+    }
+    for (int i = 0; i < m; i++)
+        if (!isfinite(x[i])) return 0;
+    return 1;
+}
+
+/* (jtj + lam I) x = -jtr: the exact unconstrained step (a: n x n work space) */
+static int exact_step(int n, const double *jtj, const double *jtr, double lam, double *a, double *x) {
+    for (int i = 0; i < n * n; i++) a[i] = jtj[i];
+    for (int i = 0; i < n; i++) {
+        a[i * n + i] += lam;
+        x[i] = -jtr[i];
+    }
+    return solve_dense(n, a, x);
+}
+
+/* DAQP's answer made exact on its own active set: the variables it holds at a bound stay there, the
+ * others solve H_FF x_F = -(f_F + H_FA x_A), kept when they stay inside their bounds.  (CasADi's DAQP,
+ * an older version than the Python package's, meets its bounds and optimality only to its tolerances on
+ * these QPs, whose H = J'J + 1e-9 I has a condition number near 1e9; the Python package's answers are
+ * exact to round-off, and so must these be for the two loops to agree.) */
+static void polish(int n, const double *h, const double *f, const double *dlb, const double *dub,
+                   const double *lam, double *x, double *work) {
+    int free_[n > 0 ? n : 1], m = 0;
+    for (int i = 0; i < n; i++) {
+        if (lam[i] == 0.0) {
+            free_[m++] = i;
+        } else {
+            x[i] = fabs(x[i] - dlb[i]) < fabs(x[i] - dub[i]) ? dlb[i] : dub[i];
+        }
+    }
+    if (m == 0) return;
+    double *a = work, *y = work + (size_t)m * m;
+    for (int r = 0; r < m; r++) {
+        int i = free_[r];
+        double t = -f[i];
+        for (int k = 0; k < n; k++)
+            if (lam[k] != 0.0) t -= h[i * n + k] * x[k];
+        y[r] = t;
+        for (int c = 0; c < m; c++) a[r * m + c] = h[i * n + free_[c]];
+    }
+    if (!solve_dense(m, a, y)) return;
+    for (int r = 0; r < m; r++)
+        if (!(y[r] >= dlb[free_[r]] && y[r] <= dub[free_[r]])) return;
+    for (int r = 0; r < m; r++) x[free_[r]] = y[r];
+}
+
+/* min 1/2 x'(jtj + lam I)x + jtr'x  s.t.  dlb <= x <= dub, by DAQP; 0 when it gives no answer */
+/* DAQP's tolerance on a bound's violation.  Its default, 1e-6 rad, lets the unconstrained step through
+ * a bound it crosses by less than that, and the clip that follows makes the Gauss-Newton step inexact:
+ * convergence turned linear, 1e-6 m short after 4 steps where the exact step needs 2 (measured). */
+#define PRIMAL_TOL 1e-12
+
+static int box_qp(int n, const double *jtj, const double *jtr, double lam, const double *dlb, const double *dub,
+                  double *h, double *f, int *sense, double *x) {
+    /* DAQP scales its problem in place (H, f and the bounds): it gets copies, the polish the originals */
+    double hq[n * n > 0 ? n * n : 1], fq[n > 0 ? n : 1], up[n > 0 ? n : 1], lo[n > 0 ? n : 1];
+    for (int i = 0; i < n * n; i++) h[i] = hq[i] = jtj[i];
+    for (int i = 0; i < n; i++) {
+        h[i * n + i] += lam;
+        hq[i * n + i] = h[i * n + i];
+        f[i] = fq[i] = jtr[i];
+        up[i] = dub[i];
+        lo[i] = dlb[i];
+        sense[i] = 0;
+    }
+    double no_rows[1] = {0.0}; /* the box only: A has no rows */
+    DAQPProblem qp = {n, n, n, hq, fq, no_rows, up, lo, sense};
+    DAQPSettings settings;
+    daqp_default_settings(&settings);
+    settings.primal_tol = PRIMAL_TOL;
+    DAQPResult result;
+    memset(&result, 0, sizeof result);
+    result.x = x;
+    double lam_out[n > 0 ? n : 1];
+    result.lam = lam_out;
+    daqp_quadprog(&result, &qp, &settings);
+    if (result.exitflag <= 0) return 0;
+    double work[n * n + n > 0 ? n * n + n : 1];
+    polish(n, h, f, dlb, dub, lam_out, x, work);
+    return 1;
+}
+
+typedef struct {
+    double pos_tol, dir_tol, damping, max_step, max_damping, slow_damping;
+    int max_iter;
+} Options;
+
+/* _NodeSolver.converge with no rows, no posture and no tension: q is updated in place.
+ * Returns 1 when converged; *iters, *pos_err, *dir_err as Python's. */
+static int converge(Model *m, const Options *o, double *q, const double *lb, const double *ub, double *scratch,
+                    State *s, State *s_new, int *iters, double *pos_err, double *dir_err) {
+    int n = m->n;
+    double *dlb = scratch, *dub = dlb + n, *dq = dub + n, *q_new = dq + n, *f = q_new + n;
+    double *h = f + n;
+    int *sense = (int *)(h + n * n);
+    double floor_ = o->damping, lam = floor_;
+    int it = 0, slow = 0, ok = 0;
+    evaluate(m, q, s);
+    while (it < o->max_iter) {
+        if (s->pos_err <= o->pos_tol && s->dir_err <= o->dir_tol) {
+            ok = 1;
+            goto done;
+        }
+        it++;
+        for (int i = 0; i < n; i++) {
+            dlb[i] = fmax(lb[i] - q[i], -o->max_step);
+            dub[i] = fmin(ub[i] - q[i], o->max_step);
+        }
+        int have = 0;
+        if (slow) { /* near a singular answer: the exact unconstrained step, where it keeps the bounds */
+            have = exact_step(n, s->jtj, s->jtr, lam, h, dq);
+            for (int i = 0; have && i < n; i++)
+                if (!(dq[i] >= dlb[i] && dq[i] <= dub[i])) have = 0;
+        }
+        while (!have && lam <= o->max_damping) {
+            m->solves++;
+            have = box_qp(n, s->jtj, s->jtr, lam, dlb, dub, h, f, sense, dq);
+            if (!have) lam *= 10;
+        }
+        if (!have) goto done;
+        for (int i = 0; i < n; i++) q_new[i] = fmin(fmax(q[i] + dq[i], lb[i]), ub[i]);
+        evaluate(m, q_new, s_new);
+
+        if (s_new->cost <= s->cost) {
+            double step = 0.0;
+            for (int i = 0; i < n; i++) step = fmax(step, fabs(q_new[i] - q[i]));
+            slow = s_new->cost > 0.25 * s->cost;
+            memcpy(q, q_new, n * sizeof(double));
+            State t = *s;
+            *s = *s_new;
+            *s_new = t;
+            lam = fmax(lam / 10, slow ? floor_ * o->slow_damping : floor_);
+            if (step < 1e-15 && !(s->pos_err <= o->pos_tol && s->dir_err <= o->dir_tol)) goto done;
+        } else {
+            lam = fmax(lam, floor_) * 10;
+            if (lam > o->max_damping) goto done;
+        }
+    }
+    ok = s->pos_err <= o->pos_tol && s->dir_err <= o->dir_tol;
+done:
+    *iters = it;
+    *pos_err = s->pos_err;
+    *dir_err = s->dir_err;
+    return ok;
+}
+
+static double comb(int n, int k) {
+    double c = 1.0;
+    for (int i = 1; i <= k; i++) c = c * (n - k + i) / i;
+    return c;
+}
+
+/* qp._extrapolate: the predictor from the last consecutive nodes in the history; 0 when none */
+static int extrapolate(int n, const int *hist_k, const double *hist_q, int hist_len, int k, int degree, double *out) {
+    int run = 0;
+    int most = degree + 1 < hist_len ? degree + 1 : hist_len;
+    for (int j = 1; j <= most; j++) {
+        if (hist_k[hist_len - j] != k - j) break;
+        run = j;
+    }
+    int d = degree < run - 1 ? degree : run - 1;
+    if (d < 1) return 0;
+    for (int i = 0; i < n; i++) out[i] = 0.0;
+    for (int j = 1; j <= d + 1; j++) {
+        double c = ((j + 1) % 2 == 0 ? 1.0 : -1.0) * comb(d + 1, j);
+        const double *h = hist_q + (size_t)(hist_len - j) * n;
+        for (int i = 0; i < n; i++) out[i] += c * h[i];
+    }
+    return 1;
+}
+
+/* Plan nodes k0 .. nodes-1 from q (the last node reached, updated), stopping at the first one that is
+ * refused or that the direct iteration cannot reach.  The history (node index and angles of the last
+ * degree + 1 nodes reached, oldest first) is read and updated.  Fills out (nodes x n), iters and
+ * errors (nodes x 2) for the nodes planned, and adds the box QPs solved to *solves.  Returns the index of the node to go on with (nodes when
+ * every node is done), or -1 when memory runs out. */
+int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const double *directions, const char *refused,
+                  const double *lb, const double *ub, double pos_tol, double dir_tol, int max_iter, double damping,
+                  double max_step, double max_damping, double slow_damping, int degree, double *q, int *hist_k,
+                  double *hist_q, int *hist_len, double *out, int *iters, double *errors, int *solves) {
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    tip_task_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    int size = 12 + 6 * n + n * n + n + 3;
+    size_t doubles = (size_t)sz_w + 2 * (size_t)size + 5 * (size_t)n + (size_t)n * n + (size_t)n + 2 * (size_t)n;
+    double *mem = malloc(doubles * sizeof(double) + (size_t)(sz_iw + 1) * sizeof(casadi_int));
+    if (!mem) return -1;
+    Model m = {n, NULL, NULL, (casadi_int *)(mem + doubles), mem, size, 0};
+    State s = {mem + sz_w}, s_new = {mem + sz_w + size};
+    double *scratch = mem + sz_w + 2 * size; /* dlb, dub, dq, q_new, f, h (n x n), sense (n ints) */
+    double *guess = scratch + 5 * n + n * n + n;
+    Options o = {pos_tol, dir_tol, damping, max_step, max_damping, slow_damping, max_iter};
+    int keep = degree + 1;
+    int k = k0;
+    for (; k < nodes; k++) {
+        if (refused[k]) break;
+        m.p_t = positions + 3 * k;
+        m.a_t = directions + 3 * k;
+        if (extrapolate(n, hist_k, hist_q, *hist_len, k, degree, guess)) {
+            for (int i = 0; i < n; i++) guess[i] = fmin(fmax(guess[i], lb[i]), ub[i]);
+        } else {
+            memcpy(guess, q, n * sizeof(double));
+        }
+        int it;
+        double ep, ed;
+        int ok = converge(&m, &o, guess, lb, ub, scratch, &s, &s_new, &it, &ep, &ed);
+        iters[k] = it; /* also for the node it stops at: what the direct iteration reached */
+        errors[2 * k] = ep;
+        errors[2 * k + 1] = ed;
+        if (!ok) break;
+        memcpy(out + (size_t)k * n, guess, n * sizeof(double));
+        memcpy(q, guess, n * sizeof(double));
+        if (*hist_len == keep) { /* drop the oldest */
+            memmove(hist_k, hist_k + 1, (keep - 1) * sizeof(int));
+            memmove(hist_q, hist_q + n, (size_t)(keep - 1) * n * sizeof(double));
+            (*hist_len)--;
+        }
+        hist_k[*hist_len] = k;
+        memcpy(hist_q + (size_t)(*hist_len) * n, q, n * sizeof(double));
+        (*hist_len)++;
+    }
+    free(mem);
+    *solves += m.solves;
+    return k;
+}
