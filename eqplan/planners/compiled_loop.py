@@ -57,6 +57,38 @@ class CompiledLoop:
         f.argtypes += [d, d, i, d, d, d, d, i, _P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT]
         f.argtypes += [_P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT]
         self._run = f
+        g = self._lib.eq_converge
+        g.restype = ctypes.c_int
+        g.argtypes = [i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d, _P_INT, _P_DOUBLE]
+        g.argtypes += [_P_INT]
+        self._converge = g
+
+    def converge(self, q, p_t, a_t, lb, ub, *, pos_tol, dir_tol, max_iter, opts, limits, solves: np.ndarray):
+        """:meth:`eqplan.planners.qp._NodeSolver.converge` of one node in C (no rows, posture or tension):
+        ``(q, converged, iterations, pos_err, dir_err)``; the box QPs solved are added to ``solves``."""
+        q = np.array(q, dtype=float)
+        iters, errors = np.zeros(1, dtype=np.intc), np.zeros(2)
+        ok = self._converge(
+            self.dof,
+            q,
+            np.ascontiguousarray(p_t, dtype=float),
+            np.ascontiguousarray(a_t, dtype=float),
+            np.ascontiguousarray(lb, dtype=float),
+            np.ascontiguousarray(ub, dtype=float),
+            pos_tol,
+            dir_tol,
+            max_iter,
+            opts.damping,
+            opts.max_step,
+            limits["max_damping"],
+            limits["slow_damping"],
+            iters,
+            errors,
+            solves,
+        )
+        if ok < 0:
+            raise MemoryError("the compiled node loop could not allocate its work space")
+        return q, bool(ok), int(iters[0]), float(errors[0]), float(errors[1])
 
     def run(self, k0: int, state: LoopState, lb: np.ndarray, ub: np.ndarray, tol: dict, opts, limits: dict) -> int:
         """Plan nodes from ``k0`` on in C; returns the node the Python loop goes on with (``nodes`` when

@@ -37,11 +37,16 @@ typedef struct {
     double *w;
     int size; /* length of the model's output vector */
     int solves; /* box QPs solved (as QPBackend.solves counts them) */
+    int sz_arg, sz_res; /* the generated function's argument and result slots (it may use more than 3 and 1) */
 } Model;
 
 static void evaluate(Model *m, const double *q, State *s) {
-    const double *arg[3] = {q, m->p_t, m->a_t};
-    double *res[1] = {s->v};
+    const double *arg[m->sz_arg > 3 ? m->sz_arg : 3];
+    double *res[m->sz_res > 1 ? m->sz_res : 1];
+    arg[0] = q;
+    arg[1] = m->p_t;
+    arg[2] = m->a_t;
+    res[0] = s->v;
     tip_task(arg, res, m->iw, m->w, 0);
     int n = m->n;
     s->jtj = s->v + 12 + 6 * n;
@@ -228,6 +233,31 @@ done:
     return ok;
 }
 
+/* the work space of one call: the model's, two states, the iteration's scratch and a guess */
+typedef struct {
+    double *mem;
+    Model m;
+    State s, s_new;
+    double *scratch, *guess;
+} Work;
+
+static int allocate(int n, Work *wk) {
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    tip_task_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    int size = 12 + 6 * n + n * n + n + 3;
+    /* the model's w, two states, then dlb, dub, dq, q_new, f, h (n x n), sense (n ints), the guess */
+    size_t doubles = (size_t)sz_w + 2 * (size_t)size + 5 * (size_t)n + (size_t)n * n + (size_t)n + 2 * (size_t)n;
+    double *mem = malloc(doubles * sizeof(double) + (size_t)(sz_iw + 1) * sizeof(casadi_int));
+    if (!mem) return 0;
+    wk->mem = mem;
+    wk->m = (Model){n, NULL, NULL, (casadi_int *)(mem + doubles), mem, size, 0, (int)sz_arg, (int)sz_res};
+    wk->s = (State){mem + sz_w};
+    wk->s_new = (State){mem + sz_w + size};
+    wk->scratch = mem + sz_w + 2 * size;
+    wk->guess = wk->scratch + 5 * n + n * n + n;
+    return 1;
+}
+
 static double comb(int n, int k) {
     double c = 1.0;
     for (int i = 1; i <= k; i++) c = c * (n - k + i) / i;
@@ -262,16 +292,11 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
                   const double *lb, const double *ub, double pos_tol, double dir_tol, int max_iter, double damping,
                   double max_step, double max_damping, double slow_damping, int degree, double *q, int *hist_k,
                   double *hist_q, int *hist_len, double *out, int *iters, double *errors, int *solves) {
-    casadi_int sz_arg, sz_res, sz_iw, sz_w;
-    tip_task_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    int size = 12 + 6 * n + n * n + n + 3;
-    size_t doubles = (size_t)sz_w + 2 * (size_t)size + 5 * (size_t)n + (size_t)n * n + (size_t)n + 2 * (size_t)n;
-    double *mem = malloc(doubles * sizeof(double) + (size_t)(sz_iw + 1) * sizeof(casadi_int));
-    if (!mem) return -1;
-    Model m = {n, NULL, NULL, (casadi_int *)(mem + doubles), mem, size, 0};
-    State s = {mem + sz_w}, s_new = {mem + sz_w + size};
-    double *scratch = mem + sz_w + 2 * size; /* dlb, dub, dq, q_new, f, h (n x n), sense (n ints) */
-    double *guess = scratch + 5 * n + n * n + n;
+    Work wk;
+    if (!allocate(n, &wk)) return -1;
+    Model m = wk.m;
+    State s = wk.s, s_new = wk.s_new;
+    double *scratch = wk.scratch, *guess = wk.guess;
     Options o = {pos_tol, dir_tol, damping, max_step, max_damping, slow_damping, max_iter};
     int keep = degree + 1;
     int k = k0;
@@ -302,7 +327,24 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
         memcpy(hist_q + (size_t)(*hist_len) * n, q, n * sizeof(double));
         (*hist_len)++;
     }
-    free(mem);
+    free(wk.mem);
     *solves += m.solves;
     return k;
+}
+
+/* _NodeSolver.converge of one node from q (updated in place), for the search (homotopy stages and
+ * restarts) of a node the loop hands over.  Returns 1 when converged, 0 when not, -1 when memory runs
+ * out; iters, errors (pos_err, dir_err) and the box QPs solved (added to *solves) as in the loop. */
+int eq_converge(int n, double *q, const double *p_t, const double *a_t, const double *lb, const double *ub,
+                double pos_tol, double dir_tol, int max_iter, double damping, double max_step, double max_damping,
+                double slow_damping, int *iters, double *errors, int *solves) {
+    Work wk;
+    if (!allocate(n, &wk)) return -1;
+    wk.m.p_t = p_t;
+    wk.m.a_t = a_t;
+    Options o = {pos_tol, dir_tol, damping, max_step, max_damping, slow_damping, max_iter};
+    int ok = converge(&wk.m, &o, q, lb, ub, wk.scratch, &wk.s, &wk.s_new, iters, errors, errors + 1);
+    free(wk.mem);
+    *solves += wk.m.solves;
+    return ok;
 }

@@ -298,6 +298,11 @@ class _NodeSolver:
         scene = opts.scene and checks_anything(problem.scene, problem.arm)
         self.clear = ClearanceConstraint(problem) if scene else None
         self.tension = tension
+        self.compiled = None
+        """The compiled loop (:mod:`.compiled_loop`) that :meth:`converge` hands its iterations to, when
+        no node has rows besides its bounds (set by the plan)."""
+        self.compiled_solves = np.zeros(1, dtype=np.intc)
+        """Box QPs solved in compiled code."""
 
     def linear_rows(self, q):
         """``(G, h)``, ``G dq <= h``: the rows of the constraints that are not bounds, linearised at ``q``
@@ -312,7 +317,7 @@ class _NodeSolver:
 
     @property
     def qp_solves(self) -> int:
-        return self.qp.solves
+        return self.qp.solves + int(self.compiled_solves[0])
 
     def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter, hold=False):
         """Iterate from ``q`` towards ``(p_t, a_t)``.
@@ -323,6 +328,9 @@ class _NodeSolver:
         """
         lb, ub = bounds
         opts = self.opts
+        if self.compiled is not None and not hold and not (posture and opts.posture_weight > 0):
+            kw = dict(pos_tol=pos_tol, dir_tol=dir_tol, max_iter=max_iter, opts=opts, limits=_LOOP_LIMITS)
+            return self.compiled.converge(q, p_t, a_t, lb, ub, solves=self.compiled_solves, **kw)
         floor = opts.damping
         lam = floor
         s = self.model(q, p_t, a_t)
@@ -773,8 +781,10 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     unreachable, unholdable, strategies = [], [], {"direct": 0, "search": 0, "refused": 0}
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
-    fast = _compiled_loop(problem, opts, solver)
+    fast = solver.compiled = _compiled_loop(problem, opts, solver)
     state = None if fast is None else LoopState(tg.positions, tg.directions, refused, out, q, degree)
+    if state is not None:
+        state.solves = solver.compiled_solves  # one count of the compiled QPs, the loop's and converge's
     resume, stopped = 0, -1  # the compiled loop did the nodes before ``resume`` and could not do ``stopped``
     compiled_nodes = 0
     for k in range(tg.nodes):
@@ -891,7 +901,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         msg = f"every node converged, but the line from node {crossing[0]} to the next breaks the margin"
     else:
         msg = "every node converged"
-    qp_solves = solver.qp_solves + (0 if state is None else int(state.solves[0]))
+    qp_solves = solver.qp_solves
     return Plan(
         active=out.reshape(tg.nodes, -1, 2),
         status=status,
