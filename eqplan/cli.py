@@ -27,6 +27,15 @@ EXIT_OK, EXIT_PLAN, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130
 PLANNER_NAMES = ("nlp", "qp", "rr")
 
 
+#: Caps of ``eqplan workspace`` checked before anything is allocated: tip directions, targets (grid
+#: points x directions), random restarts per target, and bytes of random configurations held at once
+#: (``--seeds``, ``--check``).
+MAX_DIRECTIONS = 10_000
+MAX_TARGETS = 50_000_000
+MAX_RESTARTS = 1_000
+MAX_SAMPLE_BYTES = 2 * 10**9
+
+
 class UsageError(EqplanError):
     """Bad command-line input (exit code 2)."""
 
@@ -419,14 +428,26 @@ def cmd_workspace(args) -> int:
             raise UsageError(f"--direction {args.direction!r}: expected three numbers x,y,z, not all zero")
         directions = unit_vector(d)[None]
     else:
-        if args.directions < 1:
-            raise UsageError(f"--directions {args.directions}: expected a whole number >= 1")
+        if not 1 <= args.directions <= MAX_DIRECTIONS:
+            raise UsageError(f"--directions {args.directions}: expected a whole number >= 1 and <= {MAX_DIRECTIONS:,}")
         directions = ws.fibonacci_directions(args.directions)
-    for name in ("restarts", "chunk", "seeds", "check"):
-        if getattr(args, name) < (1 if name == "chunk" else 0):
-            raise UsageError(
-                f"--{name} {getattr(args, name)}: expected a whole number >= {1 if name == 'chunk' else 0}"
-            )
+    targets = ws.grid_count(problem.arm.length, args.step) * len(directions)
+    if targets > MAX_TARGETS:
+        raise UsageError(
+            f"--step {args.step} with {len(directions)} directions: {targets:,} targets; expected at most "
+            f"{MAX_TARGETS:,} (a coarser grid or fewer directions)"
+        )
+    most_samples = MAX_SAMPLE_BYTES // (8 * problem.arm.dof)  # random configurations held at once
+    limits = {"restarts": (0, MAX_RESTARTS), "chunk": (1, None), "seeds": (0, most_samples), "check": (0, most_samples)}
+    for name, (low, high) in limits.items():
+        value = getattr(args, name)
+        if value < low or (high is not None and value > high):
+            more = "" if high is None else f" and <= {high:,}"
+            raise UsageError(f"--{name} {value}: expected a whole number >= {low}{more}")
+    if args.scheduler is not None:
+        from .parallel import check_scheduler
+
+        check_scheduler(args.scheduler)
     workers = _workers(args)
     out = Path(args.out) if args.out else Path("results") / f"{problem.name}_workspace"
     check_writable(out)
@@ -530,7 +551,10 @@ def cmd_batch(args) -> int:
         for p in problems
     ]
     workers = min(_workers(args), len(tasks))
-    from .parallel import run_chunks
+    from .parallel import check_scheduler, run_chunks
+
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
 
     with _bar(len(tasks), "batch") as bar:
         rows = run_chunks(_solve_one, tasks, workers, args.scheduler, on_done=lambda i: bar.update())

@@ -24,6 +24,8 @@ import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from .errors import EqplanError
+
 log = logging.getLogger(__name__)
 
 #: Environment of each worker process: one OpenMP thread, idle threads asleep.
@@ -36,6 +38,27 @@ def default_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         return os.cpu_count() or 1
+
+
+#: Seconds to reach an existing scheduler before giving up (Dask's own default waits 30 s).
+CONNECT_TIMEOUT = 5.0
+#: Schemes of Dask's communication layer that a scheduler address may use.
+SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+
+
+class SchedulerError(EqplanError):
+    """A scheduler address that is malformed or that does not answer (the CLI exits 2)."""
+
+
+def check_scheduler(address: str) -> str:
+    """``address`` when it reads ``scheme://host:port`` (a known scheme, a port in 1..65535), else a
+    :class:`SchedulerError` saying what is expected."""
+    expected = f"expected scheme://host:port with a scheme of {', '.join(SCHEMES)} (e.g. tcp://10.0.0.5:8786)"
+    scheme, sep, rest = str(address).partition("://")
+    host, colon, port = rest.rpartition(":")
+    if not sep or scheme not in SCHEMES or not colon or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise SchedulerError(f"--scheduler {address!r}: {expected}")
+    return address
 
 
 def run_chunks(
@@ -80,7 +103,13 @@ def run_chunks(
         )
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        check_scheduler(scheduler)
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except Exception as exc:  # refused, unreachable, no answer in time, or not a Dask scheduler at all
+            raise SchedulerError(
+                f"--scheduler {scheduler}: cannot connect to a Dask scheduler there within {CONNECT_TIMEOUT:g} s: {exc}"
+            ) from exc
     try:
         return _map(client, fn, chunks, on_done, retries)
     finally:

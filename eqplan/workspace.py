@@ -79,6 +79,17 @@ def grid_points(length: float, step: float) -> np.ndarray:
     return pts[np.linalg.norm(pts, axis=1) <= length + 1e-12]
 
 
+def grid_count(length: float, step: float) -> int:
+    """How many points :func:`grid_points` has, counted column by column (no lattice in memory)."""
+    n = int(math.floor(length / step + 1e-9))
+    i = np.arange(-n, n + 1) * step
+    rest = (length + 1e-12) ** 2 - i[:, None] ** 2 - i[None, :] ** 2  # room left along z per (x, y) column
+    inside = rest >= 0
+    half = np.floor(np.sqrt(np.where(inside, rest, 0.0)) / step + 1e-9)
+    k = np.minimum(half, n)
+    return int(np.sum(np.where(inside, 2 * k + 1, 0)))
+
+
 @dataclass(frozen=True)
 class MapSpec:
     """What a map is of: plain data, sent to the workers as it is."""

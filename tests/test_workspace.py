@@ -11,8 +11,10 @@ import json
 import math
 import os
 import signal
+import time
 
 import numpy as np
+import pytest
 
 import eqplan
 from eqplan.cli import main
@@ -23,6 +25,7 @@ from eqplan.workspace import (
     chunks,
     fibonacci_directions,
     forward_check,
+    grid_count,
     grid_points,
     solve_chunk,
 )
@@ -191,3 +194,42 @@ def test_paper_arm_spec_sizes():
     n = len(grid_points(spec.build_arm().length, 0.2))
     assert abs(n - 4 / 3 * math.pi * 15**3) / n < 0.01
     assert len(spec.targets()[0]) == 6 * n
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--seeds", "1000000000000"], "--seeds 1000000000000: expected a whole number >= 0 and <= 25,000,000"),
+        (["--check", "1000000000000"], "--check 1000000000000: expected a whole number >= 0 and <= 25,000,000"),
+        (["--directions", "100000000"], "--directions 100000000: expected a whole number >= 1 and <= 10,000"),
+        (["--restarts", "100000000"], "--restarts 100000000: expected a whole number >= 0 and <= 1,000"),
+        (["--step", "0.05", "--directions", "2000"], "targets; expected at most 50,000,000"),
+        (["--scheduler", "notanaddress"], "--scheduler 'notanaddress': expected scheme://host:port"),
+        (["--scheduler", "tcp://host:99999"], "--scheduler 'tcp://host:99999': expected scheme://host:port"),
+    ],
+)
+def test_workspace_sizes_and_addresses_are_checked_before_any_work(args, message, tmp_path, capsys):
+    """Each of these would allocate terabytes, run for days, or wait on a scheduler that cannot exist:
+    refused in one line, exit 2, nothing written (the paper arm's 10 angles: 2e9 bytes / 80 per seed)."""
+    out = tmp_path / "ws"
+    t0 = time.monotonic()
+    code = main(["workspace", PAPER, "--out", str(out), *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0], err
+    assert not out.exists() and time.monotonic() - t0 < 10
+
+
+def test_an_unreachable_scheduler_is_refused_quickly(monkeypatch):
+    """A port with nothing behind it: a SchedulerError after the connect timeout, not Dask's 30 s."""
+    from eqplan import parallel
+
+    monkeypatch.setattr(parallel, "CONNECT_TIMEOUT", 0.5)
+    t0 = time.monotonic()
+    with pytest.raises(parallel.SchedulerError, match="cannot connect to a Dask scheduler there within 0.5 s"):
+        parallel.run_chunks(len, [[1]], scheduler="tcp://127.0.0.1:1")
+    assert time.monotonic() - t0 < 8
+
+
+@pytest.mark.parametrize(("length", "step"), [(3.0, 0.2), (1.0, 0.25), (2.4, 0.07), (0.5, 0.5), (0.3, 1.0)])
+def test_grid_count_is_the_number_of_grid_points(length, step):
+    assert grid_count(length, step) == len(grid_points(length, step))
