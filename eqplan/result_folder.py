@@ -148,10 +148,10 @@ def read_motion(path: Path, segments: int) -> MotionRows:
     if not np.all(np.isfinite(t)):
         _fail(path, "times must be finite numbers")
     if t[0] != 0.0:
-        _fail(path, f"the first time is {t[0]!r}; expected 0")
+        _fail(path, f"the first time is {float(t[0]):g} s; expected 0")
     if len(t) > 1 and not np.all(np.diff(t) > 0):
         k = int(np.flatnonzero(np.diff(t) <= 0)[0])
-        _fail(path, f"times must increase: row {k + 2} ({t[k + 1]!r} s) follows {t[k]!r} s")
+        _fail(path, f"times must increase: row {k + 2} ({float(t[k + 1]):g} s) follows {float(t[k]):g} s")
     if t[-1] > MAX_MOTION_TIME_S:
         _fail(path, f"the motion lasts {t[-1]:.4g} s; expected at most {MAX_MOTION_TIME_S:g} s")
     bad = sorted(str(p) for p in set(cols["phase"]) - set(PHASES))

@@ -312,10 +312,12 @@ def link_clearances(scene: Scene, centres: np.ndarray) -> np.ndarray:
 
 
 def checks_anything(scene: Scene | None, arm=None) -> bool:
-    """Whether a scene has anything to measure: obstacles, or self-collision of thick links (of an arm
-    with links at least :data:`SELF_GAP` apart, when ``arm`` is given)."""
+    """Whether a scene has anything to measure: obstacles, or self-collision (of an arm with links at
+    least :data:`SELF_GAP` apart, when ``arm`` is given) of thick links or with a margin: links of no
+    thickness must still keep the margin from each other."""
     if scene is None:
         return False
     links = None if arm is None else arm.segments * arm.joints_per_segment
-    self_ = scene.self_collision and scene.link_radius > 0 and (links is None or links > SELF_GAP)
+    thick = scene.link_radius > 0 or scene.margin > 0
+    self_ = scene.self_collision and thick and (links is None or links > SELF_GAP)
     return bool(scene.obstacles) or self_

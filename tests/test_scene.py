@@ -532,3 +532,22 @@ def test_a_scene_with_nothing_to_measure_plans_without_clearance(tmp_path):
         traj = eqplan.solve(problem, planner)
         assert traj.measured.clearance_m is None and "min_clearance_m" not in traj.summary
         assert planner == "rr" or traj.status is eqplan.Status.OK
+
+
+@pytest.mark.parametrize("far_sphere", [False, True])
+def test_the_margin_holds_between_links_of_no_thickness(far_sphere):
+    """``link_radius = 0`` with a margin: links must keep the margin from each other whether or not the
+    scene has obstacles (a spiralling start, links 6 and 23 crossing, was accepted without one)."""
+    scene = {"margin": 0.05}
+    if far_sphere:
+        scene["obstacles"] = [{"kind": "sphere", "center": [5.0, 5.0, 5.0], "radius": 0.1}]
+    data = {
+        "arm": {"segments": 5, "joints_per_segment": 6, "link_length": 0.1, "joint_limit_deg": 15.0},
+        "start": {"active_deg": [[15.0, 14.0]] * 5},
+        "task": {"kind": "waypoints", "points": [[0.3, 0.3, 2.5]], "direction": [0, 0, 1.0], "node_time": 1.0},
+        "scene": scene,
+    }
+    with pytest.raises(eqplan.ProblemError, match="start configuration is in collision: link 6 is 0 m from link 23"):
+        problem_from_dict(data)
+    data["scene"]["margin"] = 0.0  # no thickness and no margin: links that touch keep it
+    assert problem_from_dict(data).scene.margin == 0.0
