@@ -9,6 +9,7 @@ of a 3 m arm (1e-13 m).
 from __future__ import annotations
 
 import math
+import tomllib
 from types import SimpleNamespace
 
 import coal
@@ -100,6 +101,8 @@ def numpy_distances(arm, a, b, ob, r):
 
 
 def kernel_distances(arm, a, b, ob, r):
+    """The planners' clearances.  Against a halfspace the first link is measured by its moving end
+    (:func:`eqplan.constraints.clearance.moving_ends`); coal measures it here as that end's capsule."""
     return planner_clearances(arm, Scene((ob,), 0.0, False, r), np.vstack([a, b[-1:]]))
 
 
@@ -118,7 +121,8 @@ def test_link_obstacle_distances_equal_coal(kind, ours_of):
         ours = ours_of(arm, a, b, ob, r)
         g2, t2 = coal_obstacle(ob)
         for k in range(len(a)):
-            g1, t1 = capsule_of(a[k], b[k], r)
+            moving = ours_of is kernel_distances and kind == "halfspace" and k == 0
+            g1, t1 = (coal.Sphere(r), _frame(np.eye(3), b[0])) if moving else capsule_of(a[k], b[k], r)
             theirs = coal_distance(g1, t1, g2, t2)
             if ours[k] + r > 1e-6 or kind == "halfspace":  # separated (coal's halfspaces are signed too)
                 assert ours[k] == pytest.approx(theirs, abs=TOL), (k, ours[k], theirs)
@@ -395,6 +399,9 @@ def test_clearance_gradients_against_finite_differences(kind):
             if kind == "self":
                 p = self_pairs(len(a))
                 return segment_segment(a[p[:, 0]], b[p[:, 0]], a[p[:, 1]], b[p[:, 1]]) - 2 * scene.link_radius
+            if kind == "halfspace":  # the planners measure the first link by its moving end (moving_ends)
+                a = a.copy()
+                a[0] = b[0]
             return link_obstacle_distances(a, b, scene.obstacles[0]) - scene.link_radius
 
         np.testing.assert_allclose(values, exact(q), atol=1e-13, rtol=0)
@@ -551,3 +558,25 @@ def test_the_margin_holds_between_links_of_no_thickness(far_sphere):
         problem_from_dict(data)
     data["scene"]["margin"] = 0.0  # no thickness and no margin: links that touch keep it
     assert problem_from_dict(data).scene.margin == 0.0
+
+
+@pytest.mark.parametrize(("planner", "gap", "margin", "radius"), [("qp", 0.025, 0.01, 0.015), ("nlp", 0.0, 0.0, 0.0)])
+def test_a_floor_at_exactly_the_margin_below_the_base(planner, gap, margin, radius):
+    """The paper's arc over a floor ``gap`` below the base, the base link exactly at the margin from it
+    (0.025 m - 0.015 m link radius = 0.01 m; or a floor through the base with margin 0): the base end
+    never moves, so nothing a planner does changes that pair, and the dense checks must not wait on it
+    (both planners gave up after 36-42 s, 'no collision-free approach', before).  Every node and every
+    motion row keeps the margin, on the chain."""
+    data = tomllib.loads((ROOT / "problems" / "paper_arc.toml").read_text())
+    data["arm"]["link_radius"] = radius
+    data["scene"] = {
+        "margin": margin,
+        "obstacles": [{"kind": "halfspace", "point": [0.0, 0.0, -gap], "normal": [0.0, 0.0, 1.0]}],
+    }
+    problem = problem_from_dict(data, name="over_a_floor")
+    traj = eqplan.solve(problem, planner)
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    s = traj.summary
+    assert s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
+    assert traj.measured.clearance_m.min() >= margin and traj.motion.clearance_m.min() >= margin
+    assert traj.measured.clearance_m.min() == pytest.approx(margin, abs=1e-15)  # the base link, at the margin

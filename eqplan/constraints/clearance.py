@@ -126,11 +126,16 @@ class BodyClearance:
         mid = 0.5 * (a + b)
         d = b - a
         half = 0.5 * np.sqrt(np.einsum("sli,sli->sl", d, d))
+        # against a halfspace the first link counts by its moving end (see moving_ends)
+        ha = a.copy()
+        ha[:, 0] = b[:, 0]
         bounds = []  # per group: lower and upper bounds (S, L, O) of the clearances
         for kernel, _, _, radius, centre, extent in self.groups:
             if kernel == "segment_halfspace":  # the midpoint's signed distance, less the half length
-                upper = mid @ extent.T - np.einsum("oi,oi->o", centre, extent) - self.r
-                lower = upper - half[..., None]
+                h_mid, h_half = 0.5 * (ha + b), half.copy()
+                h_half[:, 0] = 0.0
+                upper = h_mid @ extent.T - np.einsum("oi,oi->o", centre, extent) - self.r
+                lower = upper - h_half[..., None]
             else:
                 g = mid[:, :, None, :] - centre
                 upper = np.sqrt(np.einsum("sloi,sloi->slo", g, g)) - (radius + self.r)
@@ -152,7 +157,8 @@ class BodyClearance:
         for (kernel, index, par, radius, _, _), (lower, _) in zip(self.groups, bounds, strict=True):
             s_, k, o = np.nonzero(lower <= limit[:, None, None])
             if len(k):
-                rows = np.hstack([a[s_, k], b[s_, k], par[o]])
+                start = ha if kernel == "segment_halfspace" else a
+                rows = np.hstack([start[s_, k], b[s_, k], par[o]])
                 out.append(Pairs(kernel, k, index[o], rows, radius[o] + self.r, sample=s_))
         if sp is not None:
             s_, i = np.nonzero(s_lower <= limit[:, None])
@@ -229,7 +235,8 @@ class BodyClearance:
             if not near.any():
                 continue
             k, g = p.link[near], g[near]
-            gq = np.einsum("pi,pij->pj", g[:, 0:3], jac[k]) + np.einsum("pi,pij->pj", g[:, 3:6], jac[k + 1])
+            ka, kb = moving_ends(p.kernel, k)
+            gq = np.einsum("pi,pij->pj", g[:, 0:3], jac[ka]) + np.einsum("pi,pij->pj", g[:, 3:6], jac[kb])
             if p.self:
                 l_ = p.other[near]
                 gq += np.einsum("pi,pij->pj", g[:, 6:9], jac[l_]) + np.einsum("pi,pij->pj", g[:, 9:12], jac[l_ + 1])
@@ -257,9 +264,9 @@ class BodyClearance:
         out = []
         for p in pairs:
             dist = pair_kernel(p.kernel).value
+            ka, kb = moving_ends(p.kernel, p.link)
             for i in range(len(p.link)):
-                k = int(p.link[i])
-                pts = [centres[k, :].T, centres[k + 1, :].T]
+                pts = [centres[int(ka[i]), :].T, centres[int(kb[i]), :].T]
                 if p.self:
                     l_ = int(p.other[i])
                     pts += [centres[l_, :].T, centres[l_ + 1, :].T]
@@ -268,6 +275,22 @@ class BodyClearance:
                     rest = [ca.DM(p.rows[i, 6:])]
                 out.append(dist(ca.vertcat(*pts, *rest)) - p.offset[i])
         return ca.vertcat(*out) if out else ca.MX(0, 1)
+
+
+def moving_ends(kernel: str, link: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The joint centres that stand for the ends of links ``link`` in pairs of ``kernel``.
+
+    Against a halfspace a link's clearance is the lesser of its two ends' (the signed distance is linear
+    along it), and the first link's base end, joint centre 0, never moves: its part is a constant that
+    the start's check has already held to the margin.  Left in, a floor at exactly the margin below the
+    base made every row of it an equality no step could improve and every dense check of a line
+    uncertifiable (the clearance stays at the margin all along).  So the first link is measured by its
+    moving end alone there; every other pair by its link's two ends.
+    """
+    link = np.asarray(link, dtype=int)
+    if kernel != "segment_halfspace":
+        return link, link + 1
+    return np.where(link == 0, 1, link), link + 1
 
 
 def merge_pairs(first: list[Pairs], second: list[Pairs]) -> list[Pairs]:
