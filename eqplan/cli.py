@@ -461,7 +461,7 @@ def cmd_workspace(args) -> int:
     with _bar(len(chunks), f"workspace {problem.name}") as bar:
         parts = run_chunks(ws.solve_chunk, chunks, workers, args.scheduler, on_done=lambda i: bar.update())
     t2 = time.perf_counter()
-    wmap = ws.WorkspaceMap.assemble(spec, parts).with_statics(problem)
+    wmap = ws.WorkspaceMap.assemble(spec, parts).with_statics(problem).with_scene(problem)
     summary = wmap.summary()
     summary.update(
         {
@@ -494,6 +494,12 @@ def cmd_workspace(args) -> int:
         f"{summary['dexterous_volume_m3']:.3f} m^3 (lower bounds); coverage per direction: "
         + ", ".join(f"{c:.2f}" for c in summary["coverage_per_direction"])
     )
+    if "clear_volume_m3" in summary:
+        print(
+            f"clear volume {summary['clear_volume_m3']:.3f} m^3 ({summary['clear_reached']} reached poses whose "
+            f"configuration keeps the scene's margin of {summary['margin_m']:g} m; the map itself is planned "
+            "blind to the scene)"
+        )
     if "holdable_volume_m3" in summary:
         print(
             f"holdable volume {summary['holdable_volume_m3']:.3f} m^3 (reached poses whose configuration the cables "

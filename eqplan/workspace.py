@@ -296,6 +296,11 @@ class WorkspaceMap:
     holdable: np.ndarray | None = None
     """(M K,) whether the cables hold each reached configuration within ``[min_tension, max_tension]``
     (:meth:`with_statics`), or None."""
+    clearance_m: np.ndarray | None = None
+    """(M K,) the clearance of each reached configuration from the problem's scene and from itself (ARM.md
+    section 7, on the chain; NaN where not reached), or None without a scene (:meth:`with_scene`)."""
+    margin_m: float | None = None
+    """The scene's margin, with :attr:`clearance_m`."""
 
     def with_statics(self, problem) -> WorkspaceMap:
         """The map with :attr:`holdable` for a problem with masses, ``[cables]`` and ``max_tension``
@@ -310,6 +315,27 @@ class WorkspaceMap:
         if len(rows):
             held[rows] = model.distribute(self.active[rows].reshape(len(rows), -1)).feasible
         return dataclasses.replace(self, holdable=held)
+
+    def with_scene(self, problem) -> WorkspaceMap:
+        """The map with :attr:`clearance_m` for a problem whose scene checks anything (unchanged
+        otherwise): every reached configuration measured on the chain, all in one batched call."""
+        from .scene import checks_anything
+        from .verify import body_clearances
+
+        if not checks_anything(problem.scene, problem.arm):
+            return self
+        clear = np.full(len(self.reached), np.nan)
+        rows = np.flatnonzero(self.reached)
+        if len(rows):
+            clear[rows] = [n.clearance for n in body_clearances(problem.arm, problem.scene, self.active[rows])]
+        return dataclasses.replace(self, clearance_m=clear, margin_m=problem.scene.margin)
+
+    @property
+    def clear(self) -> np.ndarray | None:
+        """(M K,) reached with a configuration that keeps the scene's margin, or None without a scene."""
+        if self.clearance_m is None:
+            return None
+        return self.reached & (np.nan_to_num(self.clearance_m, nan=-np.inf) >= self.margin_m)
 
     @classmethod
     def assemble(cls, spec: MapSpec, parts: list[dict], info: dict | None = None) -> WorkspaceMap:
@@ -352,6 +378,19 @@ class WorkspaceMap:
                     "holdable_dexterous_volume_m3": float(self.holdable.reshape(-1, k).all(axis=1).sum() * cell),
                     "holdable_note": "each reached pose's one configuration found by the map, held or not "
                     "within [min_tension, max_tension]; another configuration of the same pose may be held",
+                }
+            ),
+            **(
+                {}
+                if self.clearance_m is None
+                else {
+                    "clear_reached": int(self.clear.sum()),
+                    "clear_volume_m3": float(self.clear.reshape(-1, k).any(axis=1).sum() * cell),
+                    "clear_dexterous_volume_m3": float(self.clear.reshape(-1, k).all(axis=1).sum() * cell),
+                    "margin_m": self.margin_m,
+                    "clear_note": "each reached pose's one configuration found by the map (planned blind to the "
+                    "scene), clear of the scene by the margin or not; another configuration of the same pose "
+                    "may be clear",
                 }
             ),
             "lower_bound": "a (point, direction) not reached may still be reachable from another start or with "
@@ -428,16 +467,21 @@ def workspace_files(wmap: WorkspaceMap, out_dir, summary: dict) -> dict:
         iterations=wmap.iterations,
         active=wmap.active,
         **({} if wmap.holdable is None else {"holdable": wmap.holdable}),
+        **({} if wmap.clearance_m is None else {"clearance_m": wmap.clearance_m}),
     )
     n = wmap.active.shape[1]
     head = ["px", "py", "pz", "ax", "ay", "az", "reached", "pos_err_m", "dir_err_deg", "iterations"]
     head += [f"pitch_{i}" for i in range(1, n + 1)] + [f"yaw_{i}" for i in range(1, n + 1)]
+    if wmap.clearance_m is not None:
+        head.append("clearance_m")
     lines = [",".join(head)]
     for k in range(len(wmap.reached)):
         row = [*wmap.points[k], *wmap.directions[k]]
         vals = [repr(float(v)) for v in row] + [str(int(wmap.reached[k]))]
         vals += [repr(float(wmap.pos_err_m[k])), repr(float(wmap.dir_err_deg[k])), str(int(wmap.iterations[k]))]
         vals += [repr(float(v)) for v in wmap.active[k, :, 0]] + [repr(float(v)) for v in wmap.active[k, :, 1]]
+        if wmap.clearance_m is not None:
+            vals.append(repr(float(wmap.clearance_m[k])))
         lines.append(",".join(vals))
     return {
         out / "workspace.npz": buf.getvalue(),

@@ -19,6 +19,7 @@ import pytest
 import eqplan
 from eqplan.cli import main
 from eqplan.parallel import run_chunks
+from eqplan.problem import problem_from_dict
 from eqplan.workspace import (
     MapSpec,
     WorkspaceMap,
@@ -233,3 +234,31 @@ def test_an_unreachable_scheduler_is_refused_quickly(monkeypatch):
 @pytest.mark.parametrize(("length", "step"), [(3.0, 0.2), (1.0, 0.25), (2.4, 0.07), (0.5, 0.5), (0.3, 1.0)])
 def test_grid_count_is_the_number_of_grid_points(length, step):
     assert grid_count(length, step) == len(grid_points(length, step))
+
+
+def test_a_map_with_a_scene_measures_each_reached_pose(tmp_path):
+    """The workspace of a problem with obstacles: every reached configuration's clearance, on the chain,
+    equal to the verifier's one at a time; the clear poses are the reached ones at the margin or above,
+    and a sphere on the straight arm's body leaves some reached poses in collision."""
+    from eqplan.verify import body_clearances
+
+    data = {
+        "arm": {"segments": 5, "joints_per_segment": 6, "link_length": 0.1, "joint_limit_deg": 15.0},
+        "task": {"kind": "waypoints", "points": [[0.0, 0.0, 3.0]], "direction": [0, 0, 1.0], "node_time": 1.0},
+        "scene": {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": [0.25, 0.0, 2.2], "radius": 0.1}]},
+    }
+    problem = problem_from_dict(data, name="sphere_map")
+    spec = MapSpec.of(problem, 0.75, fibonacci_directions(1), seeds=50_000)
+    w = _map(spec, 1).with_scene(problem)
+    rows = np.flatnonzero(w.reached)
+    assert len(rows) > 20 and np.isnan(w.clearance_m[~w.reached]).all()
+    for k in rows[:: max(1, len(rows) // 10)]:  # the batch's joint centres come from a map compiled with
+        # -march=native, where the compiler may fuse multiply-adds: round-off of 1e-16 m against one alone
+        (one,) = body_clearances(problem.arm, problem.scene, w.active[k][None])
+        assert w.clearance_m[k] == pytest.approx(one.clearance, abs=1e-15)
+    np.testing.assert_array_equal(w.clear, w.reached & (np.nan_to_num(w.clearance_m, nan=-1) >= 0.01))
+    assert 0 < w.clear.sum() < w.reached.sum(), "no reached pose collides: the scene is not tested"
+    s = w.summary()
+    assert s["clear_reached"] == int(w.clear.sum()) and s["margin_m"] == 0.01
+    bare = _map(small_spec(), 1)
+    assert bare.with_scene(eqplan.load_problem(PAPER)) is bare  # no scene: nothing measured
