@@ -16,7 +16,7 @@ import pytest
 import eqplan
 from eqplan.kinematics.cables import Cables, cable_model
 
-from .conftest import random_active
+from .conftest import ROOT, random_active
 
 
 def rx(a):
@@ -159,3 +159,25 @@ def test_bad_cables_table(tmp_path, table, message):
     )
     with pytest.raises(eqplan.ProblemError, match=message):
         eqplan.load_problem(tmp_path / "p.toml")
+
+
+@pytest.mark.parametrize("timing", ["task", "fastest"])
+def test_cable_speed_holds_at_every_row_with_wide_cable_radii(tmp_path, timing):
+    """Cables 0.2 m from the axis and a 1 cm/s limit: every row's cable rate, and the finite-difference
+    speed between rows, within the limit (ARM.md's 1e-6 relative).  The checks of the timing used to
+    sample the approach more coarsely than the motion does: 0.7 % over between its samples."""
+    from eqplan.results import read_trajectory_csv, write_results
+
+    text = (ROOT / "problems" / "paper_arc.toml").read_text()
+    text += f'\n[motion]\ntiming = "{timing}"\n[cables]\nper_segment = 3\nradius = 0.2\ndisk_offset = 0.008\n'
+    text += "max_speed = 0.01\n"
+    path = tmp_path / "wide.toml"
+    path.write_text(text)
+    traj = eqplan.solve(eqplan.load_problem(path), "qp")
+    files = write_results(traj, tmp_path / "out")
+    m = read_trajectory_csv(files["motion.csv"])
+    lengths = np.column_stack([m[k] for k in m if k.startswith("cable_") and not k.startswith("cable_rate")])
+    rates = np.column_stack([m[k] for k in m if k.startswith("cable_rate")])
+    assert np.abs(rates).max() <= 0.01 * (1 + 1e-6)
+    assert np.abs(np.diff(lengths, axis=0) / np.diff(m["t"])[:, None]).max() <= 0.01 * (1 + 1e-6)
+    assert np.abs(rates).max() >= 0.0099  # the limit binds: the check is not vacuous

@@ -260,11 +260,17 @@ def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
         d1, d2 = curve(s, 1), curve(s, 2)
         return curve(s, 0), d1 * v, d2 * v**2 + d1 * us[i][:, None]
 
-    # check and correct: the exact rates on a dense sampling, and the smallest slow-down
-    dense = np.unique(np.concatenate([np.linspace(0, duration, len(grid) * _CHECK_PER_INTERVAL), ts]))
-    q, dq, ddq = raw(dense)
-    rv, ra, rc = rate_ratios(q, dq, ddq, settings, cables)
-    slow = max(1.0, rv, math.sqrt(ra), rc) * (1 + 1e-9)
+    # check and correct: the exact rates on a dense sampling, and the smallest slow-down; the sampling
+    # is at least as fine as the motion's own, once slowed (so a second pass when the first slows it)
+    slow = 1.0
+    for _ in range(2):
+        count = max(len(grid) * _CHECK_PER_INTERVAL, _check_count(duration * slow, settings))
+        dense = np.unique(np.concatenate([np.linspace(0, duration, count), ts]))
+        q, dq, ddq = raw(dense)
+        rv, ra, rc = rate_ratios(q, dq, ddq, settings, cables)
+        before, slow = slow, max(slow, max(1.0, rv, math.sqrt(ra), rc) * (1 + 1e-9))
+        if slow < before * 1.01:  # the sampling was already fine enough for this slow-down
+            break
     if slow > 1 + 1e-6:
         log.debug("toppra's motion exceeds a limit between grid points by %.3g: slowed down", slow - 1)
 
@@ -273,6 +279,18 @@ def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
         return q, dq / slow, ddq / slow**2
 
     return Timed(duration * slow, passes * slow, evaluate, slow)
+
+
+#: Dense check samples per control period of the motion (the limits hold at the motion's own samples,
+#: and its finite-difference rates are means over one period: a check 4 times finer bounds both).
+_CHECK_PER_PERIOD = 4
+#: Dense check samples at most in one pass.
+_MAX_CHECK = 2_000_000
+
+
+def _check_count(duration: float, settings) -> int:
+    """Check samples for a motion of ``duration`` [s] sampled every ``settings.control_period``."""
+    return int(min(_MAX_CHECK, math.ceil(_CHECK_PER_PERIOD * duration / settings.control_period) + 1))
 
 
 def time_task(nodes: np.ndarray, node_time: float, settings, cables=None) -> Timed:
@@ -284,10 +302,14 @@ def time_task(nodes: np.ndarray, node_time: float, settings, cables=None) -> Tim
     vmax, amax = curve.derivative_bounds()
     need = max(float(vmax.max() / settings.max_velocity), math.sqrt(float(amax.max() / settings.max_acceleration)))
     if cables is not None and cables.cables.max_speed is not None:
-        t = np.linspace(0, curve.x[-1], 16 * len(w))
-        t = np.unique(np.concatenate([t, curve.x]))
-        rc = rate_ratios(curve(t), curve(t, 1), None, settings, cables)[2]
-        need = max(need, rc)
+        # the cable speeds between nodes, sampled at least as finely as the motion once stretched
+        for _ in range(2):
+            count = max(16 * len(w), _check_count(curve.x[-1] * max(1.0, need), settings))
+            t = np.unique(np.concatenate([np.linspace(0, curve.x[-1], count), curve.x]))
+            rc = rate_ratios(curve(t), curve(t, 1), None, settings, cables)[2]
+            before, need = need, max(need, rc)
+            if max(1.0, need) < max(1.0, before) * 1.01:
+                break
     f = max(1.0, need * (1 + 1e-9))  # with a margin for the round-off of the rates
 
     def evaluate(t):
