@@ -32,14 +32,12 @@ import numpy as np
 
 from ..kinematics.cables import cable_model
 from .settings import TIMINGS, MotionSettings
-from .timing import MotionError, time_optimal, time_task
+from .timing import MotionError, check_samples, time_optimal, time_task
 
 __all__ = ["TIMINGS", "Motion", "MotionSettings", "build_motion", "check_motion"]
 
 #: A grid row closer than this fraction of a control period to a node's time gives way to the node's row.
 MERGE = 0.05
-#: Most samples a motion may have (``motion.csv`` rows): about 0.5 GB of arrays on a 5-segment arm.
-MAX_SAMPLES = 1_000_000
 
 
 @dataclass
@@ -152,12 +150,7 @@ def _build_motion(problem, arm, cables, nodes, way, settings, approach) -> Motio
     total = t_app + task.duration
 
     # --- samples
-    if not math.isfinite(total) or total / period > MAX_SAMPLES:
-        raise MotionError(
-            f"the motion lasts {total:.4g} s, {total / period:.3g} samples of [motion] control_period = "
-            f"{period:g} s; expected at most {MAX_SAMPLES:,} samples (a longer control_period, a shorter "
-            "node_time or higher rate limits)"
-        )
+    check_samples(total, period)
     times, node_rows = _sample_times(total, period, t_app + task.passes)
     q, dq, ddq = (np.empty((len(times), arm.dof)) for _ in range(3))
     in_app = times < t_app

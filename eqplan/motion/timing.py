@@ -49,7 +49,7 @@ logging.getLogger("toppra").setLevel(logging.ERROR)
 class MotionError(EqplanError, RuntimeError):
     """The motion cannot be timed or sampled: toppra found no parametrisation (seen only for extreme
     limits, e.g. a cable speed of 1e-9 m/s on a 1e8 m radius), or it would take more samples than
-    :data:`eqplan.motion.MAX_SAMPLES`.  Bad input: the CLI exits 2 and writes nothing."""
+    :data:`MAX_SAMPLES`.  Bad input: the CLI exits 2 and writes nothing."""
 
 
 @dataclass
@@ -284,12 +284,30 @@ def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
 #: Dense check samples per control period of the motion (the limits hold at the motion's own samples,
 #: and its finite-difference rates are means over one period: a check 4 times finer bounds both).
 _CHECK_PER_PERIOD = 4
-#: Dense check samples at most in one pass.
-_MAX_CHECK = 2_000_000
+#: Dense check samples at most in one pass (about 0.5 s of numpy): motions of more than 100,000 samples
+#: are checked less than 4 times per period.
+_MAX_CHECK = 400_000
+
+
+#: Most samples a motion may have (``motion.csv`` rows): about 0.5 GB of arrays on a 5-segment arm.
+MAX_SAMPLES = 1_000_000
+
+
+def check_samples(duration: float, period: float) -> None:
+    """A :class:`MotionError` when a motion of ``duration`` [s] sampled every ``period`` [s] would have
+    more than :data:`MAX_SAMPLES` samples (checked before any array of that size, and before the
+    timing's own checks of it)."""
+    if not math.isfinite(duration) or duration / period > MAX_SAMPLES:
+        raise MotionError(
+            f"the motion lasts {duration:.4g} s, {duration / period:.3g} samples of [motion] control_period = "
+            f"{period:g} s; expected at most {MAX_SAMPLES:,} samples (a longer control_period, a shorter "
+            "node_time or higher rate limits)"
+        )
 
 
 def _check_count(duration: float, settings) -> int:
     """Check samples for a motion of ``duration`` [s] sampled every ``settings.control_period``."""
+    check_samples(duration, settings.control_period)
     return int(min(_MAX_CHECK, math.ceil(_CHECK_PER_PERIOD * duration / settings.control_period) + 1))
 
 
