@@ -31,6 +31,7 @@ _EXPORTS = {
     "load_problem": ".problem",
     "EqplanError": ".errors",
     "OptionsError": ".errors",
+    "InputError": ".errors",
 }
 
 __all__ = sorted(_EXPORTS)

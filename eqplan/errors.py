@@ -3,8 +3,9 @@
 * :class:`EqplanError`: the root; every error that eqplan raises on purpose.
 * :class:`ProblemError` (in :mod:`eqplan.problem`): a problem file that cannot be used.
 * :class:`OptionsError`: a planner option (or a command-line value) out of its range or of the wrong type.
+* :class:`InputError`: any other value given to the Python API that cannot be used.
 
-Both input errors are also :class:`ValueError`, as they were before the root existed.
+The input errors are also :class:`ValueError`, as they were before the root existed.
 """
 
 from __future__ import annotations
@@ -12,6 +13,11 @@ from __future__ import annotations
 
 class EqplanError(Exception):
     """Root of the errors eqplan raises on purpose (bad input, unusable paths)."""
+
+
+class InputError(EqplanError, ValueError):
+    """A value given to eqplan's Python API that cannot be used (an arm of no segments, a motion setting
+    that is not a positive number, angles of the wrong shape): the message says which and why."""
 
 
 class OptionsError(EqplanError, ValueError):

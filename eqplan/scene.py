@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InputError
 from .kinematics.equivalent import compose, segment
 from .kinematics.rotations import NUMPY, qrotate
 
@@ -202,7 +203,7 @@ def link_obstacle_distances(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.nd
     if ob.kind == "halfspace":
         n, p = np.asarray(ob.normal), np.asarray(ob.center)
         return np.minimum((a - p) @ n, (b - p) @ n)
-    raise ValueError(f"unknown obstacle kind {ob.kind!r}")
+    raise InputError(f"unknown obstacle kind {ob.kind!r}")
 
 
 #: Links closer than this in the chain (``l - k < 3``) are not checked against each other.

@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 
+from .errors import InputError
 from .result_folder import ResultFolder
 
 log = logging.getLogger(__name__)
@@ -183,7 +184,7 @@ def _draw_obstacle(scene_api, name: str, ob, extent: float) -> None:
             position=foot - 0.5 * thick * n,
         )
     else:
-        raise ValueError(f"no drawing for obstacle kind {ob.kind!r}")
+        raise InputError(f"no drawing for obstacle kind {ob.kind!r}")
 
 
 # ------------------------------------------------------------------ the page

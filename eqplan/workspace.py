@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import InputError
 from .kinematics.arm import Arm
 from .kinematics.reach import ReachBounds
 
@@ -58,7 +59,7 @@ NEAR_BUDGET = 600
 def fibonacci_directions(k: int) -> np.ndarray:
     """(k, 3) unit vectors spread evenly over the sphere (the Fibonacci lattice); k = 1 gives +z."""
     if k < 1:
-        raise ValueError(f"k must be >= 1, got {k}")
+        raise InputError(f"k must be >= 1, got {k}")
     if k == 1:
         return np.array([[0.0, 0.0, 1.0]])
     i = np.arange(k) + 0.5
@@ -71,7 +72,7 @@ def fibonacci_directions(k: int) -> np.ndarray:
 def grid_points(length: float, step: float) -> np.ndarray:
     """(M, 3) lattice points of spacing ``step`` [m] (the base at a lattice point) within ``length`` of it."""
     if not step > 0:
-        raise ValueError(f"step must be > 0, got {step}")
+        raise InputError(f"step must be > 0, got {step}")
     n = int(math.floor(length / step + 1e-9))
     ax = np.arange(-n, n + 1) * step
     x, y, z = np.meshgrid(ax, ax, ax, indexing="ij")

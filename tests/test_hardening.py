@@ -191,6 +191,20 @@ def test_options_in_python_raise_options_error(paper):
     assert issubclass(eqplan.ProblemError, eqplan.EqplanError)
 
 
+def test_bad_values_in_the_python_api_raise_input_error():
+    """Values that the Python API cannot use raise eqplan.InputError: an EqplanError (caught with the rest
+    of eqplan's errors) and a ValueError (as before)."""
+    from eqplan.motion import MotionSettings
+
+    assert issubclass(eqplan.InputError, eqplan.EqplanError) and issubclass(eqplan.InputError, ValueError)
+    with pytest.raises(eqplan.InputError, match="segments must be an integer >= 1, got 0"):
+        eqplan.Arm(0, 6, (), 0.2)
+    with pytest.raises(eqplan.InputError, match=r"active angles must have shape \(\.\.\., 5, 2\)"):
+        eqplan.load_problem(PAPER).arm.fk(np.zeros((3, 2)))
+    with pytest.raises(eqplan.InputError, match="must be a finite number > 0"):
+        MotionSettings(max_velocity=-1.0)
+
+
 def _arc_file(tmp_path, **task):
     base = {
         "center": "[0.35, -0.05, 1.45]",

@@ -29,6 +29,7 @@ import logging
 
 import numpy as np
 
+from ..errors import InputError
 from ..statics import StaticsModel, statics_model
 
 log = logging.getLogger(__name__)
@@ -57,7 +58,7 @@ class TensionLimit:
     def __init__(self, problem, margin: float = MARGIN):
         model = statics_model(problem)
         if model is None or problem.cables.max_tension is None:
-            raise ValueError("the tension limit needs masses, [cables] and max_tension")
+            raise InputError("the tension limit needs masses, [cables] and max_tension")
         self.model: StaticsModel = model
         self.lower = float(problem.cables.min_tension)
         self.margin = margin

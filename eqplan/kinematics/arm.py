@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..errors import InputError
 from .chain import chain_frames
 from .coordinates import equivalent_to_active, relaxed_alpha_max
 from .equivalent import arm_frames
@@ -105,14 +106,14 @@ class Arm:
 
     def __post_init__(self):
         if int(self.segments) != self.segments or self.segments < 1:
-            raise ValueError(f"segments must be an integer >= 1, got {self.segments!r}")
+            raise InputError(f"segments must be an integer >= 1, got {self.segments!r}")
         if int(self.joints_per_segment) != self.joints_per_segment or self.joints_per_segment < 1:
-            raise ValueError(f"joints_per_segment must be an integer >= 1, got {self.joints_per_segment!r}")
+            raise InputError(f"joints_per_segment must be an integer >= 1, got {self.joints_per_segment!r}")
         lengths = tuple(float(x) for x in self.link_lengths)
         if len(lengths) != self.segments or not all(np.isfinite(x) and x > 0 for x in lengths):
-            raise ValueError(f"link_lengths must be {self.segments} positive lengths, got {lengths}")
+            raise InputError(f"link_lengths must be {self.segments} positive lengths, got {lengths}")
         if not 0 < self.joint_limit < np.pi / 2:
-            raise ValueError(f"joint_limit must be in (0, pi/2) rad, got {self.joint_limit!r}")
+            raise InputError(f"joint_limit must be in (0, pi/2) rad, got {self.joint_limit!r}")
         object.__setattr__(self, "link_lengths", lengths)
 
     # ----------------------------------------------------------------- facts
@@ -261,7 +262,7 @@ class Arm:
     def _flat(self, active) -> tuple[np.ndarray, tuple[int, ...]]:
         a = np.asarray(active, dtype=float)
         if a.shape[-2:] != (self.segments, 2):
-            raise ValueError(f"active angles must have shape (..., {self.segments}, 2), got {a.shape}")
+            raise InputError(f"active angles must have shape (..., {self.segments}, 2), got {a.shape}")
         return a.reshape(-1, self.dof), a.shape[:-2]
 
     def _eval_frames(self, one: FastFunction, many: BatchFunction, active) -> np.ndarray:
@@ -284,7 +285,7 @@ class Arm:
         """``(p, R, Jp, Jw)`` at one configuration (N, 2) [rad]; see :attr:`jacobian_function`."""
         flat, lead = self._flat(active)
         if lead != ():
-            raise ValueError("tip_jacobian takes one configuration of shape (N, 2)")
+            raise InputError("tip_jacobian takes one configuration of shape (N, 2)")
         p, r, jp, jw = (v.copy() for v in self._fast_jacobian(flat[0]))
         return p, r.reshape(3, 3, order="F"), jp.reshape(3, -1, order="F"), jw.reshape(3, -1, order="F")
 
@@ -303,7 +304,7 @@ class Arm:
         """
         flat, lead = self._flat(active)
         if lead != ():
-            raise ValueError("chain_frames takes one configuration of shape (N, 2)")
+            raise InputError("chain_frames takes one configuration of shape (N, 2)")
         frames = self._chain_frames_function(flat[0])
         return [(kind, i, j, np.asarray(frames[k])) for k, (kind, i, j) in enumerate(self._chain_frame_labels)]
 

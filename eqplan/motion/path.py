@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 from toppra.interpolator import AbstractGeometricPath
 
+from ..errors import InputError
+
 
 def monotone_slopes(y: np.ndarray, h: np.ndarray, ends: str = "rest") -> np.ndarray:
     """Shape-preserving slopes (M+1, d) of waypoints ``y`` (M+1, d) at spacings ``h`` (M,).
@@ -59,7 +61,7 @@ class HermiteCurve:
         self.y = np.asarray(y, dtype=float)
         self.h = np.diff(self.x)
         if np.any(self.h <= 0):
-            raise ValueError("knots must increase")
+            raise InputError("knots must increase")
         self.d = monotone_slopes(self.y, self.h, ends)
 
     def __call__(self, x, order: int = 0) -> np.ndarray:
@@ -78,7 +80,7 @@ class HermiteCurve:
         if order == 2:
             k00, k10, k01, k11 = 12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2
             return (k00 * y0 + k10 * d0 + k01 * y1 + k11 * d1) / h**2
-        raise ValueError(f"order must be 0, 1 or 2, got {order}")
+        raise InputError(f"order must be 0, 1 or 2, got {order}")
 
     def derivative_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact largest ``|y'|`` and ``|y''|`` of each coordinate over the whole curve, each (d,).

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..errors import InputError
+
 TIMINGS = ("task", "fastest")
 
 
@@ -28,6 +30,6 @@ class MotionSettings:
         for name in ("max_velocity", "max_acceleration", "control_period"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+                raise InputError(f"{name} must be a finite number > 0, got {v!r}")
         if self.timing not in TIMINGS:
-            raise ValueError(f"timing must be one of {TIMINGS}, got {self.timing!r}")
+            raise InputError(f"timing must be one of {TIMINGS}, got {self.timing!r}")

@@ -131,6 +131,7 @@ def failing_pieces(clear, curve) -> list[int]:
     step = check_step(clear.margin)
     centres = clear.body.centres
     need = np.full(count, 4)
+    beyond = np.zeros(count, dtype=bool)  # pieces that would need more than MAX_SAMPLES checks: not certified
     while True:
         line = np.repeat(np.arange(count), need + 1)
         frac = np.concatenate([np.linspace(0.0, 1.0, n + 1) for n in need])
@@ -140,13 +141,23 @@ def failing_pieces(clear, curve) -> list[int]:
         moved[np.cumsum(need + 1)[:-1] - 1] = 0.0  # from the end of one piece to the start of the next
         worst = np.zeros(count)
         np.maximum.at(worst, line[1:], moved)
-        over = worst > step
+        over = (worst > step) & ~beyond
+        beyond |= over & (need >= MAX_SAMPLES)
+        over &= ~beyond
         if not over.any():
             break
-        if need.max() >= MAX_SAMPLES:
-            raise ValueError(f"a line of the path needs more than {MAX_SAMPLES} checks")
         need[over] = np.minimum(MAX_SAMPLES, np.ceil(need[over] * worst[over] / step * 1.05).astype(int) + 1)
-    return _certify(clear, curve, frac, c, line, moved, step)
+    if beyond.any():
+        log.debug("%d piece(s) would need more than %d checks: not certified", int(beyond.sum()), MAX_SAMPLES)
+        if beyond.all():
+            return list(range(count))
+        need[beyond] = 1  # they fail whatever their samples show: no work on them
+        line, frac = np.repeat(np.arange(count), need + 1), np.concatenate([np.linspace(0, 1, n + 1) for n in need])
+        c = centres(curve.at(line, frac))
+        moved = np.linalg.norm(np.diff(c, axis=0), axis=2).max(axis=1)
+        moved[np.cumsum(need + 1)[:-1] - 1] = 0.0
+    failed = _certify(clear, curve, frac, c, line, moved, step)
+    return sorted(set(failed) | {int(i) for i in np.flatnonzero(beyond)})
 
 
 def _certify(clear, curve, frac, c, line, moved, step) -> list[int]:

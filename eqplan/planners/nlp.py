@@ -527,7 +527,10 @@ def _plan_nodes(
         if unheld_seed and status_text == "Infeasible_Problem_Detected":
             break
     if last is None:
-        return Plan(np.tile(problem.start, (nodes, 1, 1)), Status.FAILED, "IPOPT failed on every guess", info=info)
+        why = "; ".join(f"{a['init']}: {a['ipopt_status']}" for a in info["attempts"])  # CasADi's own words
+        return Plan(
+            np.tile(problem.start, (nodes, 1, 1)), Status.FAILED, f"IPOPT failed on every guess ({why})", info=info
+        )
     guess, x, success, bad, status_text, iters, objective = last
     info.update({"ipopt_status": status_text, "ipopt_iterations": total_iters, "objective": objective})
     if success and len(bad) == 0:
