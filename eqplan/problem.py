@@ -59,6 +59,8 @@ from .statics import STANDARD_GRAVITY, Masses
 MAX_MAGNITUDE = 1e9
 #: Most nodes a task may have (a trajectory of a million nodes is already 100 MB of results).
 MAX_NODES = 1_000_000
+#: Shortest time from node to node [s] (the control period's own floor).
+MIN_NODE_TIME = 1e-6
 #: Largest arm a problem file may describe: segments, joints per segment, and links (N n) in all.  The
 #: models grow with the links (a 30-link arm builds in seconds); the caps are checked before anything
 #: is allocated.
@@ -353,6 +355,8 @@ def _task(path, data) -> tuple[dict, Targets, float]:
     r = _Reader(path, t, "task", allowed)
     pos, dirs, nodes = build(r)
     dt = r.number("node_time", minimum=0.0)
+    if dt < MIN_NODE_TIME:  # below it the rates it implies (and their squares) overflow
+        r.fail("node_time", f"expected a node time of at least {MIN_NODE_TIME:g} s, found {dt:g}")
     return dict(t), Targets(pos, dirs, dt * np.arange(nodes)), dt
 
 

@@ -124,6 +124,7 @@ BAD = {
     ),
     "one node": (_set("task", "nodes", 1), r"nodes: expected an integer >= 2 and <= 1000000, found 1"),
     "zero node time": (_set("task", "node_time", 0.0), r"node_time: expected a number > 0"),
+    "tiny node time": (_set("task", "node_time", 1e-300), r"node_time: expected a node time of at least 1e-06 s"),
     "bad angle range": (_set("task", "angle_deg", [0.0]), r"angle_deg: expected \[start, end\]"),
     "unknown task kind": (
         _set("task", "kind", "spline"),
