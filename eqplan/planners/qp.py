@@ -926,9 +926,11 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
 
 
 def prepare_qp(problem: Problem, opts: QPOptions) -> None:
-    """Build the tip model of ``problem.arm`` (its body model, with a scene; its statics, with masses), once
-    per arm and process."""
+    """Build the tip model of ``problem.arm`` and its compiled node loop (its body model, with a scene; its
+    statics, with masses), once per arm and process."""
     tip_model(problem.arm)
+    if opts.compiled_loop and opts.solver == "daqp":
+        loop_of(problem.arm)
     if opts.tensions:
         from ..statics import statics_model
 
