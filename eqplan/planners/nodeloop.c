@@ -141,9 +141,13 @@ static void polish(int n, const double *h, const double *f, const double *dlb, c
 
 static int box_qp(int n, const double *jtj, const double *jtr, double lam, const double *dlb, const double *dub,
                   double *h, double *f, int *sense, double *x) {
-    /* DAQP scales its problem in place (H, f and the bounds): it gets copies, the polish the originals */
-    double hq[n * n > 0 ? n * n : 1], fq[n > 0 ? n : 1], up[n > 0 ? n : 1], lo[n > 0 ? n : 1];
-    for (int i = 0; i < n * n; i++) h[i] = hq[i] = jtj[i];
+    /* DAQP scales its problem in place (H, f and the bounds): it gets copies, the polish the originals.
+     * On the heap: an arm of 200 segments would put megabytes on a thread's stack. */
+    size_t nn = (size_t)n * n;
+    double *block = malloc((2 * nn + 5 * (size_t)n + 1) * sizeof(double));
+    if (!block) return 0;
+    double *hq = block, *fq = hq + nn, *up = fq + n, *lo = up + n, *lam_out = lo + n, *work = lam_out + n;
+    for (size_t i = 0; i < nn; i++) h[i] = hq[i] = jtj[i];
     for (int i = 0; i < n; i++) {
         h[i * n + i] += lam;
         hq[i * n + i] = h[i * n + i];
@@ -160,13 +164,12 @@ static int box_qp(int n, const double *jtj, const double *jtr, double lam, const
     DAQPResult result;
     memset(&result, 0, sizeof result);
     result.x = x;
-    double lam_out[n > 0 ? n : 1];
     result.lam = lam_out;
     daqp_quadprog(&result, &qp, &settings);
-    if (result.exitflag <= 0) return 0;
-    double work[n * n + n > 0 ? n * n + n : 1];
-    polish(n, h, f, dlb, dub, lam_out, x, work);
-    return 1;
+    int ok = result.exitflag > 0;
+    if (ok) polish(n, h, f, dlb, dub, lam_out, x, work);
+    free(block);
+    return ok;
 }
 
 typedef struct {
