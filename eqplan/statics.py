@@ -35,7 +35,7 @@ import numpy as np
 from .kinematics.arm import Arm, shared
 from .kinematics.body import centres_sym
 from .kinematics.cables import Cables, displacements_sym
-from .kinematics.evaluate import BatchFunction, FastFunction, compiled
+from .kinematics.evaluate import BatchFunction, LazyFunction
 
 log = logging.getLogger(__name__)
 
@@ -141,21 +141,7 @@ def _functions(arm: Arm, cables: Cables, masses: Masses):
     loads = ca.Function("statics_loads", [q], [ca.vertcat(ca.vec(a), b)])
     res = a @ t - b
     equilibrium = ca.Function("statics_equilibrium", [q, t], [res, ca.densify(ca.jacobian(res, q)), a])
-    return loads, equilibrium, BatchFunction(loads, chunk=CHUNK), _Lazy(equilibrium)
-
-
-class _Lazy:
-    """A :class:`FastFunction` of a compiled Function, compiled on its first call (thread-safe)."""
-
-    def __init__(self, f: ca.Function):
-        self.f, self._fast, self._lock = f, None, threading.Lock()
-
-    def __call__(self, *args):
-        if self._fast is None:
-            with self._lock:
-                if self._fast is None:
-                    self._fast = FastFunction(compiled(self.f))
-        return self._fast(*args)
+    return loads, equilibrium, BatchFunction(loads, chunk=CHUNK), LazyFunction(equilibrium)
 
 
 @dataclass

@@ -64,8 +64,8 @@ def test_displacements_equal_the_loop_over_joints(layout, segments, joints):
     rng = np.random.default_rng(100 * segments + 10 * joints + layout)
     arm = eqplan.Arm(segments, joints, tuple(rng.uniform(0.05, 0.2, segments)), math.radians(15))
     model = cable_model(arm, cables)
-    for active in random_active(rng, arm, 20):
-        disp, _ = model(active)
+    for active in random_active(rng, arm, 20):  # the model's formula, in CasADi's VM (no compilation)
+        disp = np.asarray(model.function(active.reshape(-1))[0]).ravel()
         np.testing.assert_allclose(disp, reference(arm, cables, active), rtol=0, atol=1e-12)
 
 

@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 
 from .arm import Arm, shared
-from .evaluate import BatchFunction, FastFunction, compiled
+from .evaluate import BatchFunction, LazyFunction
 from .rotations import CASADI, rot_x, rot_y
 
 ROUTINGS = ("active", "segment")
@@ -137,7 +137,7 @@ class CableModel:
         d1 = ca.jtimes(disp, q, v)
         d2 = ca.jtimes(d1, q, v) + ca.jtimes(disp, q, a)
         path = ca.Function("cables_path", [ca.vertcat(q, v, a)], [ca.vertcat(disp, d1, d2)])
-        self._fast = FastFunction(compiled(self.function))
+        self._fast = LazyFunction(self.function)  # compiled on the first call: the motion may only need _path
         self._path = BatchFunction(path, chunk=512)  # paths are sampled by the thousand, not the 100,000
 
     def __call__(self, active) -> tuple[np.ndarray, np.ndarray]:

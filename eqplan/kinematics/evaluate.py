@@ -265,6 +265,21 @@ class FastFunction:
         return res
 
 
+class LazyFunction:
+    """A :class:`FastFunction` of ``f`` compiled on its first call (thread-safe): for a model built often
+    and called rarely, or only in some uses (a large model's compilation takes seconds)."""
+
+    def __init__(self, f: ca.Function):
+        self.function, self._fast, self._lock = f, None, threading.Lock()
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        if self._fast is None:
+            with self._lock:
+                if self._fast is None:
+                    self._fast = FastFunction(compiled(self.function))
+        return self._fast(*args)
+
+
 #: Compiled batch functions are never unloaded: unloading a JIT library while
 #: the OpenMP runtime it pulled in still has worker threads crashes the process.
 _KEEP_LOADED: list[ca.Function] = []
