@@ -63,7 +63,7 @@ def test_second_compile_is_read_from_the_disk_cache_without_a_compiler(cache, mo
 def test_another_model_or_other_flags_get_another_entry(cache):
     evaluate.compile_function(_function(2.0), evaluate.SINGLE_FLAGS)
     evaluate.compile_function(_function(3.0), evaluate.SINGLE_FLAGS)
-    evaluate.compile_function(_function(2.0), ["-O1"])
+    evaluate.compile_function(_function(2.0), ["-O0"])  # other flags than SINGLE_FLAGS
     assert len(disk_cache.entries()) == 3
     three = evaluate.compile_function(_function(3.0), evaluate.SINGLE_FLAGS)
     np.testing.assert_allclose(_values(three, [0.0, 0.0, 1.0]), 3 * np.sin([0.0, 0.0, 1.0]) + 1.0, atol=ULPS)

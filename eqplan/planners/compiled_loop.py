@@ -24,12 +24,14 @@ import casadi as ca
 import numpy as np
 
 from ..kinematics.arm import Arm, shared
-from ..kinematics.evaluate import SINGLE_FLAGS, compile_library, generate_source, work_folder
+from ..kinematics.evaluate import compile_library, generate_source, work_folder
 from .base import tip_model
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("nodeloop.c")
+#: Compiler flags of the loop (its model included): the hot path of the free arc.
+FLAGS = ["-O2"]
 _P_DOUBLE = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _P_INT = np.ctypeslib.ndpointer(dtype=np.intc, flags="C_CONTIGUOUS")
 _P_CHAR = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
@@ -47,8 +49,9 @@ class CompiledLoop:
         work = work_folder()
         model = generate_source(tip_model(arm).function, work)
         casadi = _casadi_folder()
-        flags = [*SINGLE_FLAGS, f"-I{casadi / 'include'}"]
-        link = [f"-L{casadi}", "-ldaqp", f"-Wl,-rpath,{casadi}", "-lm"]
+        flags = [*FLAGS, f"-I{casadi / 'include'}"]
+        # -Bsymbolic: the library's own tip_task, whatever other arms' loops a process has loaded
+        link = [f"-L{casadi}", "-ldaqp", f"-Wl,-rpath,{casadi}", "-Wl,-Bsymbolic", "-lm"]
         self._lib = compile_library("nodeloop", [str(SOURCE), model], flags, link, ctypes.CDLL, work)
         f = self._lib.eq_plan_nodes
         f.restype = ctypes.c_int
