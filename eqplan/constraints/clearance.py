@@ -126,15 +126,15 @@ class BodyClearance:
         mid = 0.5 * (a + b)
         d = b - a
         half = 0.5 * np.sqrt(np.einsum("sli,sli->sl", d, d))
-        # against a halfspace the first link counts by its moving end (see moving_ends)
-        ha = a.copy()
-        ha[:, 0] = b[:, 0]
+        ha = None  # against a halfspace, the links' ends as moving_ends says (only when there is one)
         bounds = []  # per group: lower and upper bounds (S, L, O) of the clearances
         for kernel, _, _, radius, centre, extent in self.groups:
             if kernel == "segment_halfspace":  # the midpoint's signed distance, less the half length
-                h_mid, h_half = 0.5 * (ha + b), half.copy()
-                h_half[:, 0] = 0.0
-                upper = h_mid @ extent.T - np.einsum("oi,oi->o", centre, extent) - self.r
+                ka, _ = moving_ends(kernel, np.arange(a.shape[1]))
+                ha = c[:, ka]
+                hd = b - ha
+                h_half = 0.5 * np.sqrt(np.einsum("sli,sli->sl", hd, hd))
+                upper = (0.5 * (ha + b)) @ extent.T - np.einsum("oi,oi->o", centre, extent) - self.r
                 lower = upper - h_half[..., None]
             else:
                 g = mid[:, :, None, :] - centre

@@ -57,8 +57,8 @@ SMALL_BATCH = 64
 #: Compiler flags of the batch maps.  No -ffast-math: the model relies on IEEE NaN semantics.
 JIT_FLAGS = ["-O3", "-march=native", "-fopenmp"]
 #: Compiler flags of single-configuration functions.  -O1: the models are long straight-line code, which
-#: -O2 compiles up to 3x more slowly for no measured gain per call (the clutter arc's cold set-up 3.2 s
-#: against 9.8 s; its planning 0.29-0.31 s with either).
+#: -O2 compiles up to 3x more slowly for no measured gain per call (the clutter arc's cold set-up 3.2-4.0 s
+#: against 9.8 s; its planning 0.27-0.31 s with either).
 SINGLE_FLAGS = ["-O1"]
 
 _jit_dir: str | None = None

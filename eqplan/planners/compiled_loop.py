@@ -131,7 +131,8 @@ class CompiledLoop:
 class LoopState:
     """Buffers shared by the compiled loop and the Python loop of one plan (C-contiguous)."""
 
-    def __init__(self, positions, directions, refused, out, q, degree: int):
+    def __init__(self, positions, directions, refused, out, q, degree: int, solves: np.ndarray):
+        """solves: the (1,) count of box QPs solved in compiled code, added to by every call."""
         self.nodes = len(out)
         self.positions = np.ascontiguousarray(positions, dtype=float)
         self.directions = np.ascontiguousarray(directions, dtype=float)
@@ -145,7 +146,7 @@ class LoopState:
         self.hist_k = np.zeros(degree + 1, dtype=np.intc)
         self.hist_q = np.zeros((degree + 1, len(self.q)))
         self.hist_len = np.zeros(1, dtype=np.intc)
-        self.solves = np.zeros(1, dtype=np.intc)
+        self.solves = solves
 
     def put_history(self, history: list) -> None:
         """The Python loop's history ``[(node, q), ...]`` into the buffers."""

@@ -782,9 +782,12 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
     fast = solver.compiled = _compiled_loop(problem, opts, solver)
-    state = None if fast is None else LoopState(tg.positions, tg.directions, refused, out, q, degree)
-    if state is not None:
-        state.solves = solver.compiled_solves  # one count of the compiled QPs, the loop's and converge's
+    # one count of the compiled QPs, the loop's and converge's
+    state = (
+        None
+        if fast is None
+        else LoopState(tg.positions, tg.directions, refused, out, q, degree, solver.compiled_solves)
+    )
     resume, stopped = 0, -1  # the compiled loop did the nodes before ``resume`` and could not do ``stopped``
     compiled_nodes = 0
     for k in range(tg.nodes):
@@ -901,18 +904,17 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         msg = f"every node converged, but the line from node {crossing[0]} to the next breaks the margin"
     else:
         msg = "every node converged"
-    qp_solves = solver.qp_solves
     return Plan(
         active=out.reshape(tg.nodes, -1, 2),
         status=status,
         message=msg,
-        iterations=qp_solves,
+        iterations=solver.qp_solves,
         node_iterations=node_it,
         unreachable_nodes=unreachable,
         info={
             "options": asdict(opts),
             **({} if solver.tension is None else {"unholdable_nodes": unholdable}),
-            "qp_solves": qp_solves,
+            "qp_solves": solver.qp_solves,
             "compiled_loop": fast is not None,
             "compiled_nodes": compiled_nodes,
             "node_strategies": strategies,
