@@ -211,7 +211,8 @@ def solve_chunk(chunk: dict) -> dict[str, Any]:
     Runs in any process: the models are built (and compiled) once per
     process from the arm's parameters.  Returns plain arrays.
     """
-    from .planners.qp import QPOptions, _NodeSolver, _reach
+    from .planners.node_solver import NodeSolver
+    from .planners.qp import QPOptions
     from .problem import problem_from_dict
     from .verify import direction_angle
 
@@ -234,7 +235,7 @@ def solve_chunk(chunk: dict) -> dict[str, Any]:
         },
         name="workspace",
     )
-    solver = _NodeSolver(problem, opts)
+    solver = NodeSolver(problem, opts)
     lb, ub = solver.limits.lb, solver.limits.ub
     q0 = start.reshape(-1)
     refused = ReachBounds.of(arm).refusals(pts, dirs, opts.pos_tol, solver.dir_tol)
@@ -253,14 +254,14 @@ def solve_chunk(chunk: dict) -> dict[str, Any]:
         )
         if not ok:
             rng = np.random.default_rng((opts.seed, first + k))  # the problem's own stream
-            q1, ok, it2, ep, ed = _reach(solver, origin, pts[k], dirs[k], (lb, ub), opts, rng, (q1, ep, ed))
+            q1, ok, it2, ep, ed = solver.search(origin, pts[k], dirs[k], (lb, ub), rng, (q1, ep, ed))
             it += it2
         if not ok and ep < NEAR_MISS and ed < NEAR_MISS:
             # nearly there but stalled (on the box, near a singular pose): seeded random restarts,
             # which the long searches that reached such targets needed
             rng = np.random.default_rng((opts.seed, first + k, 1))
             near = dataclasses.replace(opts, restarts=max(opts.restarts, NEAR_RESTARTS), search_budget=NEAR_BUDGET)
-            q2, ok, it3, ep2, ed2 = _reach(solver, q1, pts[k], dirs[k], (lb, ub), near, rng, (q1, ep, ed))
+            q2, ok, it3, ep2, ed2 = solver.search(q1, pts[k], dirs[k], (lb, ub), rng, (q1, ep, ed), opts=near)
             it += it3
             if ok or ep2 < ep:
                 q1, ep, ed = q2, ep2, ed2

@@ -126,7 +126,8 @@ def old_against_new(baseline: str, repeats: int) -> dict:
 def step_breakdown(problem, repeats: int = 200) -> dict:
     """Median cost of the parts of one Gauss-Newton step at a node of the arc [us]."""
     from eqplan.planners.base import tip_model
-    from eqplan.planners.qp import QPBackend, QPOptions, _NodeSolver
+    from eqplan.planners.node_solver import NodeSolver, QPBackend
+    from eqplan.planners.qp import QPOptions
 
     traj = eqplan.solve(problem, "qp")
     q = traj.active[50].reshape(-1) + 1e-4
@@ -146,7 +147,7 @@ def step_breakdown(problem, repeats: int = 200) -> dict:
             samples.append(time.perf_counter() - t0)
         return statistics.median(samples) * 1e6
 
-    solver = _NodeSolver(problem, QPOptions())
+    solver = NodeSolver(problem, QPOptions())
     tol = {"pos_tol": 5e-13, "dir_tol": 1e-12}
     total = timed(lambda: solver.converge(q, p_t, a_t, (lb, ub), posture=False, max_iter=1, **tol))
     parts = {

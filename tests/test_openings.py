@@ -18,7 +18,8 @@ from eqplan.constraints.clearance import BodyClearance
 from eqplan.motion.timing import ExecutedCurve
 from eqplan.planners.approach import failing_lines, failing_pieces
 from eqplan.planners.insertion import retraction, standoff
-from eqplan.planners.qp import QPOptions, _NodeSolver
+from eqplan.planners.node_solver import NodeSolver
+from eqplan.planners.qp import QPOptions
 from eqplan.scene import clearance, joint_centres
 
 from .conftest import ROOT
@@ -98,7 +99,7 @@ def _solver(kind: str, seed: int):
     table = openings.generate(kind, seed)
     problem = openings.problem(table)
     q_known = np.radians(np.array(table["known"]["node_deg"])).reshape(-1)
-    return problem, _NodeSolver(problem, QPOptions()), q_known
+    return problem, NodeSolver(problem, QPOptions()), q_known
 
 
 def test_the_retraction_slides_the_tip_back_along_its_axis():
@@ -127,7 +128,7 @@ def test_the_standoff_holds_the_task_and_gains_clearance():
     problem = eqplan.load_problem(ROOT / "problems" / "window.toml")
     traj = eqplan.solve(problem, "nlp", motion=False)
     q = traj.active[0].reshape(-1)
-    solver = _NodeSolver(problem, QPOptions())
+    solver = NodeSolver(problem, QPOptions())
     p, a = problem.targets.positions[0], problem.targets.directions[0]
     before = solver.clear.nearest(q).clearance
     goal = problem.scene.margin + 0.004
@@ -231,7 +232,7 @@ sys.path.insert(0, {scripts!r})
 import openings
 from eqplan.constraints.clearance import BodyClearance
 from eqplan.planners.approach import _rrt_connect, failing_lines
-from eqplan.planners.qp import _Limits
+from eqplan.planners.node_solver import Limits
 from eqplan.scene import joint_centres
 t = openings._table([], None, None)
 base = openings.problem(t)
@@ -242,7 +243,7 @@ p = openings.problem(t)
 clear = BodyClearance(p)
 assert failing_lines(clear, np.stack([np.zeros(p.arm.dof), goal])) == [0]
 start = np.zeros(p.arm.dof)
-path, stats = _rrt_connect(clear, clear.with_margin(0.013), start, goal[None], _Limits(p, "box"), 0.01, True)
+path, stats = _rrt_connect(clear, clear.with_margin(0.013), start, goal[None], Limits(p, "box"), 0.01, True)
 assert path is not None, stats
 assert stats["certified"] and stats["motion_checks"] > 0
 assert failing_lines(clear, path) == []

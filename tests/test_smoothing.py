@@ -7,7 +7,8 @@ import numpy as np
 
 import eqplan
 from eqplan.motion.timing import time_task
-from eqplan.planners.qp import QPOptions, _NodeSolver
+from eqplan.planners.node_solver import NodeSolver
+from eqplan.planners.qp import QPOptions
 from eqplan.planners.smoothing import REST, START, _operators, smooth_path
 
 from .conftest import ROOT
@@ -46,7 +47,7 @@ def test_smoothing_a_jerky_path_keeps_every_promise_and_removes_the_slowdown():
     slowing."""
     problem = eqplan.load_problem(CLUTTER)
     opts = QPOptions()
-    solver = _NodeSolver(problem, opts)
+    solver = NodeSolver(problem, opts)
     nodes = eqplan.solve(problem, "qp", motion=False).active.reshape(problem.targets.nodes, -1)
     rng = np.random.default_rng(3)
     tg, lb, ub = problem.targets, solver.limits.lb, solver.limits.ub

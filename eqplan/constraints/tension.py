@@ -151,7 +151,7 @@ class TensionLimit:
         """The least joint change ``dq`` towards a holdable configuration that keeps the task to first
         order, or None when the QP has no answer.
 
-        qp: a :class:`eqplan.planners.qp.QPBackend`; task_rows (5, 2N) and task_rhs (5,): the
+        qp: a :class:`eqplan.planners.node_solver.QPBackend`; task_rows (5, 2N) and task_rhs (5,): the
         linearised task ``task_rows dq = task_rhs``; dlb, dub: bounds on ``dq``; gin, hin: other
         linearised rows ``gin dq <= hin`` (the clearance).
 

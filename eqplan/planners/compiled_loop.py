@@ -67,7 +67,7 @@ class CompiledLoop:
         self._converge = g
 
     def converge(self, q, p_t, a_t, lb, ub, *, pos_tol, dir_tol, max_iter, opts, limits, solves: np.ndarray):
-        """:meth:`eqplan.planners.qp._NodeSolver.converge` of one node in C (no rows, posture or tension):
+        """:meth:`eqplan.planners.node_solver.NodeSolver.converge` of one node in C (no rows, posture or tension):
         ``(q, converged, iterations, pos_err, dir_err)``; the box QPs solved are added to ``solves``."""
         q = np.array(q, dtype=float)
         iters, errors = np.zeros(1, dtype=np.intc), np.zeros(2)

@@ -13,7 +13,7 @@ then that line and the stations in reverse (straight lines between them,
 each certified the same way), shortened where a longer straight line is
 certified too (:func:`shortcut`).
 
-The solver is the ``qp`` node solver (``eqplan.planners.qp._NodeSolver``:
+The solver is the ``qp`` node solver (``eqplan.planners.node_solver.NodeSolver``:
 its ``converge``, ``limits``, ``clear``, ``qp``, ``opts`` and ``task_rows``);
 all angles in [rad], lengths in [m].
 """

@@ -59,14 +59,16 @@ from ..constraints.box import box
 from ..constraints.clearance import BodyClearance, merge_pairs
 from ..constraints.tension import TensionLimit, plan_within_margins
 from ..interrupt import interruptible
+from ..kinematics.directions import tangent_basis
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem, Targets
 from ..scene import checks_anything
 from .approach import Approach, check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .insertion import shortcut
+from .node_solver import NodeSolver
 from .options import at_least, check_types, one_of, positive
-from .qp import QPOptions, _NodeSolver, _tangent_basis, plan_qp, prepare_qp, repair_crossings
+from .qp import QPOptions, plan_qp, prepare_qp, repair_crossings
 from .smoothing import smooth_with_first
 
 log = logging.getLogger(__name__)
@@ -270,7 +272,7 @@ def _polish(problem: Problem, opts: NLPOptions, x: np.ndarray, bounds) -> np.nda
     cannot tell 1e-8 m from 1e-12 m.  The answer is unique for 2N < 5, so
     polishing it does not change the plan, only its last digits.
     """
-    solver = _NodeSolver(problem, QPOptions(limits=opts.limits))
+    solver = NodeSolver(problem, QPOptions(limits=opts.limits))
     lb = bounds["lbx"][: problem.arm.dof]
     ub = bounds["ubx"][: problem.arm.dof]
     tg = problem.targets
@@ -377,7 +379,7 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
     (``seed_approach``, to the seed's first node) continued by the straight line to the NLP's first
     node, where that line is certified; else the sampling planner (:func:`.approach.plan_approach`)."""
     qp_opts = QPOptions(limits=opts.limits, pos_tol=opts.pos_tol, dir_tol_deg=opts.dir_tol_deg, tensions=False)
-    solver = _NodeSolver(problem, qp_opts)
+    solver = NodeSolver(problem, qp_opts)
     given = None
     if plan.status is Status.OK and TensionLimit.of(problem) is None and opts.max_rate is None:
         # IPOPT's least joint motion ignores the timing: where the task's node times cannot be kept, the
@@ -451,7 +453,7 @@ def _plan_nodes(
     par[0:3] = tg.positions.T
     par[3:6] = tg.directions.T
     for k in range(nodes):
-        par[6:12, k] = _tangent_basis(tg.directions[k]).reshape(-1, order="F")
+        par[6:12, k] = tangent_basis(tg.directions[k]).reshape(-1, order="F")
     par[12:, 0] = problem.start.reshape(-1)
 
     # --- initial guess, then solve; on failure, the other guesses in turn

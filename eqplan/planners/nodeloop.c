@@ -1,4 +1,4 @@
-/* qp's node loop in C: the Gauss-Newton iteration of eqplan.planners.qp._NodeSolver.converge, and the
+/* qp's node loop in C: the Gauss-Newton iteration of eqplan.planners.node_solver.NodeSolver.converge, and the
  * loop over nodes of eqplan.planners.qp._plan_qp with its polynomial predictor, for the case with no
  * rows besides the bounds (the hardware box, no scene, no tension cap, no rate limit, no posture).
  *
@@ -177,7 +177,7 @@ typedef struct {
     int max_iter;
 } Options;
 
-/* _NodeSolver.converge with no rows, no posture and no tension: q is updated in place.
+/* NodeSolver.converge with no rows, no posture and no tension: q is updated in place.
  * Returns 1 when converged; *iters, *pos_err, *dir_err as Python's. */
 static int converge(Model *m, const Options *o, double *q, const double *lb, const double *ub, double *scratch,
                     State *s, State *s_new, int *iters, double *pos_err, double *dir_err) {
@@ -335,7 +335,7 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
     return k;
 }
 
-/* _NodeSolver.converge of one node from q (updated in place), for the search (homotopy stages and
+/* NodeSolver.converge of one node from q (updated in place), for the search (homotopy stages and
  * restarts) of a node the loop hands over.  Returns 1 when converged, 0 when not, -1 when memory runs
  * out; iters, errors (pos_err, dir_err) and the box QPs solved (added to *solves) as in the loop. */
 int eq_converge(int n, double *q, const double *p_t, const double *a_t, const double *lb, const double *ub,

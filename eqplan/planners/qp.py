@@ -76,26 +76,23 @@ DAQP's steps were measured to lose the accuracy that such steps need.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import math
-import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import qpsolvers
-from scipy import sparse
 
-from ..constraints import node_constraints
 from ..constraints.tension import TensionLimit, plan_within_margins
+from ..kinematics.directions import slerp
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
 from .approach import check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
-from .clearance import HALVINGS, ClearanceConstraint
 from .compiled_loop import LoopState, loop_of
+from .node_solver import LOOP_LIMITS, RESTART_DRAWS, NodeSolver
 from .options import at_least, check_types, one_of, positive
 from .smoothing import smooth_with_first
 
@@ -163,395 +160,6 @@ class QPOptions:
             at_least(self, name, 0)
 
 
-#: Levenberg-Marquardt damping beyond which a node is given up from this start [m^2/rad^2].
-_MAX_DAMPING = 1e6
-#: How far below ``damping`` the damping may fall while convergence is only linear.
-_SLOW_DAMPING = 1e-6
-
-_SOLVER_SETTINGS = {
-    # OSQP is a first-order method: ask for an accurate answer (Gauss-Newton needs exact steps).
-    "osqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "max_iter": 20000, "raise_error": False},
-}
-
-
-class _Limits:
-    """The feasible set of the active angles (:func:`eqplan.constraints.node_constraints`) and its projection."""
-
-    def __init__(self, problem: Problem, mode: str, max_rate: float | None = None):
-        arm = problem.arm
-        constraints = node_constraints(arm, mode, max_rate, problem.node_time)
-        self.simple = [c for c in constraints if c.simple and not c.coupled]
-        self.coupled = [c for c in constraints if c.simple and c.coupled]
-        self.rows_of = [c for c in constraints if not c.simple]
-        self.lb, self.ub = self.node_bounds(None)
-        self.cmin = None if mode == "box" else arm.relaxed.cos_bound()
-
-    def node_bounds(self, q_prev) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds on a node's angles: the box, and the rate limit from the previous node ``q_prev``."""
-        lb, ub = self.simple[0].bounds()
-        for c in self.simple[1:] + (self.coupled if q_prev is not None else []):
-            lo, hi = c.bounds(q_prev)
-            lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
-        return lb, ub
-
-    def project(self, q: np.ndarray) -> np.ndarray:
-        """Onto the box, then radially onto the relaxed limit (so that the iterate holds it to the last bit)."""
-        q = np.clip(q, self.lb, self.ub)
-        if self.cmin is not None:
-            pairs = q.reshape(-1, 2)
-            c = np.cos(pairs[:, 0]) * np.cos(pairs[:, 1])
-            for i in np.flatnonzero(c < self.cmin):
-                lo, hi = 0.0, 1.0  # shrink radially onto cos(s p) cos(s y) = cmin
-                for _ in range(60):
-                    mid = 0.5 * (lo + hi)
-                    if math.cos(mid * pairs[i, 0]) * math.cos(mid * pairs[i, 1]) >= self.cmin:
-                        lo = mid
-                    else:
-                        hi = mid
-                pairs[i] *= lo
-            q = pairs.reshape(-1)
-        return q
-
-    def inequalities(self, q: np.ndarray):
-        """(G, h) of the constraints that are not bounds, linearised at ``q`` (``G dq <= h``), or (None, None)."""
-        if not self.rows_of:
-            return None, None
-        rows = [c.rows(q) for c in self.rows_of]
-        return np.vstack([g for g, _ in rows]), np.concatenate([h for _, h in rows])
-
-
-class QPBackend:
-    """One QP ``min 1/2 x'Hx + g'x  s.t.  lb <= x <= ub, G x <= h, A x = b``; None when no answer.
-
-    DAQP is called directly (bounds and rows in its own form, no conversions);
-    every other back-end through qpsolvers.  Only the back-ends' own failures
-    (an exit flag, ``qpsolvers.SolverError``) become None; anything else is a
-    bug and raises.
-    """
-
-    def __init__(self, solver: str, dof: int):
-        self.solver = solver
-        self.direct = solver == "daqp"
-        self.settings = _SOLVER_SETTINGS.get(solver, {})
-        self.sparse = solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
-        self.solves = 0
-        if self.direct:
-            import daqp
-
-            self._daqp = daqp.solve
-            self._no_rows = np.zeros((0, dof))
-            self._box_sense = np.zeros(dof, dtype=np.intc)
-
-    def __call__(self, h, g, lb, ub, G=None, hh=None, A=None, b=None):
-        self.solves += 1
-        if self.direct:
-            return self._solve_daqp(h, g, lb, ub, G, hh, A, b)
-        return self._solve_qpsolvers(h, g, lb, ub, G, hh, A, b)
-
-    def _solve_daqp(self, h, g, lb, ub, G, hh, A, b):
-        if G is None and A is None:
-            x, _, flag, _ = self._daqp(h, g, self._no_rows, ub, lb, self._box_sense)
-            return x if flag > 0 else None
-        rows = [m for m in (G, A) if m is not None]
-        upper = [ub] + [v for v in (hh, b) if v is not None]
-        n_in = 0 if G is None else len(G)
-        n_eq = 0 if A is None else len(A)
-        blower = np.concatenate([lb, np.full(n_in + n_eq, -1e30)])
-        bupper = np.concatenate(upper)
-        sense = np.zeros(len(bupper), dtype=np.intc)
-        if n_eq:
-            sense[len(lb) + n_in :] = 5  # equality rows
-        x, _, flag, _ = self._daqp(h, g, np.vstack(rows), bupper, blower, sense)
-        return x if flag > 0 else None
-
-    def _solve_qpsolvers(self, h, g, lb, ub, G, hh, A, b):
-        if self.sparse:
-            h = sparse.csc_matrix(h)
-            G = None if G is None else sparse.csc_matrix(G)
-            A = None if A is None else sparse.csc_matrix(A)
-        # OSQP warns when it ends inaccurate: the caller handles that; log, do not warn the user
-        quiet = warnings.catch_warnings(record=True) if self.sparse else contextlib.nullcontext([])
-        try:
-            with quiet as caught:
-                if self.sparse:
-                    warnings.simplefilter("always")
-                x = qpsolvers.solve_qp(h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.solver, **self.settings)
-            for w in caught:
-                log.debug("QP solver %s: %s", self.solver, w.message)
-            return x
-        except qpsolvers.SolverError as exc:  # the back-end's own failure: no step
-            log.debug("QP solver %s raised %s", self.solver, exc)
-            return None
-
-
-class _NodeSolver:
-    """Gauss-Newton with QP steps towards one target at a time."""
-
-    def __init__(self, problem: Problem, opts: QPOptions, tension: TensionLimit | None = None):
-        self.problem, self.opts = problem, opts
-        self.model = tip_model(problem.arm)
-        self.limits = _Limits(problem, opts.limits, opts.max_rate)
-        self.qp = QPBackend(opts.solver, problem.arm.dof)
-        self.box_only = self.limits.cmin is None
-        self.dir_tol = math.radians(opts.dir_tol_deg)
-        self.eye = np.eye(problem.arm.dof)
-        scene = opts.scene and checks_anything(problem.scene, problem.arm)
-        self.clear = ClearanceConstraint(problem) if scene else None
-        self.tension = tension
-        self.compiled = None
-        """The compiled loop (:mod:`.compiled_loop`) that :meth:`converge` hands its iterations to, when
-        no node has rows besides its bounds (set by the plan)."""
-        self.compiled_solves = np.zeros(1, dtype=np.intc)
-        """Box QPs solved in compiled code."""
-
-    def linear_rows(self, q):
-        """``(G, h)``, ``G dq <= h``: the rows of the constraints that are not bounds, linearised at ``q``
-        (the relaxed limit, the clearance), or ``(None, None)``."""
-        gin, hin = self.limits.inequalities(q)
-        if self.clear is not None:
-            gc, hc = self.clear.rows(q)
-            if gc is not None:
-                gin = gc if gin is None else np.vstack([gin, gc])
-                hin = hc if hin is None else np.concatenate([hin, hc])
-        return gin, hin
-
-    @property
-    def qp_solves(self) -> int:
-        return self.qp.solves + int(self.compiled_solves[0])
-
-    def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter, hold=False):
-        """Iterate from ``q`` towards ``(p_t, a_t)``.
-
-        bounds: (lb, ub) on q for this node (box and rate limits); hold: from a configuration that the
-        cables hold, keep every iterate held (the tension limit's linearised rows and exact checks).
-        Returns ``(q, converged, iterations, pos_err, dir_err)``.
-        """
-        lb, ub = bounds
-        opts = self.opts
-        if self.compiled is not None and not hold and not (posture and opts.posture_weight > 0):
-            kw = dict(pos_tol=pos_tol, dir_tol=dir_tol, max_iter=max_iter, opts=opts, limits=_LOOP_LIMITS)
-            return self.compiled.converge(q, p_t, a_t, lb, ub, solves=self.compiled_solves, **kw)
-        floor = opts.damping
-        lam = floor
-        s = self.model(q, p_t, a_t)
-        it = 0
-        slow = False  # the last accepted step reduced the cost by less than a factor 4
-        # from a configuration its cables hold, every step keeps it held: the equilibrium enters the
-        # step's QP linearised (tensions as extra unknowns) and each new configuration is checked exactly
-        held = hold and self.tension is not None and self.tension.holdable(q)
-        while it < max_iter:
-            if s.pos_err <= pos_tol and s.dir_err <= dir_tol:
-                return q, True, it, s.pos_err, s.dir_err
-            it += 1
-            dlb = np.maximum(lb - q, -opts.max_step)
-            dub = np.minimum(ub - q, opts.max_step)
-            gin, hin = self.linear_rows(q)
-            solve = self.qp if not held else self.tension.augmented(self.qp, q)
-            dq = None
-            first = posture and it == 1 and opts.posture_weight > 0
-            if first:
-                a_eq, b_eq = _task_rows(s, a_t)
-                dq = solve(self.eye, opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
-            if slow and gin is None and not held:
-                # near a singular answer DAQP's steps lose accuracy (H's condition ~ |J|^2 / lambda):
-                # the exact unconstrained step, where it keeps the bounds
-                try:
-                    dq = np.linalg.solve(s.jtj + lam * self.eye, -s.jtr)
-                except np.linalg.LinAlgError:  # singular to round-off: the QP, better damped
-                    dq = None
-                if dq is not None and not (np.all(dq >= dlb) and np.all(dq <= dub)):
-                    dq = None
-            while dq is None and lam <= _MAX_DAMPING:
-                dq = solve(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
-                if dq is None:  # the back-end gave up (OSQP near singular poses): better conditioned
-                    lam *= 10
-            if dq is None:
-                return q, False, it, s.pos_err, s.dir_err
-            # back inside the node's bounds (box and rate limits) to the last bit: QP solvers meet
-            # their bounds only to their own tolerance (DAQP: 1e-6)
-            q_new = self._inside(q + dq, lb, ub)
-            if not self._keeps(q_new, held):
-                # the rows are first order: shorten a step whose exact clearance falls below the margin
-                # (or whose cables no longer hold it)
-                for _ in range(HALVINGS):
-                    dq = 0.5 * dq
-                    q_new = self._inside(q + dq, lb, ub)
-                    if self._keeps(q_new, held):
-                        break
-                else:
-                    lam = max(lam, floor) * 10  # refused: a smaller, better-damped step next
-                    if lam > _MAX_DAMPING:
-                        return q, False, it, s.pos_err, s.dir_err
-                    continue
-            s_new = self.model(q_new, p_t, a_t)
-            if s_new.cost <= s.cost or first:
-                step = float(np.abs(q_new - q).max())
-                slow = s_new.cost > 0.25 * s.cost  # linear convergence: a singular answer
-                q, s = q_new, s_new
-                lam = max(lam / 10, floor * _SLOW_DAMPING if slow else floor)
-                if step < 1e-15 and not (s.pos_err <= pos_tol and s.dir_err <= dir_tol):
-                    return q, False, it, s.pos_err, s.dir_err  # stalled: a local minimum (on the limits)
-            else:
-                lam = max(lam, floor) * 10
-                if lam > _MAX_DAMPING:
-                    return q, False, it, s.pos_err, s.dir_err
-        ok = s.pos_err <= pos_tol and s.dir_err <= dir_tol
-        return q, ok, it, s.pos_err, s.dir_err
-
-    def task_rows(self, q, p_t, a_t) -> tuple[np.ndarray, np.ndarray]:
-        """The tip task at ``q`` linearised as 5 independent rows ``rows dq = rhs`` (see :func:`_task_rows`)."""
-        return _task_rows(self.model(q, p_t, a_t), a_t)
-
-    def _inside(self, q, lb, ub) -> np.ndarray:
-        """``q`` clipped to the node's bounds and, with the relaxed limit, projected onto it."""
-        q = np.clip(q, lb, ub)
-        return q if self.box_only else self.limits.project(q)
-
-    def _keeps(self, q, held: bool) -> bool:
-        """Whether ``q`` keeps the clearance and, from a held configuration (``held``), is held too."""
-        if self.clear is not None and not self.clear.free(q):
-            return False
-        return not held or self.tension.holdable(q)
-
-    def hold(self, q, p_t, a_t, bounds) -> tuple[np.ndarray, bool]:
-        """A converged node that its cables cannot hold moved, within the task's null space, until they
-        can (:meth:`eqplan.constraints.tension.TensionLimit.repair_step`), each step followed by
-        Gauss-Newton back onto the task and halved while that fails.  Returns ``(q, holdable)``."""
-        tension = self.tension
-        held = tension.holdable(q)
-        for _ in range(HOLD_STEPS):
-            if held:
-                return q, True
-            rows, rhs = _task_rows(self.model(q, p_t, a_t), a_t)
-            lb, ub = bounds
-            dlb, dub = np.maximum(lb - q, -self.opts.max_step), np.minimum(ub - q, self.opts.max_step)
-            gin, hin = self.linear_rows(q)
-            dq = tension.repair_step(self.qp, q, rows, rhs, dlb, dub, gin, hin)
-            q2 = None if dq is None else self._back_on_task(q, dq, p_t, a_t, bounds)
-            if q2 is None:
-                return q, False
-            q = q2
-            held = tension.holdable(q)
-        return q, held
-
-    def _back_on_task(self, q, dq, p_t, a_t, bounds):
-        """``q + dq`` brought back onto the task by Gauss-Newton, ``dq`` halved while that fails (or the
-        clearance breaks); None when no halving works."""
-        lb, ub = bounds
-        tol = dict(pos_tol=self.opts.pos_tol * 0.5, dir_tol=self.dir_tol * 0.5)
-        for _ in range(HALVINGS):
-            q_try = self._inside(q + dq, lb, ub)
-            if self.clear is None or self.clear.free(q_try):
-                q2, ok = self.converge(q_try, p_t, a_t, bounds, posture=False, max_iter=self.opts.max_iter, **tol)[:2]
-                if ok:
-                    return q2
-            dq = 0.5 * dq
-        return None
-
-
-#: Repair steps of one node towards a holdable configuration before it is given up.
-HOLD_STEPS = 25
-
-
-def _task_rows(s, a_t) -> tuple[np.ndarray, np.ndarray]:
-    """The tip task linearised as 5 independent rows ``rows dq = rhs``: the position, and the direction
-    error in the plane perpendicular to ``a_t``."""
-    basis = _tangent_basis(a_t)
-    return np.vstack([s.jac[:3], basis @ s.jac[3:]]), -np.concatenate([s.r[:3], basis @ s.r[3:]])
-
-
-def _tangent_basis(a_t: np.ndarray) -> np.ndarray:
-    """(2, 3) orthonormal rows perpendicular to the unit vector ``a_t``."""
-    x, y, z = (float(v) for v in a_t)
-    # cross with the coordinate axis least aligned with a_t
-    if abs(x) <= abs(y) and abs(x) <= abs(z):
-        b1 = (0.0, z, -y)
-    elif abs(y) <= abs(z):
-        b1 = (-z, 0.0, x)
-    else:
-        b1 = (y, -x, 0.0)
-    n = math.sqrt(b1[0] ** 2 + b1[1] ** 2 + b1[2] ** 2)
-    b1 = (b1[0] / n, b1[1] / n, b1[2] / n)
-    b2 = (y * b1[2] - z * b1[1], z * b1[0] - x * b1[2], x * b1[1] - y * b1[0])
-    return np.array([b1, b2])
-
-
-def _slerp(a, b, s):
-    ang = math.atan2(np.linalg.norm(np.cross(a, b)), float(a @ b))
-    if ang < 1e-12:
-        return b.copy()
-    if ang > math.pi - 1e-9:  # antipodal: any great circle; pick one
-        mid = _tangent_basis(a)[0]
-        return _slerp(a, mid, 2 * s) if s < 0.5 else _slerp(mid, b, 2 * s - 1)
-    v = (math.sin((1 - s) * ang) * a + math.sin(s * ang) * b) / math.sin(ang)
-    return v / np.linalg.norm(v)
-
-
-def _reach(solver: _NodeSolver, q, p_t, a_t, bounds, opts: QPOptions, rng, direct=None):
-    """Reach one target from ``q`` by any strategy.  Returns (q, ok, iterations, pos_err, dir_err).
-
-    direct: the failed ``(q, pos_err, dir_err)`` of a plain iteration from ``q``
-    that the caller already ran, so that it is not run again.  The search
-    spends at most ``opts.search_budget`` Gauss-Newton steps.
-    """
-    budget = opts.search_budget
-    total = 0
-    length = solver.problem.arm.length
-    tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
-
-    def run(q0, pt, at, iters, **tols):
-        nonlocal total
-        out = solver.converge(q0, pt, at, bounds, posture=False, max_iter=max(0, min(iters, budget - total)), **tols)
-        total += out[2]
-        return out
-
-    if direct is None:
-        q1, ok, it, ep, ed = run(q, p_t, a_t, opts.max_iter, **tol)
-        if ok:
-            return q1, True, total, ep, ed
-    else:
-        q1, ep, ed = direct
-    best = (ep + ed * length, q1, ep, ed)
-    # homotopy from the current tip pose
-    s0 = solver.model(q, p_t, a_t)
-    p0, a0 = s0.p.copy(), s0.a.copy()
-    s, ds, qh = 0.0, 0.25, q
-    loose = dict(pos_tol=1e-6, dir_tol=1e-6)
-    while s < 1.0 and ds > 1e-3 and total < budget:
-        s_try = min(1.0, s + ds)
-        pt = p0 + s_try * (p_t - p0)
-        at = _slerp(a0, a_t, s_try)
-        q2, ok2, _, _, _ = run(qh, pt, at, opts.max_iter, **loose)
-        if ok2:
-            s, qh = s_try, q2
-            ds = min(ds * 2, 0.5)
-        else:
-            ds /= 2
-    if s >= 1.0:
-        q1, ok, it, ep, ed = run(qh, p_t, a_t, opts.max_iter, **tol)
-        if ok:
-            return q1, True, total, ep, ed
-        best = min(best, (ep + ed * length, q1, ep, ed), key=lambda b: b[0])
-    # seeded restarts
-    lb, ub = bounds
-    for _ in range(opts.restarts):
-        if total >= budget:
-            break
-        q0 = solver.limits.project(rng.uniform(lb, ub))
-        if solver.clear is not None:  # restarts from collision-free configurations only
-            for _ in range(RESTART_DRAWS):
-                if solver.clear.free(q0):
-                    break
-                q0 = solver.limits.project(rng.uniform(lb, ub))
-            else:
-                continue
-        q1, ok, it, ep, ed = run(q0, p_t, a_t, 3 * opts.max_iter, **tol)
-        if ok:
-            return q1, True, total, ep, ed
-        best = min(best, (ep + ed * length, q1, ep, ed), key=lambda b: b[0])
-    return best[1], False, total, best[2], best[3]
-
-
 def _first_node_approach(problem, solver, q1, p_t, a_t, bounds, opts, rng):
     """The first node and its approach: ``(q, Approach or None)``.
 
@@ -577,7 +185,7 @@ def _first_node_approach(problem, solver, q1, p_t, a_t, bounds, opts, rng):
                 break
         else:
             continue
-        q2, ok = _reach(solver, q0, p_t, a_t, bounds, search, rng)[:2]
+        q2, ok = solver.search(q0, p_t, a_t, bounds, rng, opts=search)[:2]
         if not ok or min(np.abs(q2 - t).max() for t in tried) < 1e-3:
             continue
         tried.append(q2)
@@ -611,7 +219,7 @@ def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> np.ndarra
         q, ok = solver.converge(
             q,
             p0 + f * (p1 - p0),
-            _slerp(a0, a1, f),
+            slerp(a0, a1, f),
             bounds,
             posture=False,
             max_iter=opts.max_iter,
@@ -695,10 +303,6 @@ ALTERNATIVES = 12
 ALTERNATIVE_BUDGET = 300
 
 
-#: Random draws for one collision-free restart before that restart is skipped.
-RESTART_DRAWS = 50
-
-
 def _jumped(q1, q, history: list, k: int) -> bool:
     """Whether node ``k`` at ``q1`` moved from the last node ``q`` by more than :data:`JUMP` times the step
     before it (plus :data:`JUMP_FLOOR`)."""
@@ -713,11 +317,7 @@ JUMP = 2.0
 JUMP_FLOOR = 1e-3
 
 
-#: The damping limits of :meth:`_NodeSolver.converge`, for the compiled loop.
-_LOOP_LIMITS = {"max_damping": _MAX_DAMPING, "slow_damping": _SLOW_DAMPING}
-
-
-def _compiled_loop(problem: Problem, opts: QPOptions, solver: _NodeSolver):
+def _compiled_loop(problem: Problem, opts: QPOptions, solver: NodeSolver):
     """The compiled node loop when every node of this plan has no rows besides the box, else None."""
     plain = (
         opts.compiled_loop
@@ -769,7 +369,7 @@ def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool 
 
 def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: TensionLimit | None) -> Plan:
     """:func:`plan_qp` with one tension limit (or none)."""
-    solver = _NodeSolver(problem, opts, tension)
+    solver = NodeSolver(problem, opts, tension)
     tg = problem.targets
     rng = np.random.default_rng(opts.seed)
     q = solver.limits.project(problem.start.reshape(-1).astype(float))
@@ -796,7 +396,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         if fast is not None and k != stopped:
             state.q[:] = q
             state.put_history(history)
-            resume = stopped = fast.run(k, state, solver.limits.lb, solver.limits.ub, tol, opts, _LOOP_LIMITS)
+            resume = stopped = fast.run(k, state, solver.limits.lb, solver.limits.ub, tol, opts, LOOP_LIMITS)
             node_it[k:resume] = state.iters[k:resume]
             strategies["direct"] += resume - k
             compiled_nodes += resume - k
@@ -838,7 +438,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             strategies["direct"] += 1
         else:
             plain = guess is q and not posture  # that was already the plain iteration from q
-            q1, ok, it2, ep, ed = _reach(solver, q, p_t, a_t, (lb, ub), opts, rng, (q1, ep, ed) if plain else None)
+            q1, ok, it2, ep, ed = solver.search(q, p_t, a_t, (lb, ub), rng, (q1, ep, ed) if plain else None)
             it += it2
             strategies["search"] += 1
         if ok and solver.tension is not None and not solver.tension.holdable(q1):

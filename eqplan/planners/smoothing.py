@@ -293,7 +293,7 @@ def _moved(solver, q, dq, first: int, targets, bounds, tol):
         p_t, a_t = targets.positions[k], targets.directions[k]
         step = dq[k - first]
         for _ in range(NODE_HALVINGS + 1):
-            q_try = solver._inside(q[k] + step, lb, ub)
+            q_try = solver.inside(q[k] + step, lb, ub)
             if solver.clear.free(q_try):
                 q2, ok = solver.converge(q_try, p_t, a_t, bounds, posture=False, max_iter=CONVERGE_STEPS, **tol)[:2]
                 if ok and solver.clear.free(q2):

@@ -1,0 +1,420 @@
+"""The node solver: Gauss-Newton with QP steps towards one tip target at a time, within the limits.
+
+This is the component that ``qp`` plans every node with, that ``nlp`` polishes
+its least-squares answers and seeds with, and that the workspace map reaches
+its targets with.  Its parts:
+
+* :class:`Limits`: the feasible set of the active angles (the constraints of
+  :func:`eqplan.constraints.node_constraints`) and the projection onto it;
+* :class:`QPBackend`: one QP of a step (DAQP called directly, every other
+  back-end through qpsolvers);
+* :class:`NodeSolver`: :meth:`~NodeSolver.converge` (damped Gauss-Newton from a
+  start, each step a QP: the box and the rate limit as bounds, the relaxed
+  limit and the clearance as linearised rows, the exact step near singular
+  answers), :meth:`~NodeSolver.search` (the homotopy from the current tip and
+  the seeded restarts, within a budget of steps) and :meth:`~NodeSolver.hold`
+  (the null-space repair of a node its cables cannot hold);
+* :func:`task_rows_of`: the tip task linearised as 5 independent rows.
+
+The options are the ``qp`` planner's (:class:`eqplan.planners.qp.QPOptions`):
+the solver reads ``solver``, ``limits``, ``max_rate``, ``damping``,
+``max_step``, ``posture_weight``, ``max_iter``, ``pos_tol``, ``dir_tol_deg``,
+``scene``, ``search_budget`` and ``restarts``.  The algorithm and its
+constants are described in :mod:`eqplan.planners.qp`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import warnings
+from typing import TYPE_CHECKING
+
+import numpy as np
+import qpsolvers
+from scipy import sparse
+
+from ..constraints import node_constraints
+from ..kinematics.directions import slerp, tangent_basis
+from ..problem import Problem
+from ..scene import checks_anything
+from .base import tip_model
+from .clearance import HALVINGS, ClearanceConstraint
+
+if TYPE_CHECKING:
+    from ..constraints.tension import TensionLimit
+    from .qp import QPOptions
+
+log = logging.getLogger(__name__)
+
+#: Levenberg-Marquardt damping beyond which a node is given up from this start [m^2/rad^2].
+_MAX_DAMPING = 1e6
+#: How far below ``damping`` the damping may fall while convergence is only linear.
+_SLOW_DAMPING = 1e-6
+
+_SOLVER_SETTINGS = {
+    # OSQP is a first-order method: ask for an accurate answer (Gauss-Newton needs exact steps).
+    "osqp": {"eps_abs": 1e-12, "eps_rel": 1e-12, "max_iter": 20000, "raise_error": False},
+}
+
+
+class Limits:
+    """The feasible set of the active angles (:func:`eqplan.constraints.node_constraints`) and its projection."""
+
+    def __init__(self, problem: Problem, mode: str, max_rate: float | None = None):
+        arm = problem.arm
+        constraints = node_constraints(arm, mode, max_rate, problem.node_time)
+        self.simple = [c for c in constraints if c.simple and not c.coupled]
+        self.coupled = [c for c in constraints if c.simple and c.coupled]
+        self.rows_of = [c for c in constraints if not c.simple]
+        self.lb, self.ub = self.node_bounds(None)
+        self.cmin = None if mode == "box" else arm.relaxed.cos_bound()
+
+    def node_bounds(self, q_prev) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on a node's angles: the box, and the rate limit from the previous node ``q_prev``."""
+        lb, ub = self.simple[0].bounds()
+        for c in self.simple[1:] + (self.coupled if q_prev is not None else []):
+            lo, hi = c.bounds(q_prev)
+            lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
+        return lb, ub
+
+    def project(self, q: np.ndarray) -> np.ndarray:
+        """Onto the box, then radially onto the relaxed limit (so that the iterate holds it to the last bit)."""
+        q = np.clip(q, self.lb, self.ub)
+        if self.cmin is not None:
+            pairs = q.reshape(-1, 2)
+            c = np.cos(pairs[:, 0]) * np.cos(pairs[:, 1])
+            for i in np.flatnonzero(c < self.cmin):
+                lo, hi = 0.0, 1.0  # shrink radially onto cos(s p) cos(s y) = cmin
+                for _ in range(60):
+                    mid = 0.5 * (lo + hi)
+                    if math.cos(mid * pairs[i, 0]) * math.cos(mid * pairs[i, 1]) >= self.cmin:
+                        lo = mid
+                    else:
+                        hi = mid
+                pairs[i] *= lo
+            q = pairs.reshape(-1)
+        return q
+
+    def inequalities(self, q: np.ndarray):
+        """(G, h) of the constraints that are not bounds, linearised at ``q`` (``G dq <= h``), or (None, None)."""
+        if not self.rows_of:
+            return None, None
+        rows = [c.rows(q) for c in self.rows_of]
+        return np.vstack([g for g, _ in rows]), np.concatenate([h for _, h in rows])
+
+
+class QPBackend:
+    """One QP ``min 1/2 x'Hx + g'x  s.t.  lb <= x <= ub, G x <= h, A x = b``; None when no answer.
+
+    DAQP is called directly (bounds and rows in its own form, no conversions);
+    every other back-end through qpsolvers.  Only the back-ends' own failures
+    (an exit flag, ``qpsolvers.SolverError``) become None; anything else is a
+    bug and raises.
+    """
+
+    def __init__(self, solver: str, dof: int):
+        self.solver = solver
+        self.direct = solver == "daqp"
+        self.settings = _SOLVER_SETTINGS.get(solver, {})
+        self.sparse = solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
+        self.solves = 0
+        if self.direct:
+            import daqp
+
+            self._daqp = daqp.solve
+            self._no_rows = np.zeros((0, dof))
+            self._box_sense = np.zeros(dof, dtype=np.intc)
+
+    def __call__(self, h, g, lb, ub, G=None, hh=None, A=None, b=None):
+        self.solves += 1
+        if self.direct:
+            return self._solve_daqp(h, g, lb, ub, G, hh, A, b)
+        return self._solve_qpsolvers(h, g, lb, ub, G, hh, A, b)
+
+    def _solve_daqp(self, h, g, lb, ub, G, hh, A, b):
+        if G is None and A is None:
+            x, _, flag, _ = self._daqp(h, g, self._no_rows, ub, lb, self._box_sense)
+            return x if flag > 0 else None
+        rows = [m for m in (G, A) if m is not None]
+        upper = [ub] + [v for v in (hh, b) if v is not None]
+        n_in = 0 if G is None else len(G)
+        n_eq = 0 if A is None else len(A)
+        blower = np.concatenate([lb, np.full(n_in + n_eq, -1e30)])
+        bupper = np.concatenate(upper)
+        sense = np.zeros(len(bupper), dtype=np.intc)
+        if n_eq:
+            sense[len(lb) + n_in :] = 5  # equality rows
+        x, _, flag, _ = self._daqp(h, g, np.vstack(rows), bupper, blower, sense)
+        return x if flag > 0 else None
+
+    def _solve_qpsolvers(self, h, g, lb, ub, G, hh, A, b):
+        if self.sparse:
+            h = sparse.csc_matrix(h)
+            G = None if G is None else sparse.csc_matrix(G)
+            A = None if A is None else sparse.csc_matrix(A)
+        # OSQP warns when it ends inaccurate: the caller handles that; log, do not warn the user
+        quiet = warnings.catch_warnings(record=True) if self.sparse else contextlib.nullcontext([])
+        try:
+            with quiet as caught:
+                if self.sparse:
+                    warnings.simplefilter("always")
+                x = qpsolvers.solve_qp(h, g, G=G, h=hh, A=A, b=b, lb=lb, ub=ub, solver=self.solver, **self.settings)
+            for w in caught:
+                log.debug("QP solver %s: %s", self.solver, w.message)
+            return x
+        except qpsolvers.SolverError as exc:  # the back-end's own failure: no step
+            log.debug("QP solver %s raised %s", self.solver, exc)
+            return None
+
+
+class NodeSolver:
+    """Gauss-Newton with QP steps towards one target at a time."""
+
+    def __init__(self, problem: Problem, opts: QPOptions, tension: TensionLimit | None = None):
+        self.problem, self.opts = problem, opts
+        self.model = tip_model(problem.arm)
+        self.limits = Limits(problem, opts.limits, opts.max_rate)
+        self.qp = QPBackend(opts.solver, problem.arm.dof)
+        self.box_only = self.limits.cmin is None
+        self.dir_tol = math.radians(opts.dir_tol_deg)
+        self.eye = np.eye(problem.arm.dof)
+        scene = opts.scene and checks_anything(problem.scene, problem.arm)
+        self.clear = ClearanceConstraint(problem) if scene else None
+        self.tension = tension
+        self.compiled = None
+        """The compiled loop (:mod:`.compiled_loop`) that :meth:`converge` hands its iterations to, when
+        no node has rows besides its bounds (set by the plan)."""
+        self.compiled_solves = np.zeros(1, dtype=np.intc)
+        """Box QPs solved in compiled code."""
+
+    def linear_rows(self, q):
+        """``(G, h)``, ``G dq <= h``: the rows of the constraints that are not bounds, linearised at ``q``
+        (the relaxed limit, the clearance), or ``(None, None)``."""
+        gin, hin = self.limits.inequalities(q)
+        if self.clear is not None:
+            gc, hc = self.clear.rows(q)
+            if gc is not None:
+                gin = gc if gin is None else np.vstack([gin, gc])
+                hin = hc if hin is None else np.concatenate([hin, hc])
+        return gin, hin
+
+    @property
+    def qp_solves(self) -> int:
+        return self.qp.solves + int(self.compiled_solves[0])
+
+    def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter, hold=False):
+        """Iterate from ``q`` towards ``(p_t, a_t)``.
+
+        bounds: (lb, ub) on q for this node (box and rate limits); hold: from a configuration that the
+        cables hold, keep every iterate held (the tension limit's linearised rows and exact checks).
+        Returns ``(q, converged, iterations, pos_err, dir_err)``.
+        """
+        lb, ub = bounds
+        opts = self.opts
+        if self.compiled is not None and not hold and not (posture and opts.posture_weight > 0):
+            kw = dict(pos_tol=pos_tol, dir_tol=dir_tol, max_iter=max_iter, opts=opts, limits=LOOP_LIMITS)
+            return self.compiled.converge(q, p_t, a_t, lb, ub, solves=self.compiled_solves, **kw)
+        floor = opts.damping
+        lam = floor
+        s = self.model(q, p_t, a_t)
+        it = 0
+        slow = False  # the last accepted step reduced the cost by less than a factor 4
+        # from a configuration its cables hold, every step keeps it held: the equilibrium enters the
+        # step's QP linearised (tensions as extra unknowns) and each new configuration is checked exactly
+        held = hold and self.tension is not None and self.tension.holdable(q)
+        while it < max_iter:
+            if s.pos_err <= pos_tol and s.dir_err <= dir_tol:
+                return q, True, it, s.pos_err, s.dir_err
+            it += 1
+            dlb = np.maximum(lb - q, -opts.max_step)
+            dub = np.minimum(ub - q, opts.max_step)
+            gin, hin = self.linear_rows(q)
+            solve = self.qp if not held else self.tension.augmented(self.qp, q)
+            dq = None
+            first = posture and it == 1 and opts.posture_weight > 0
+            if first:
+                a_eq, b_eq = task_rows_of(s, a_t)
+                dq = solve(self.eye, opts.posture_weight * q, dlb, dub, gin, hin, a_eq, b_eq)
+            if slow and gin is None and not held:
+                # near a singular answer DAQP's steps lose accuracy (H's condition ~ |J|^2 / lambda):
+                # the exact unconstrained step, where it keeps the bounds
+                try:
+                    dq = np.linalg.solve(s.jtj + lam * self.eye, -s.jtr)
+                except np.linalg.LinAlgError:  # singular to round-off: the QP, better damped
+                    dq = None
+                if dq is not None and not (np.all(dq >= dlb) and np.all(dq <= dub)):
+                    dq = None
+            while dq is None and lam <= _MAX_DAMPING:
+                dq = solve(s.jtj + lam * self.eye, s.jtr, dlb, dub, gin, hin)
+                if dq is None:  # the back-end gave up (OSQP near singular poses): better conditioned
+                    lam *= 10
+            if dq is None:
+                return q, False, it, s.pos_err, s.dir_err
+            # back inside the node's bounds (box and rate limits) to the last bit: QP solvers meet
+            # their bounds only to their own tolerance (DAQP: 1e-6)
+            q_new = self.inside(q + dq, lb, ub)
+            if not self.keeps(q_new, held):
+                # the rows are first order: shorten a step whose exact clearance falls below the margin
+                # (or whose cables no longer hold it)
+                for _ in range(HALVINGS):
+                    dq = 0.5 * dq
+                    q_new = self.inside(q + dq, lb, ub)
+                    if self.keeps(q_new, held):
+                        break
+                else:
+                    lam = max(lam, floor) * 10  # refused: a smaller, better-damped step next
+                    if lam > _MAX_DAMPING:
+                        return q, False, it, s.pos_err, s.dir_err
+                    continue
+            s_new = self.model(q_new, p_t, a_t)
+            if s_new.cost <= s.cost or first:
+                step = float(np.abs(q_new - q).max())
+                slow = s_new.cost > 0.25 * s.cost  # linear convergence: a singular answer
+                q, s = q_new, s_new
+                lam = max(lam / 10, floor * _SLOW_DAMPING if slow else floor)
+                if step < 1e-15 and not (s.pos_err <= pos_tol and s.dir_err <= dir_tol):
+                    return q, False, it, s.pos_err, s.dir_err  # stalled: a local minimum (on the limits)
+            else:
+                lam = max(lam, floor) * 10
+                if lam > _MAX_DAMPING:
+                    return q, False, it, s.pos_err, s.dir_err
+        ok = s.pos_err <= pos_tol and s.dir_err <= dir_tol
+        return q, ok, it, s.pos_err, s.dir_err
+
+    def task_rows(self, q, p_t, a_t) -> tuple[np.ndarray, np.ndarray]:
+        """The tip task at ``q`` linearised as 5 independent rows ``rows dq = rhs`` (see :func:`_task_rows`)."""
+        return task_rows_of(self.model(q, p_t, a_t), a_t)
+
+    def inside(self, q, lb, ub) -> np.ndarray:
+        """``q`` clipped to the node's bounds and, with the relaxed limit, projected onto it."""
+        q = np.clip(q, lb, ub)
+        return q if self.box_only else self.limits.project(q)
+
+    def keeps(self, q, held: bool) -> bool:
+        """Whether ``q`` keeps the clearance and, from a held configuration (``held``), is held too."""
+        if self.clear is not None and not self.clear.free(q):
+            return False
+        return not held or self.tension.holdable(q)
+
+    def hold(self, q, p_t, a_t, bounds) -> tuple[np.ndarray, bool]:
+        """A converged node that its cables cannot hold moved, within the task's null space, until they
+        can (:meth:`eqplan.constraints.tension.TensionLimit.repair_step`), each step followed by
+        Gauss-Newton back onto the task and halved while that fails.  Returns ``(q, holdable)``."""
+        tension = self.tension
+        held = tension.holdable(q)
+        for _ in range(HOLD_STEPS):
+            if held:
+                return q, True
+            rows, rhs = task_rows_of(self.model(q, p_t, a_t), a_t)
+            lb, ub = bounds
+            dlb, dub = np.maximum(lb - q, -self.opts.max_step), np.minimum(ub - q, self.opts.max_step)
+            gin, hin = self.linear_rows(q)
+            dq = tension.repair_step(self.qp, q, rows, rhs, dlb, dub, gin, hin)
+            q2 = None if dq is None else self._back_on_task(q, dq, p_t, a_t, bounds)
+            if q2 is None:
+                return q, False
+            q = q2
+            held = tension.holdable(q)
+        return q, held
+
+    def _back_on_task(self, q, dq, p_t, a_t, bounds):
+        """``q + dq`` brought back onto the task by Gauss-Newton, ``dq`` halved while that fails (or the
+        clearance breaks); None when no halving works."""
+        lb, ub = bounds
+        tol = dict(pos_tol=self.opts.pos_tol * 0.5, dir_tol=self.dir_tol * 0.5)
+        for _ in range(HALVINGS):
+            q_try = self.inside(q + dq, lb, ub)
+            if self.clear is None or self.clear.free(q_try):
+                q2, ok = self.converge(q_try, p_t, a_t, bounds, posture=False, max_iter=self.opts.max_iter, **tol)[:2]
+                if ok:
+                    return q2
+            dq = 0.5 * dq
+        return None
+
+    def search(self, q, p_t, a_t, bounds, rng, direct=None, opts=None):
+        """Reach one target from ``q`` by any strategy.  Returns (q, ok, iterations, pos_err, dir_err).
+
+        direct: the failed ``(q, pos_err, dir_err)`` of a plain iteration from ``q``
+        that the caller already ran, so that it is not run again.  The search
+        spends at most ``opts.search_budget`` Gauss-Newton steps (``opts``: the
+        solver's own options by default; the search's fields may differ).
+        """
+        solver = self
+        opts = opts or self.opts
+        budget = opts.search_budget
+        total = 0
+        length = solver.problem.arm.length
+        tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+
+        def run(q0, pt, at, iters, **tols):
+            nonlocal total
+            iters = max(0, min(iters, budget - total))
+            out = solver.converge(q0, pt, at, bounds, posture=False, max_iter=iters, **tols)
+            total += out[2]
+            return out
+
+        if direct is None:
+            q1, ok, it, ep, ed = run(q, p_t, a_t, opts.max_iter, **tol)
+            if ok:
+                return q1, True, total, ep, ed
+        else:
+            q1, ep, ed = direct
+        best = (ep + ed * length, q1, ep, ed)
+        # homotopy from the current tip pose
+        s0 = solver.model(q, p_t, a_t)
+        p0, a0 = s0.p.copy(), s0.a.copy()
+        s, ds, qh = 0.0, 0.25, q
+        loose = dict(pos_tol=1e-6, dir_tol=1e-6)
+        while s < 1.0 and ds > 1e-3 and total < budget:
+            s_try = min(1.0, s + ds)
+            pt = p0 + s_try * (p_t - p0)
+            at = slerp(a0, a_t, s_try)
+            q2, ok2, _, _, _ = run(qh, pt, at, opts.max_iter, **loose)
+            if ok2:
+                s, qh = s_try, q2
+                ds = min(ds * 2, 0.5)
+            else:
+                ds /= 2
+        if s >= 1.0:
+            q1, ok, it, ep, ed = run(qh, p_t, a_t, opts.max_iter, **tol)
+            if ok:
+                return q1, True, total, ep, ed
+            best = min(best, (ep + ed * length, q1, ep, ed), key=lambda b: b[0])
+        # seeded restarts
+        lb, ub = bounds
+        for _ in range(opts.restarts):
+            if total >= budget:
+                break
+            q0 = solver.limits.project(rng.uniform(lb, ub))
+            if solver.clear is not None:  # restarts from collision-free configurations only
+                for _ in range(RESTART_DRAWS):
+                    if solver.clear.free(q0):
+                        break
+                    q0 = solver.limits.project(rng.uniform(lb, ub))
+                else:
+                    continue
+            q1, ok, it, ep, ed = run(q0, p_t, a_t, 3 * opts.max_iter, **tol)
+            if ok:
+                return q1, True, total, ep, ed
+            best = min(best, (ep + ed * length, q1, ep, ed), key=lambda b: b[0])
+        return best[1], False, total, best[2], best[3]
+
+
+#: Repair steps of one node towards a holdable configuration before it is given up.
+HOLD_STEPS = 25
+
+
+def task_rows_of(s, a_t) -> tuple[np.ndarray, np.ndarray]:
+    """The tip task linearised as 5 independent rows ``rows dq = rhs``: the position, and the direction
+    error in the plane perpendicular to ``a_t``."""
+    basis = tangent_basis(a_t)
+    return np.vstack([s.jac[:3], basis @ s.jac[3:]]), -np.concatenate([s.r[:3], basis @ s.r[3:]])
+
+
+#: Random draws for one collision-free restart before that restart is skipped.
+RESTART_DRAWS = 50
+
+#: The damping limits of :meth:`NodeSolver.converge`, for the compiled loop.
+LOOP_LIMITS = {"max_damping": _MAX_DAMPING, "slow_damping": _SLOW_DAMPING}
