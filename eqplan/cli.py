@@ -406,8 +406,9 @@ def cmd_workspace(args) -> int:
     import numpy as np
 
     from . import workspace as ws
+    from .kinematics.directions import unit_vector
     from .parallel import run_chunks
-    from .problem import load_problem, unit_vector
+    from .problem import load_problem
     from .results import write_atomically
 
     problem = load_problem(args.problem)

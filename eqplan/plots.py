@@ -23,6 +23,7 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from .obstacles import kind_of  # noqa: E402
 from .planners.base import Trajectory  # noqa: E402
 
 PAPER_POS_BOUND_M = 1e-5  # the paper: position error under 0.01 mm at every node
@@ -84,39 +85,14 @@ def _equal_axes_3d(ax, points: np.ndarray) -> None:
 
 
 def draw_obstacles(ax, scene) -> list[np.ndarray]:
-    """Draw a scene's obstacles on a 3D axis (spheres and capsules as surfaces, boxes as edges, halfspaces
-    as a patch of their plane); returns points that bound them (for equal axes)."""
+    """Draw a scene's obstacles on a 3D axis, each as its kind draws it (:mod:`eqplan.obstacles`: spheres
+    and capsules as surfaces, boxes as edges, halfspaces as a patch of their plane); returns points that
+    bound them (for equal axes)."""
     if scene is None:
         return []
     pts = []
-    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 16), np.linspace(0, np.pi, 9))
-    sphere = np.stack([np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v)], -1)
     for ob in scene.obstacles:
-        if ob.kind in ("sphere", "capsule"):
-            centres = [np.asarray(ob.center)] if ob.kind == "sphere" else [np.asarray(ob.a), np.asarray(ob.b)]
-            for c in centres:
-                x = c + ob.radius * sphere
-                ax.plot_surface(x[..., 0], x[..., 1], x[..., 2], color="tab:gray", alpha=0.35, lw=0)
-                pts.append(c)
-            if ob.kind == "capsule":
-                ax.plot(*np.array(centres).T, "-", color="tab:gray", lw=4, alpha=0.6)
-        elif ob.kind == "box":
-            rot, h = np.asarray(ob.rotation), 0.5 * np.asarray(ob.size)
-            corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
-            world = np.asarray(ob.center) + corners @ rot.T
-            for i in range(8):
-                for j in range(i + 1, 8):
-                    if np.sum(corners[i] != corners[j]) == 1:
-                        ax.plot(*world[[i, j]].T, "-", color="tab:gray", lw=1.2)
-            pts.extend(world)
-        else:
-            n = np.asarray(ob.normal)
-            e1 = np.cross(n, np.eye(3)[np.argmin(np.abs(n))])
-            e1 /= np.linalg.norm(e1)
-            e2 = np.cross(n, e1)
-            a, b = np.meshgrid(np.linspace(-0.5, 0.5, 2), np.linspace(-0.5, 0.5, 2))
-            x = np.asarray(ob.center) + a[..., None] * e1 + b[..., None] * e2
-            ax.plot_surface(x[..., 0], x[..., 1], x[..., 2], color="tab:brown", alpha=0.2, lw=0)
+        pts.extend(kind_of(ob).draw(ax, ob))
     return pts
 
 

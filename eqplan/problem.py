@@ -50,8 +50,10 @@ import numpy as np
 from .errors import EqplanError
 from .kinematics.arm import Arm
 from .kinematics.cables import ROUTINGS, Cables
+from .kinematics.directions import unit_vector
 from .motion.settings import TIMINGS, MotionSettings
-from .scene import KINDS, Obstacle, Scene, chain_joint_centres, checks_anything, clearance, rpy_matrix
+from .obstacles import KINDS, Obstacle
+from .scene import Scene, chain_joint_centres, checks_anything, clearance
 from .statics import STANDARD_GRAVITY, Masses
 
 #: Largest magnitude of any number in a problem file: far beyond any arm (lengths in m,
@@ -209,12 +211,6 @@ def _choice(path, key: str, value, options):
     if not isinstance(value, str) or value not in options:
         raise ProblemError(path, key, f"expected one of {', '.join(map(repr, options))}, found {value!r}")
     return value
-
-
-def unit_vector(v):
-    """``v / |v|``, scaled first so that no square overflows or underflows."""
-    v = v / np.abs(v).max()
-    return v / np.linalg.norm(v)
 
 
 _ARM_KEYS = {"segments", "joints_per_segment", "link_length", "joint_limit_deg", "link_radius"}
@@ -410,38 +406,13 @@ def _cables(path, data, arm: Arm) -> Cables | None:
     return Cables(m, radius, offset, math.radians(first), math.radians(stagger), routing, speed, low, high)
 
 
-_OBSTACLE_KEYS = {
-    "sphere": {"center", "radius"},
-    "capsule": {"a", "b", "radius"},
-    "box": {"center", "size", "rpy_deg"},
-    "halfspace": {"point", "normal"},
-}
-
-
 def _obstacle(path, t, i: int) -> Obstacle:
+    """One ``[[scene.obstacles]]`` table, parsed by its kind (:data:`eqplan.obstacles.KINDS`)."""
     name = f"scene.obstacles[{i}]"
     if not isinstance(t, dict):
         raise ProblemError(path, name, f"expected a table with a kind, found {t!r}")
-    kind = _choice(path, f"{name}.kind", t.get("kind"), KINDS)
-    r = _Reader(path, t, name, {"kind"} | _OBSTACLE_KEYS[kind], dotted=True)
-    if kind == "sphere":
-        return Obstacle(kind, center=tuple(r.vector("center")), radius=r.number("radius", minimum=0.0), name=name)
-    if kind == "capsule":
-        return Obstacle(
-            kind, a=tuple(r.vector("a")), b=tuple(r.vector("b")), radius=r.number("radius", minimum=0.0), name=name
-        )
-    if kind == "box":
-        size = r.vector("size")
-        if not np.all(size > 0):
-            r.fail("size", f"expected three edge lengths > 0 m, found {size.tolist()}")
-        rpy = np.radians(r.vector("rpy_deg")) if "rpy_deg" in t else np.zeros(3)
-        rot = rpy_matrix(*rpy)
-        return Obstacle(
-            kind, center=tuple(r.vector("center")), size=tuple(size), rotation=tuple(map(tuple, rot)), name=name
-        )
-    return Obstacle(
-        kind, center=tuple(r.vector("point")), normal=tuple(unit_vector(r.vector("normal", nonzero=True))), name=name
-    )
+    kind = KINDS[_choice(path, f"{name}.kind", t.get("kind"), tuple(KINDS))]
+    return kind.parse(_Reader(path, t, name, {"kind"} | kind.keys, dotted=True), name)
 
 
 def _scene(path, data, arm: Arm) -> Scene | None:

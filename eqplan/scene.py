@@ -28,40 +28,14 @@ verification, from the 2Nn-axis chain (:func:`chain_joint_centres`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
 from .kinematics.equivalent import compose, segment
 from .kinematics.rotations import NUMPY, qrotate
-
-KINDS = ("sphere", "capsule", "box", "halfspace")
-
-
-@dataclass(frozen=True)
-class Obstacle:
-    """One obstacle of ARM.md section 7; lengths in [m]."""
-
-    kind: str
-    """``sphere``, ``capsule``, ``box`` or ``halfspace``."""
-    center: tuple = (0.0, 0.0, 0.0)
-    """Sphere and box centre; for a halfspace, a point on its boundary plane."""
-    radius: float = 0.0
-    """Sphere and capsule radius."""
-    a: tuple = (0.0, 0.0, 0.0)
-    """Capsule segment start."""
-    b: tuple = (0.0, 0.0, 0.0)
-    """Capsule segment end."""
-    size: tuple = (0.0, 0.0, 0.0)
-    """Box full edge lengths along its own axes."""
-    rotation: tuple = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-    """Box axes in the base frame (columns): ``Rz(yaw) Ry(pitch) Rx(roll)``."""
-    normal: tuple = (0.0, 0.0, 1.0)
-    """Halfspace unit normal: the solid is where ``(x - point) . normal < 0``."""
-    name: str = ""
-    """``scene.obstacles[i]`` as in the problem file, for messages."""
+from .obstacles import KINDS, Obstacle, kind_of  # noqa: F401  (KINDS: re-exported)
+from .obstacles.geometry import point_segment, rpy_matrix, segment_segment  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True)
@@ -75,15 +49,6 @@ class Scene:
     """Links at least 3 apart must keep the margin from each other too."""
     link_radius: float = 0.0
     """Radius of the capsule around each link [m] (``[arm] link_radius``)."""
-
-
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """``Rz(yaw) Ry(pitch) Rx(roll)`` [rad]."""
-    cr, sr, cp, sp, cy, sy = (f(v) for v in (roll, pitch, yaw) for f in (math.cos, math.sin))
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1.0]])
-    ry = np.array([[cp, 0, sp], [0, 1.0, 0], [-sp, 0, cp]])
-    rx = np.array([[1.0, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    return rz @ ry @ rx
 
 
 # ------------------------------------------------------------------ the body
@@ -118,92 +83,10 @@ def chain_joint_centres(arm, active) -> np.ndarray:
 
 
 # ------------------------------------------------------------- distances
-def _dot(u, v):
-    return np.einsum("...i,...i->...", u, v)
-
-
-def point_segment(x, a, b) -> np.ndarray:
-    """Distance from points ``x`` to segments ``a b`` (..., 3)."""
-    d = b - a
-    dd = _dot(d, d)
-    t = np.where(dd > 0, _dot(x - a, d) / np.where(dd > 0, dd, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    return np.linalg.norm(x - (a + t[..., None] * d), axis=-1)
-
-
-def segment_segment(p1, q1, p2, q2) -> np.ndarray:
-    """Distance between segments ``p1 q1`` and ``p2 q2`` (P, 3), exact.
-
-    The interior solution (Ericson's clamped one) and the four ends against
-    the other segment are candidates; the least distance wins.
-    """
-    d1, d2 = q1 - p1, q2 - p2
-    r = p1 - p2
-    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
-    c, b = _dot(d1, r), _dot(d1, d2)
-    denom = a * e - b * b
-    safe = lambda v: np.where(v > 0, v, 1.0)  # noqa: E731
-    s = np.where(denom > 1e-300, np.clip((b * f - c * e) / safe(denom), 0, 1), 0.0)
-    t = np.clip(np.where(e > 0, (b * s + f) / safe(e), 0.0), 0, 1)
-    s = np.clip(np.where(a > 0, (b * t - c) / safe(a), 0.0), 0, 1)
-    ds = []
-    for ss in (s, np.zeros_like(s), np.ones_like(s)):  # s fixed: the best t
-        w = p1 + ss[..., None] * d1
-        tt = np.clip(np.where(e > 0, _dot(w - p2, d2) / safe(e), 0.0), 0, 1)
-        ds.append(np.linalg.norm(w - (p2 + tt[..., None] * d2), axis=-1))
-    for tt in (np.zeros_like(t), np.ones_like(t)):  # t fixed at an end: the best s
-        w = p2 + tt[..., None] * d2
-        ss = np.clip(np.where(a > 0, _dot(w - p1, d1) / safe(a), 0.0), 0, 1)
-        ds.append(np.linalg.norm((p1 + ss[..., None] * d1) - w, axis=-1))
-    return np.min(np.stack(ds, axis=-1), axis=-1)
-
-
-def _box_candidates(la: np.ndarray, ld: np.ndarray, h: np.ndarray) -> np.ndarray:
-    """(P, 15) segment parameters among which the closest point to a box lies (box frame, half sizes ``h``).
-
-    The squared distance of ``la + t ld`` to the box is the sum of
-    ``max(|x_i(t)| - h_i, 0)^2``: convex and piecewise quadratic in ``t``, its
-    pieces bounded where ``x_i(t) = +/- h_i``.  Its minimum over ``[0, 1]`` is
-    at an end, a bound, or the minimiser of a piece.
-    """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bounds = np.concatenate([(h - la) / ld, (-h - la) / ld], axis=-1)  # (P, 6)
-    bounds = np.where(np.isfinite(bounds) & (bounds > 0) & (bounds < 1), bounds, 0.0)
-    knots = np.sort(np.concatenate([np.zeros((len(la), 1)), bounds, np.ones((len(la), 1))], axis=-1), axis=-1)
-    mids = 0.5 * (knots[:, :-1] + knots[:, 1:])  # (P, 7) one point inside each piece
-    x = la[:, None, :] + mids[..., None] * ld[:, None, :]  # (P, 7, 3)
-    sign = np.where(x > h, 1.0, np.where(x < -h, -1.0, 0.0))  # which face term is active on the piece
-    off = la[:, None, :] - sign * h
-    num = -np.sum(sign**2 * ld[:, None, :] * off, axis=-1)
-    den = np.sum(sign**2 * ld[:, None, :] ** 2, axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tstar = np.where(den > 0, num / den, mids)
-    return np.concatenate([knots, np.clip(tstar, knots[:, :-1], knots[:, 1:])], axis=-1)
-
-
-def _box_distance(a, b, ob: Obstacle) -> np.ndarray:
-    """Distances (L,) of links ``a b`` (L, 3) to a box."""
-    rot = np.asarray(ob.rotation, dtype=float)
-    h = 0.5 * np.asarray(ob.size)
-    la, ld = (a - np.asarray(ob.center)) @ rot, (b - a) @ rot  # in the box's axes
-    ts = _box_candidates(la, ld, h)
-    pts = la[:, None, :] + ts[..., None] * ld[:, None, :]
-    return np.linalg.norm(pts - np.clip(pts, -h, h), axis=-1).min(axis=-1)
-
-
 def link_obstacle_distances(a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.ndarray:
-    """Distances (L,) between links ``a b`` (L, 3) and one obstacle (signed for a halfspace)."""
-    if ob.kind == "sphere":
-        return np.maximum(point_segment(np.asarray(ob.center), a, b) - ob.radius, 0.0)
-    if ob.kind == "capsule":
-        pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)
-        return np.maximum(segment_segment(a, b, pa, pb) - ob.radius, 0.0)
-    if ob.kind == "box":
-        return _box_distance(a, b, ob)
-    if ob.kind == "halfspace":
-        n, p = np.asarray(ob.normal), np.asarray(ob.center)
-        return np.minimum((a - p) @ n, (b - p) @ n)
-    raise InputError(f"unknown obstacle kind {ob.kind!r}")
+    """Distances (L,) between links ``a b`` (L, 3) and one obstacle (signed for a halfspace): its
+    kind's (:meth:`eqplan.obstacles.ObstacleKind.distance`)."""
+    return kind_of(ob).distance(a, b, ob)
 
 
 #: Links closer than this in the chain (``l - k < 3``) are not checked against each other.

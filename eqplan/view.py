@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from .errors import InputError
+from .obstacles import kind_of
 from .result_folder import ResultFolder
 
 log = logging.getLogger(__name__)
@@ -54,7 +54,7 @@ UP = (0.0, 0.0, 1.0)
 
 
 # ------------------------------------------------------------------ meshes
-def _cylinder_mesh(sides: int = 16) -> tuple[np.ndarray, np.ndarray]:
+def cylinder_mesh(sides: int = 16) -> tuple[np.ndarray, np.ndarray]:
     """A unit cylinder (radius 1, from z = -0.5 to 0.5) with caps: vertices (V, 3), faces (F, 3)."""
     ang = 2 * np.pi * np.arange(sides) / sides
     ring = np.column_stack([np.cos(ang), np.sin(ang)])
@@ -136,55 +136,8 @@ def clearance_colors(clear: np.ndarray, margin: float) -> np.ndarray:
 # ------------------------------------------------------------------ obstacles
 def obstacle_points(ob) -> np.ndarray:
     """(k, 3) points [m] whose bounding box holds a bounded obstacle; a halfspace gives its plane's point
-    nearest to the base origin."""
-    c = np.asarray(ob.center, dtype=float)
-    if ob.kind == "sphere":
-        return np.array([c - ob.radius, c + ob.radius])
-    if ob.kind == "capsule":
-        a, b = np.asarray(ob.a, dtype=float), np.asarray(ob.b, dtype=float)
-        return np.array([a - ob.radius, a + ob.radius, b - ob.radius, b + ob.radius])
-    if ob.kind == "box":
-        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * 0.5 * np.asarray(ob.size)
-        return c + corners @ np.asarray(ob.rotation, dtype=float).T
-    n = np.asarray(ob.normal, dtype=float)
-    return (np.dot(c, n) * n)[None]
-
-
-def _draw_obstacle(scene_api, name: str, ob, extent: float) -> None:
-    """Add one obstacle to a viser scene (a halfspace as a square slab of side ``2 extent`` [m])."""
-    c = np.asarray(ob.center, dtype=float)
-    if ob.kind == "sphere":
-        scene_api.add_icosphere(name, radius=ob.radius, color=OBSTACLE_COLOR, position=c)
-    elif ob.kind == "capsule":
-        a, b = np.asarray(ob.a, dtype=float), np.asarray(ob.b, dtype=float)
-        length = float(np.linalg.norm(b - a))
-        verts, faces = _cylinder_mesh()
-        verts = verts * [ob.radius, ob.radius, length]
-        axis = (b - a) / length if length > 0 else np.array([0.0, 0.0, 1.0])
-        scene_api.add_mesh_simple(
-            name + "/body", verts, faces, color=OBSTACLE_COLOR, wxyz=z_to(axis)[0], position=0.5 * (a + b)
-        )
-        for end, p in (("a", a), ("b", b)):
-            scene_api.add_icosphere(f"{name}/{end}", radius=ob.radius, color=OBSTACLE_COLOR, position=p)
-    elif ob.kind == "box":
-        rot = np.asarray(ob.rotation, dtype=float)
-        scene_api.add_box(
-            name, color=OBSTACLE_COLOR, dimensions=tuple(ob.size), wxyz=matrix_quaternion(rot), position=c
-        )
-    elif ob.kind == "halfspace":  # a square slab of the solid, just under its plane, around the base
-        n = np.asarray(ob.normal, dtype=float)
-        foot = obstacle_points(ob)[0]
-        thick = 0.01 * extent
-        scene_api.add_box(
-            name,
-            color=OBSTACLE_COLOR,
-            dimensions=(2 * extent, 2 * extent, thick),
-            opacity=0.6,
-            wxyz=z_to(n)[0],
-            position=foot - 0.5 * thick * n,
-        )
-    else:
-        raise InputError(f"no drawing for obstacle kind {ob.kind!r}")
+    nearest to the base origin (:meth:`eqplan.obstacles.ObstacleKind.points`)."""
+    return kind_of(ob).points(ob)
 
 
 # ------------------------------------------------------------------ the page
@@ -263,7 +216,7 @@ def view_page(result: ResultFolder, fps: float = FPS) -> str:
         api.add_grid("/grid", width=2 * arm.length, height=2 * arm.length, cell_size=0.1, position=(0, 0, 0))
         if scene is not None:
             for i, ob in enumerate(scene.obstacles):
-                _draw_obstacle(api, f"/obstacles/{i}", ob, arm.length)
+                kind_of(ob).add_to(api, f"/obstacles/{i}", ob, arm.length, OBSTACLE_COLOR)
         # the target path, its directions and its nodes
         if tg.nodes > 1:
             seg = np.stack([tg.positions[:-1], tg.positions[1:]], axis=1)

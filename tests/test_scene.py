@@ -18,6 +18,7 @@ import pytest
 
 import eqplan
 from eqplan.cli import main
+from eqplan.obstacles import KINDS
 from eqplan.problem import problem_from_dict
 from eqplan.scene import (
     Obstacle,
@@ -60,29 +61,98 @@ def coal_distance(g1, t1, g2, t2) -> float:
     return coal.distance(g1, t1, g2, t2, req, res)
 
 
-def coal_obstacle(ob: Obstacle):
-    if ob.kind == "sphere":
-        return coal.Sphere(ob.radius), _frame(np.eye(3), ob.center)
-    if ob.kind == "capsule":
-        return capsule_of(np.asarray(ob.a), np.asarray(ob.b), ob.radius)
-    if ob.kind == "box":
-        return coal.Box(*ob.size), _frame(ob.rotation, ob.center)
+def _coal_halfspace(ob):
     n = np.asarray(ob.normal)
     return coal.Halfspace(n, float(n @ np.asarray(ob.center))), coal.Transform3s()
 
 
-def random_obstacle(rng, kind) -> Obstacle:
-    c = tuple(rng.uniform([-1, -1, 0], [1, 1, 2.5]))
-    if kind == "sphere":
-        return Obstacle("sphere", center=c, radius=float(rng.uniform(0.02, 0.3)))
-    if kind == "capsule":
-        a = np.asarray(c)
-        return Obstacle("capsule", a=c, b=tuple(a + rng.normal(size=3) * 0.4), radius=float(rng.uniform(0.02, 0.2)))
-    if kind == "box":
-        rot = rpy_matrix(*rng.uniform(-math.pi, math.pi, 3))
-        return Obstacle("box", center=c, size=tuple(rng.uniform(0.02, 0.8, 3)), rotation=tuple(map(tuple, rot)))
+#: Each registered obstacle kind as coal's geometry and placement (the independent reference).
+COAL = {
+    "sphere": lambda ob: (coal.Sphere(ob.radius), _frame(np.eye(3), ob.center)),
+    "capsule": lambda ob: capsule_of(np.asarray(ob.a), np.asarray(ob.b), ob.radius),
+    "box": lambda ob: (coal.Box(*ob.size), _frame(ob.rotation, ob.center)),
+    "halfspace": _coal_halfspace,
+}
+
+
+def coal_obstacle(ob: Obstacle):
+    return COAL[ob.kind](ob)
+
+
+def _random_capsule(rng, c):
+    a = np.asarray(c)
+    return Obstacle("capsule", a=c, b=tuple(a + rng.normal(size=3) * 0.4), radius=float(rng.uniform(0.02, 0.2)))
+
+
+def _random_box(rng, c):
+    rot = rpy_matrix(*rng.uniform(-math.pi, math.pi, 3))
+    return Obstacle("box", center=c, size=tuple(rng.uniform(0.02, 0.8, 3)), rotation=tuple(map(tuple, rot)))
+
+
+def _random_halfspace(rng, c):
     n = rng.normal(size=3)
     return Obstacle("halfspace", center=c, normal=tuple(n / np.linalg.norm(n)))
+
+
+#: A random obstacle of each registered kind near the paper arm, from a point ``c``.
+RANDOM = {
+    "sphere": lambda rng, c: Obstacle("sphere", center=c, radius=float(rng.uniform(0.02, 0.3))),
+    "capsule": _random_capsule,
+    "box": _random_box,
+    "halfspace": _random_halfspace,
+}
+
+
+def random_obstacle(rng, kind) -> Obstacle:
+    return RANDOM[kind](rng, tuple(rng.uniform([-1, -1, 0], [1, 1, 2.5])))
+
+
+def test_every_registered_kind_has_a_reference_and_a_generator():
+    """A new obstacle kind must come with coal's geometry and a random instance here, or no test covers it."""
+    assert set(COAL) == set(RANDOM) == set(KINDS)
+
+
+@pytest.mark.parametrize("kind", [k for k, v in KINDS.items() if v.bounded])
+def test_bounding_spheres_hold_the_obstacle(kind):
+    """The broad phase's bound: a point's distance to the obstacle plus the kernel's radius is at least
+    its distance to the bounding centre less the extent (1e-12 m: round-off of distances of ~1 m)."""
+    rng = np.random.default_rng(7)
+    spec = KINDS[kind]
+    for _ in range(20):
+        ob = random_obstacle(rng, kind)
+        centre, extent = spec.bound(ob)
+        _, radius = spec.kernel_params(ob)
+        x = rng.uniform(-2, 2, (200, 3)) + centre
+        d = spec.distance(x, x, ob)
+        assert np.all(d + radius >= np.linalg.norm(x - centre, axis=1) - extent - 1e-12)
+        near = np.flatnonzero(d == 0)  # points inside the obstacle lie inside the viewer's box of it
+        pts = spec.points(ob)
+        assert np.all(x[near] >= pts.min(axis=0) - 1e-12) and np.all(x[near] <= pts.max(axis=0) + 1e-12)
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_every_kind_draws_itself(kind):
+    """Each kind draws on a matplotlib axis (artists added) and in the viewer's scene (one named node)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ob = random_obstacle(np.random.default_rng(3), kind)
+    fig = plt.figure()
+    ax = fig.add_subplot(projection="3d")
+    KINDS[kind].draw(ax, ob)
+    assert ax.collections or ax.lines
+    plt.close(fig)
+    added = []
+
+    class Recorder:  # the viser scene methods the kinds call, recording the names they add
+        def __getattr__(self, method):
+            assert method.startswith("add_"), method
+            return lambda name, *args, **kw: added.append(name)
+
+    KINDS[kind].add_to(Recorder(), "/obstacles/0", ob, 2.0, (200, 70, 50))
+    assert added and all(n.startswith("/obstacles/0") for n in added)
 
 
 def planner_clearances(arm, scene, centres) -> np.ndarray:
@@ -107,7 +177,7 @@ def kernel_distances(arm, a, b, ob, r):
 
 
 @pytest.mark.parametrize("ours_of", [numpy_distances, kernel_distances], ids=["numpy", "casadi"])
-@pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])
+@pytest.mark.parametrize("kind", list(KINDS))
 def test_link_obstacle_distances_equal_coal(kind, ours_of):
     """Both implementations: the verifier's (numpy) and the planners' (CasADi kernels)."""
     rng = np.random.default_rng({"sphere": 1, "capsule": 2, "box": 3, "halfspace": 4}[kind])
@@ -206,7 +276,7 @@ def test_batched_clearances_equal_brute_force_and_the_broad_phase_culls():
     arm = eqplan.Arm(5, 6, (0.1,) * 5, math.radians(40))
     obstacles = tuple(
         Obstacle(**{**random_obstacle(rng, kind).__dict__, "name": f"scene.obstacles[{i}]"})
-        for i, kind in enumerate(["sphere", "capsule", "box", "halfspace", "sphere"])
+        for i, kind in enumerate([*KINDS, next(iter(KINDS))])
     )
     scene = Scene(obstacles, 0.01, True, 0.015)
     centres = chain_joint_centres(arm, random_active(rng, arm, 200))
@@ -345,7 +415,7 @@ def _wall_beside(x, tang, tip, clear):
     return None
 
 
-@pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])
+@pytest.mark.parametrize("kind", list(KINDS))
 def test_qp_keeps_the_margin_from_each_kind_of_obstacle(kind):
     rng = np.random.default_rng({"sphere": 11, "capsule": 12, "box": 13, "halfspace": 14}[kind])
     for _ in range(2):
@@ -373,7 +443,7 @@ def test_no_way_through_is_unreachable_naming_the_closest_pair(tmp_path, capsys)
     assert (tmp_path / "out" / "summary.json").is_file()
 
 
-@pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace", "self"])
+@pytest.mark.parametrize("kind", [*KINDS, "self"])
 def test_clearance_gradients_against_finite_differences(kind):
     """The planners' clearance gradients (the kernels' derivatives carried through the body's Jacobian)
     against central differences of the verifier's exact clearances (numpy, joint centres of the chain).
@@ -509,7 +579,7 @@ def test_nlp_keeps_the_margin_on_the_clutter_arc():
     assert s["min_clearance_m"] >= problem.scene.margin
 
 
-@pytest.mark.parametrize("kind", ["sphere", "capsule", "box", "halfspace"])
+@pytest.mark.parametrize("kind", list(KINDS))
 def test_nlp_keeps_the_margin_where_its_blind_answer_collides(kind):
     """A single target with an obstacle on the body of the least-motion answer: the scene-blind nlp
     collides, nlp with the scene keeps the margin (its constraints, not luck, hold the body off)."""

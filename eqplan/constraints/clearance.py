@@ -23,8 +23,9 @@ import casadi as ca
 import numpy as np
 
 from ..kinematics.body import body_model
+from ..obstacles import kind_of
 from ..scene import SELF_GAP, Nearest, self_pairs
-from .distance import pair_kernel
+from .distance import KERNELS, pair_kernel
 
 #: A batch large enough to build the compiled map of the body's joint centres.
 MANY = 65
@@ -69,27 +70,17 @@ class BodyClearance:
         self.body = body_model(problem.arm)
         self.links = self.arm.segments * self.arm.joints_per_segment
         self.checks = 0
-        groups: dict[str, list] = {"segment_segment": [], "segment_box": [], "segment_halfspace": []}
+        groups: dict[str, list] = {name: [] for name in KERNELS}
         self.names = []
-        # per obstacle: its kernel, the kernel's parameters after the link's points, the radius to
-        # subtract, and a bounding sphere (centre, extent) of its core; a halfspace: point and normal
+        # per obstacle (its kind's, :mod:`eqplan.obstacles`): the kernel, the kernel's parameters after the
+        # link's points, the radius to subtract, and a bounding sphere (centre, extent) of its core; an
+        # unbounded kind (a halfspace): point and normal
         for j, ob in enumerate(self.scene.obstacles):
             self.names.append(ob.name or ob.kind)
-            if ob.kind == "sphere":
-                c = np.asarray(ob.center, dtype=float)
-                groups["segment_segment"].append((j, np.concatenate([c, c]), ob.radius, c, 0.0))
-            elif ob.kind == "capsule":
-                a, b = np.asarray(ob.a, dtype=float), np.asarray(ob.b, dtype=float)
-                par, mid = np.concatenate([a, b]), 0.5 * (a + b)
-                groups["segment_segment"].append((j, par, ob.radius, mid, 0.5 * np.linalg.norm(b - a)))
-            elif ob.kind == "box":
-                rot = np.asarray(ob.rotation, dtype=float)
-                half = 0.5 * np.asarray(ob.size, dtype=float)
-                par = np.concatenate([ob.center, rot.reshape(-1, order="F"), half])
-                groups["segment_box"].append((j, par, 0.0, np.asarray(ob.center, dtype=float), np.linalg.norm(half)))
-            else:
-                par = np.concatenate([ob.center, ob.normal]).astype(float)
-                groups["segment_halfspace"].append((j, par, 0.0, par[:3], par[3:]))
+            kind = kind_of(ob)
+            par, radius = kind.kernel_params(ob)
+            centre, extent = kind.bound(ob)
+            groups[kind.kernel].append((j, par, radius, centre, extent))
         self.groups = []
         for kernel, obs in groups.items():
             if obs:

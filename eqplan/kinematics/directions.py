@@ -34,3 +34,9 @@ def slerp(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
         return slerp(a, mid, 2 * s) if s < 0.5 else slerp(mid, b, 2 * s - 1)
     v = (math.sin((1 - s) * ang) * a + math.sin(s * ang) * b) / math.sin(ang)
     return v / np.linalg.norm(v)
+
+
+def unit_vector(v: np.ndarray) -> np.ndarray:
+    """``v / |v|``, scaled first so that no square overflows or underflows."""
+    v = v / np.abs(v).max()
+    return v / np.linalg.norm(v)
