@@ -77,8 +77,16 @@ def comparison_rows(trajs: Sequence[Trajectory]) -> list[dict[str, Any]]:
         row["planner"] = t.name
         row["tolerance_pos_m"], row["tolerance_dir_deg"] = t.tolerance
         row["message"] = s["message"]
+        for name, v in s.get("constraint_violations", {}).items():  # the planner's other constraints
+            if name not in SHOWN_CONSTRAINTS:
+                row[f"{name} excess [{v['unit']}]"] = v["max"]
         rows.append(row)
     return rows
+
+
+#: Constraints whose violations :data:`COLUMNS` already shows (the box and eq. 29; the box around the
+#: relaxed set is inside eq. 29's); each other constraint of a plan (the rate limit) gets its own column.
+SHOWN_CONSTRAINTS = ("box", "relaxed box", "relaxed")
 
 
 #: Limit excesses below this [deg] are round-off of the conversions (1e-9 deg = 2e-11 rad).
@@ -113,7 +121,10 @@ def format_cell(value, kind: str, tolerance: float | None = None) -> str:
 def shown_columns(rows: Sequence[dict[str, Any]]) -> list[tuple[str, str, str]]:
     """The :data:`COLUMNS` that some row has (``min_clearance_m`` only with a scene, ``max_tension_N``
     only with masses)."""
-    return [c for c in COLUMNS if any(r.get(c[0]) is not None for r in rows)]
+    shown = [c for c in COLUMNS if any(r.get(c[0]) is not None for r in rows)]
+    extra = dict.fromkeys(k for r in rows for k in r if k.endswith("]") and " excess [" in k)
+    at = next((i + 1 for i, c in enumerate(shown) if c[0] == "max_relaxed_violation_deg"), len(shown))
+    return shown[:at] + [(k, k, "violation") for k in extra] + shown[at:]
 
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
@@ -126,6 +137,6 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
         cells = []
         for key, _, kind in columns:
             tol = r["tolerance_dir_deg"] if "dir" in key else r["tolerance_pos_m"]
-            cells.append(format_cell(r[key], kind, tol))
+            cells.append(format_cell(r.get(key), kind, tol))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -9,7 +9,7 @@ from a planner's own model.  The direction error is
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -47,6 +47,11 @@ class Measured:
     """(nodes, N m) the cable tensions that hold each node [N] (ARM.md section 10), or None without masses."""
     holdable: np.ndarray | None = None
     """(nodes,) whether each node's tensions keep ``[min_tension, max_tension]``."""
+    violations: dict = field(default_factory=dict)
+    """``{name: (nodes,) excess}`` over each constraint the planner was given
+    (:meth:`eqplan.constraints.Constraint.violation`), 0 inside."""
+    violation_units: dict = field(default_factory=dict)
+    """``{name: unit}`` of :attr:`violations`."""
 
 
 def body_clearances(arm: Arm, scene, active: np.ndarray) -> list:
@@ -57,10 +62,12 @@ def body_clearances(arm: Arm, scene, active: np.ndarray) -> list:
     return clearances(scene, chain_joint_centres(arm, flat))
 
 
-def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None, statics=None) -> Measured:
+def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None, statics=None, constraints=(), start=None):
     """Errors of the active angles (nodes, N, 2) [rad] against the targets, on the chain;
     with a scene that checks anything, each node's clearance too; with a
-    :class:`eqplan.statics.StaticsModel`, each node's tensions."""
+    :class:`eqplan.statics.StaticsModel`, each node's tensions; with
+    ``constraints`` (:class:`eqplan.constraints.Constraint`), each node's
+    violation of each, from the flat ``start`` (2N) [rad].  Returns a :class:`Measured`."""
     frames = arm.fk_chain(active)
     pos, dirs = frames[:, :3, 3], frames[:, :3, 2]
     pos_err = np.linalg.norm(pos - targets.positions, axis=1)
@@ -69,12 +76,15 @@ def measure(arm: Arm, active: np.ndarray, targets: Targets, scene=None, statics=
     relaxed = np.degrees(arm.relaxed.violation(active)).max(axis=1)
     from .scene import checks_anything
 
+    q0 = np.zeros(arm.dof) if start is None else start
+    violations = {c.name: c.violation(active, q0) for c in constraints}
+    units = {c.name: c.unit for c in constraints}
     tensions = holdable = None
     if statics is not None:
         dist = statics.distribute(np.asarray(active, dtype=float).reshape(len(active), -1))
         tensions, holdable = dist.tensions, dist.feasible
-    if not checks_anything(scene, arm):
-        return Measured(pos, dirs, pos_err, dir_err, box, relaxed, tensions=tensions, holdable=holdable)
-    nearest = body_clearances(arm, scene, active)
-    clear = np.array([n.clearance for n in nearest])
-    return Measured(pos, dirs, pos_err, dir_err, box, relaxed, clear, nearest, tensions, holdable)
+    clear = nearest = None
+    if checks_anything(scene, arm):
+        nearest = body_clearances(arm, scene, active)
+        clear = np.array([n.clearance for n in nearest])
+    return Measured(pos, dirs, pos_err, dir_err, box, relaxed, clear, nearest, tensions, holdable, violations, units)

@@ -233,6 +233,7 @@ import openings
 from eqplan.constraints.clearance import BodyClearance
 from eqplan.planners.approach import _rrt_connect, failing_lines
 from eqplan.planners.node_solver import Limits
+from eqplan.planners.qp import QPOptions
 from eqplan.scene import joint_centres
 t = openings._table([], None, None)
 base = openings.problem(t)
@@ -243,7 +244,7 @@ p = openings.problem(t)
 clear = BodyClearance(p)
 assert failing_lines(clear, np.stack([np.zeros(p.arm.dof), goal])) == [0]
 start = np.zeros(p.arm.dof)
-path, stats = _rrt_connect(clear, clear.with_margin(0.013), start, goal[None], Limits(p, "box"), 0.01, True)
+path, stats = _rrt_connect(clear, clear.with_margin(0.013), start, goal[None], Limits(p, QPOptions()), 0.01, True)
 assert path is not None, stats
 assert stats["certified"] and stats["motion_checks"] > 0
 assert failing_lines(clear, path) == []

@@ -2,27 +2,39 @@
 
 ``q`` is a node's flat active angles ``(pitch_1, yaw_1, ...)`` [rad] and
 ``q_prev`` the previous node's (for constraints that couple consecutive
-nodes).  Each constraint is one module that builds a :class:`Constraint`:
-its expression in CasADi and its bounds.  The planners use it as it is:
+nodes).  Each constraint is one module that builds a :class:`Constraint`
+from a planner's options (its ``of(problem, opts)``, listed in
+:data:`BUILDERS`).  A constraint has a name and a :class:`Kind`:
 
-* ``qp`` linearises it at each Gauss-Newton step into rows of the step's QP,
-  ``lower - g <= (dg/dq) dq <= upper - g`` (:meth:`Constraint.rows`); a
-  *simple* constraint (``g = q - shift``: the box, the rate limit) becomes
-  bounds on the step instead (:meth:`Constraint.bounds`);
-* ``nlp`` puts ``g`` of every node, with its bounds, into the NLP (simple
-  ones as bounds on the variables, or rows where they couple nodes).
+* ``BOUND``: ``g = q``, bounds on the node's angles (the box);
+* ``ROW``: rows ``g(q)`` of one node (the paper's relaxed limit);
+* ``COUPLED_BOUND``: ``g = q - q_prev``, bounds on the angles that move with
+  the previous node (the rate limit);
+* ``COUPLED_ROW``: rows ``g(q, q_prev)``.
 
-The modules: :mod:`.box` (the hardware box, or the box that contains the
-paper's relaxed set), :mod:`.relaxed` (paper eq. 29), :mod:`.rate` (a joint
-rate limit between consecutive nodes) and :mod:`.clearance` (the body's
-clearance, whose pairs near contact change with the configuration: it
-gives rows and expressions for the pairs that matter,
-:class:`.clearance.BodyClearance`).  :func:`node_constraints` lists those of a
-planner's options.
+The planners use it as it is, each with one loop over the kinds:
+
+* ``qp`` intersects the bounds (a coupled bound shifted by the previous
+  node) into bounds on each step, and linearises rows at each Gauss-Newton
+  step into rows of the step's QP, ``lower - g <= (dg/dq) dq <= upper - g``
+  (:meth:`Constraint.rows`); a constraint's optional :attr:`Constraint.project`
+  brings an iterate back onto it exactly;
+* ``nlp`` puts bounds on its variables and every row (a coupled one from the
+  second node on) into the NLP; its cache key is the constraints' keys.
+
+:meth:`Constraint.violation` measures a trajectory against the constraint in
+numpy, for :func:`eqplan.solve`'s check and the summary.  The modules:
+:mod:`.box` (the hardware box, or the box that contains the paper's relaxed
+set), :mod:`.relaxed` (paper eq. 29), :mod:`.rate` (a joint rate limit
+between consecutive nodes); the body's clearance (:mod:`.clearance`, whose
+pairs near contact change with the configuration) and the tension limit
+(:mod:`.tension`, with the tensions as extra unknowns) have planner-specific
+forms described there.
 """
 
 from __future__ import annotations
 
+import enum
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,30 +45,61 @@ import numpy as np
 from ..kinematics.evaluate import FastFunction, compiled
 
 
+class Kind(enum.Enum):
+    """What a constraint constrains (see the module's docstring)."""
+
+    BOUND = "bound"
+    ROW = "row"
+    COUPLED_BOUND = "coupled bound"
+    COUPLED_ROW = "coupled row"
+
+    @property
+    def coupled(self) -> bool:
+        """The constraint holds between consecutive nodes (it reads ``q_prev``), from the second on."""
+        return self in (Kind.COUPLED_BOUND, Kind.COUPLED_ROW)
+
+    @property
+    def bound(self) -> bool:
+        """``g`` is the angles themselves (less the previous node's, when coupled)."""
+        return self in (Kind.BOUND, Kind.COUPLED_BOUND)
+
+
 @dataclass(eq=False)
 class Constraint:
     """``lower <= g(q, q_prev) <= upper`` at one node (flat angles [rad]; the units of ``g``'s rows)."""
 
     name: str
+    kind: Kind
     expression: Callable[[ca.SX, ca.SX], ca.SX]
     """``g(q, q_prev)``, a CasADi expression of the node's angles (and the previous node's)."""
     lower: np.ndarray
     upper: np.ndarray
     dof: int
-    coupled: bool = False
-    """``g`` uses ``q_prev`` (the constraint holds between consecutive nodes, from the second on)."""
-    simple: bool = False
-    """``g = q - shift(q_prev)``: bounds on the angles themselves."""
+    measure: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    """``measure(active, start)``: (K,) each node's excess over the constraint in :attr:`unit` (0 inside),
+    for active angles (K, N, 2) [rad] from the flat start (2N); a coupled constraint's first node is 0."""
+    unit: str = "deg"
+    """The unit of :meth:`violation`."""
+    key: tuple = ()
+    """What the constraint depends on besides the arm: a cache key of the programs built from it."""
+    project: Callable[[np.ndarray], np.ndarray] | None = None
+    """Optional: a flat configuration brought onto the constraint (a ``ROW``'s exact projection)."""
     _fast: FastFunction | None = field(default=None, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def symbolic(self, q, q_prev=None):
         """``g`` of symbols (SX or MX) ``q`` and ``q_prev``."""
+        if self.kind.coupled and q_prev is None:
+            raise ValueError(f"the {self.kind.value} constraint {self.name!r} needs the previous node")
         return self.expression(q, q_prev if q_prev is not None else ca.DM.zeros(self.dof))
 
     def bounds(self, q_prev=None) -> tuple[np.ndarray, np.ndarray]:
-        """A simple constraint's bounds on ``q`` itself."""
-        shift = 0.0 if not self.coupled else np.asarray(q_prev, dtype=float)
+        """A bound's bounds on ``q`` itself (a coupled bound's shifted by the previous node ``q_prev``)."""
+        if not self.kind.bound:
+            raise ValueError(f"{self.name!r} is a {self.kind.value}, not a bound")
+        if not self.kind.coupled:
+            return self.lower, self.upper
+        shift = np.asarray(q_prev, dtype=float)
         return self.lower + shift, self.upper + shift
 
     def _linear(self) -> FastFunction:
@@ -65,12 +108,15 @@ class Constraint:
                 if self._fast is None:
                     q, qp = ca.SX.sym("q", self.dof), ca.SX.sym("q_prev", self.dof)
                     g = self.expression(q, qp)
-                    f = ca.Function(self.name, [q, qp], [g, ca.densify(ca.jacobian(g, q))])
+                    name = "".join(ch if ch.isalnum() else "_" for ch in self.name)
+                    f = ca.Function(name, [q, qp], [g, ca.densify(ca.jacobian(g, q))])
                     self._fast = FastFunction(compiled(f))
         return self._fast
 
     def rows(self, q, q_prev=None) -> tuple[np.ndarray, np.ndarray]:
         """``(G, h)`` with ``G dq <= h``: the constraint linearised at ``q`` (both sides where finite)."""
+        if self.kind.coupled and q_prev is None:
+            raise ValueError(f"the {self.kind.value} constraint {self.name!r} needs the previous node")
         qp = np.zeros(self.dof) if q_prev is None else q_prev
         g, jac = self._linear()(np.asarray(q, dtype=float), np.asarray(qp, dtype=float))
         m = len(self.lower)
@@ -80,17 +126,31 @@ class Constraint:
         h = np.concatenate([(self.upper - g)[up], (g - self.lower)[lo]])
         return G, h
 
+    def violation(self, active, start) -> np.ndarray:
+        """(K,) each node's excess over the constraint in :attr:`unit`, 0 inside (see :attr:`measure`)."""
+        a = np.asarray(active, dtype=float)
+        return self.measure(a.reshape(len(a), -1, 2), np.asarray(start, dtype=float).reshape(-1))
 
-def node_constraints(arm, limits: str, max_rate: float | None = None, node_time: float = 1.0) -> list[Constraint]:
-    """The constraints of a planner's options: the box (``limits="box"``) or the box around the relaxed
-    set and the relaxed limit (``"relaxed"``), and the rate limit ``max_rate`` [rad/s] over ``node_time`` [s]."""
-    from .box import box
-    from .rate import rate
-    from .relaxed import relaxed
 
-    out = [box(arm, limits)]
-    if limits == "relaxed":
-        out.append(relaxed(arm))
-    if max_rate is not None:
-        out.append(rate(arm, max_rate * node_time))
-    return out
+#: The constraint modules' builders, ``of(problem, opts) -> Constraint | None``, in the order they are listed.
+BUILDERS: list[Callable] = []
+
+
+def builder(f: Callable) -> Callable:
+    """Register a constraint module's ``of(problem, opts)``."""
+    BUILDERS.append(f)
+    return f
+
+
+def node_constraints(problem, opts) -> list[Constraint]:
+    """The constraints of a planner's options (``limits``, ``max_rate``, ...), from every builder."""
+    return [c for c in (of(problem, opts) for of in BUILDERS) if c is not None]
+
+
+def cache_key(constraints: list[Constraint]) -> tuple:
+    """A key of a program built from ``constraints``: their names, kinds and keys."""
+    return tuple((c.name, c.kind.value, c.key) for c in constraints)
+
+
+# the modules register their builders, in this order
+from . import box, relaxed, rate  # noqa: E402, F401, I001

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..constraints import node_constraints
 from ..errors import OptionsError
 from ..problem import Problem
 from ..verify import measure
@@ -94,9 +96,11 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     alone.  Thread-safe: many threads may plan at once.
 
     What is checked here, whatever the planner says: the angles are finite
-    (else ``failed``); every node within the planner's limits (its
-    ``limits`` option: the box, the paper's relaxed limit, or none) to
-    :data:`LIMIT_SLACK` (else ``failed``); and a plan the planner calls
+    (else ``failed``); every node within the planner's constraints
+    (:func:`eqplan.constraints.node_constraints` of its options: the box or
+    the paper's relaxed limit of ``limits``, the rate limit of
+    ``max_rate``) to :data:`LIMIT_SLACK` (else ``failed``, naming the
+    constraint); and a plan the planner calls
     ``ok`` has every node within its tolerance on the 2Nn-axis chain (else
     ``inaccurate``).
     """
@@ -112,9 +116,11 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     plan = _sanitised(plan, problem)
     from ..statics import statics_model
 
-    measured = measure(problem.arm, plan.active, problem.targets, problem.scene, statics_model(problem))
+    constraints = node_constraints(problem, opts)
+    model = statics_model(problem)
+    measured = measure(problem.arm, plan.active, problem.targets, problem.scene, model, constraints, problem.start)
     tol = _tolerance(opts)
-    outside = _outside_limits(measured, getattr(opts, "limits", "box"))
+    outside = _outside_limits(measured, constraints, plan.unreachable_nodes)
     if outside and plan.status is not Status.FAILED:
         plan.status, plan.message = Status.FAILED, outside
     if plan.status is Status.OK:
@@ -149,18 +155,22 @@ def retime(traj: Trajectory, settings=None, **motion) -> Trajectory:
     return dataclasses.replace(traj, motion=timed, motion_time_s=time.perf_counter() - t0)
 
 
-def _outside_limits(measured, mode: str) -> str:
-    """A message naming the nodes outside the planner's limits, or ''."""
-    if mode == "box":
-        excess = measured.box_violation_deg
-    elif mode == "relaxed":
-        excess = measured.relaxed_violation_deg
-    else:
-        return ""
-    bad = np.flatnonzero(np.radians(excess) > LIMIT_SLACK)
-    if not len(bad):
-        return ""
-    return f"{len(bad)} node(s) outside the {mode} limit, first: {int(bad[0])} by {excess[bad[0]]:.3g} deg"
+def _outside_limits(measured, constraints, unreachable=()) -> str:
+    """A message naming the first constraint of the planner's that some node breaks, and where, or ''.
+
+    Each constraint's violation (:attr:`eqplan.verify.Measured.violations`) is allowed
+    :data:`LIMIT_SLACK` [rad] (a constraint in other units: that much of its unit).  A coupled
+    constraint binds a node to the one before it only where both were reached: a node left out of the
+    plan (unreachable) is not a place the robot is sent to.
+    """
+    skip = set(unreachable)
+    for c in constraints:
+        excess = measured.violations[c.name]
+        slack = math.degrees(LIMIT_SLACK) if c.unit == "deg" else LIMIT_SLACK
+        bad = [int(k) for k in np.flatnonzero(excess > slack) if not (c.kind.coupled and {k, k - 1} & skip)]
+        if bad:
+            return f"{len(bad)} node(s) outside the {c.name} limit, first: {bad[0]} by {excess[bad[0]]:.3g} {c.unit}"
+    return ""
 
 
 def _sanitised(plan: Plan, problem: Problem) -> Plan:

@@ -165,6 +165,9 @@ class Trajectory:
             "median_dir_err_deg": float(np.median(m.dir_err_deg)),
             "max_limit_violation_deg": float(m.box_violation_deg.max()),
             "max_relaxed_violation_deg": float(m.relaxed_violation_deg.max()),
+            "constraint_violations": {
+                name: {"max": float(v.max()), "unit": m.violation_units[name]} for name, v in m.violations.items()
+            },
             "max_active_deg": float(np.degrees(np.abs(self.active)).max()),
             "tolerance_pos_m": self.tolerance[0],
             "tolerance_dir_deg": self.tolerance[1],

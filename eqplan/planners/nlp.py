@@ -54,8 +54,7 @@ from dataclasses import asdict, dataclass
 import casadi as ca
 import numpy as np
 
-from ..constraints import node_constraints
-from ..constraints.box import box
+from ..constraints import Kind, cache_key, node_constraints
 from ..constraints.clearance import BodyClearance, merge_pairs
 from ..constraints.tension import TensionLimit, plan_within_margins
 from ..interrupt import interruptible
@@ -154,12 +153,33 @@ def _build(problem: Problem, opts: NLPOptions):
     arm = problem.arm
     nodes = problem.targets.nodes
     limit = _tension_limit(problem, opts)
-    key = (arm, nodes, opts.limits, opts.max_iter, opts.ipopt_tol, opts.pos_tol, opts.max_rate, problem.node_time)
+    key = (arm, nodes, opts.max_iter, opts.ipopt_tol, opts.pos_tol, cache_key(node_constraints(problem, opts)))
     key += (None if limit is None else limit.key,)
     with _build_lock:
         if key not in _solvers:
             _solvers[key] = _make(problem, opts)
         return _solvers[key]
+
+
+def _by_kind(constraints) -> tuple[list, list, list]:
+    """The constraints as the NLP takes them, one loop over their kinds: bounds on every node's variables,
+    rows of one node (mapped over the nodes), and rows between consecutive nodes (a coupled bound
+    ``q_k - q_{k-1}`` or a coupled row, from the second node on)."""
+    bounds_of, node_rows, coupled = [], [], []
+    for c in constraints:
+        {Kind.BOUND: bounds_of, Kind.ROW: node_rows, Kind.COUPLED_BOUND: coupled, Kind.COUPLED_ROW: coupled}[
+            c.kind
+        ].append(c)
+    return bounds_of, node_rows, coupled
+
+
+def _intersection(bounds_of, dof: int) -> tuple[np.ndarray, np.ndarray]:
+    """The intersection of the bounds ``bounds_of`` on one node's angles."""
+    lb, ub = np.full(dof, -np.inf), np.full(dof, np.inf)
+    for c in bounds_of:
+        lo, hi = c.bounds()
+        lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
+    return lb, ub
 
 
 def _make(problem: Problem, opts: NLPOptions, clearance=None):
@@ -176,8 +196,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     # direction: tan(phi/2) times the error direction (2 rows); 0 only at a = a_t, unbounded near -a_t
     rows = [] if least_squares else [t[:3, 3] - p_t, (basis @ t[:3, 2]) / (1 + ca.dot(t[:3, 2], a_t))]
     rows.append(ca.dot(t[:3, 2], a_t))
-    constraints = node_constraints(arm, opts.limits, opts.max_rate, problem.node_time)
-    node_rows = [c for c in constraints if not c.simple]  # rows of one node (the relaxed limit)
+    bounds_of, node_rows, coupled = _by_kind(node_constraints(problem, opts))
     rows += [c.symbolic(q) for c in node_rows]
     residual = ca.sumsqr(ca.vertcat(t[:3, 3] - p_t, t[:3, 2] - a_t))
     node = ca.Function("node", [q, p_t, a_t, ca.vec(basis)], [ca.vertcat(*rows), residual])
@@ -194,7 +213,6 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     f = ca.sum2(res_all) if least_squares else ca.sumsqr(diffs)
     # --- constraints: the task's, the rate limit between nodes, the clearance of each node's near pairs
     g = ca.vec(g_all)
-    coupled = [c for c in constraints if c.coupled]
     for c in coupled:
         g = ca.vertcat(g, *(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes)))
     clear_rows = 0
@@ -247,7 +265,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     if clear_rows:  # a hair above the margin: IPOPT meets its constraints to its own tolerance
         bounds["lbg"] = np.concatenate([bounds["lbg"], np.full(clear_rows, problem.scene.margin + CLEAR_SLACK)])
         bounds["ubg"] = np.concatenate([bounds["ubg"], np.full(clear_rows, np.inf)])
-    lb, ub = box(arm, opts.limits).bounds()
+    lb, ub = _intersection(bounds_of, dof)
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
     if limit is not None:  # equilibrium rows (2N per node), then the tensions' bounds
         rows = dof * nodes
@@ -446,7 +464,7 @@ def _plan_nodes(
     # without a scene, the NLP of this arm and node count, built once; with one, each solve's own (below)
     solver, bounds, form = _build(problem, opts) if body is None else (None, None, None)
     least_squares = dof < TASK_ROWS
-    lbx, ubx = (np.tile(v, (nodes, 1)) for v in box(arm, opts.limits).bounds())
+    lbx, ubx = (np.tile(v, (nodes, 1)) for v in _intersection(_by_kind(node_constraints(problem, opts))[0], dof))
 
     # --- parameters: the targets and the start
     par = np.zeros((12 + dof, nodes))

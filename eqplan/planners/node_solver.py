@@ -35,7 +35,7 @@ import numpy as np
 import qpsolvers
 from scipy import sparse
 
-from ..constraints import node_constraints
+from ..constraints import Kind, node_constraints
 from ..kinematics.directions import slerp, tangent_basis
 from ..problem import Problem
 from ..scene import checks_anything
@@ -60,48 +60,55 @@ _SOLVER_SETTINGS = {
 
 
 class Limits:
-    """The feasible set of the active angles (:func:`eqplan.constraints.node_constraints`) and its projection."""
+    """The feasible set of the active angles (:func:`eqplan.constraints.node_constraints` of the options:
+    ``limits`` and ``max_rate``) and its projection; one loop over the constraints' kinds."""
 
-    def __init__(self, problem: Problem, mode: str, max_rate: float | None = None):
-        arm = problem.arm
-        constraints = node_constraints(arm, mode, max_rate, problem.node_time)
-        self.simple = [c for c in constraints if c.simple and not c.coupled]
-        self.coupled = [c for c in constraints if c.simple and c.coupled]
-        self.rows_of = [c for c in constraints if not c.simple]
+    def __init__(self, problem: Problem, opts):
+        self.constraints = node_constraints(problem, opts)
+        self.dof = problem.arm.dof
+        self.bounds_of, self.coupled, self.rows_of, self.coupled_rows = [], [], [], []
+        for c in self.constraints:
+            {
+                Kind.BOUND: self.bounds_of,
+                Kind.COUPLED_BOUND: self.coupled,
+                Kind.ROW: self.rows_of,
+                Kind.COUPLED_ROW: self.coupled_rows,
+            }[c.kind].append(c)
+        self.projections = [c.project for c in self.constraints if c.project is not None]
         self.lb, self.ub = self.node_bounds(None)
-        self.cmin = None if mode == "box" else arm.relaxed.cos_bound()
+
+    @property
+    def couples(self) -> bool:
+        """Some constraint couples each node to the previous one."""
+        return bool(self.coupled or self.coupled_rows)
+
+    @property
+    def box_only(self) -> bool:
+        """Only bounds on the angles of a node: a clip is the projection."""
+        return not (self.rows_of or self.coupled_rows)
 
     def node_bounds(self, q_prev) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds on a node's angles: the box, and the rate limit from the previous node ``q_prev``."""
-        lb, ub = self.simple[0].bounds()
-        for c in self.simple[1:] + (self.coupled if q_prev is not None else []):
+        """Bounds on a node's angles: every bound, and the coupled ones from the previous node ``q_prev``."""
+        lb, ub = np.full(self.dof, -np.inf), np.full(self.dof, np.inf)
+        for c in self.bounds_of + (self.coupled if q_prev is not None else []):
             lo, hi = c.bounds(q_prev)
             lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
         return lb, ub
 
     def project(self, q: np.ndarray) -> np.ndarray:
-        """Onto the box, then radially onto the relaxed limit (so that the iterate holds it to the last bit)."""
+        """Onto the bounds, then onto each row constraint by its projection (so that the iterate holds it
+        to the last bit)."""
         q = np.clip(q, self.lb, self.ub)
-        if self.cmin is not None:
-            pairs = q.reshape(-1, 2)
-            c = np.cos(pairs[:, 0]) * np.cos(pairs[:, 1])
-            for i in np.flatnonzero(c < self.cmin):
-                lo, hi = 0.0, 1.0  # shrink radially onto cos(s p) cos(s y) = cmin
-                for _ in range(60):
-                    mid = 0.5 * (lo + hi)
-                    if math.cos(mid * pairs[i, 0]) * math.cos(mid * pairs[i, 1]) >= self.cmin:
-                        lo = mid
-                    else:
-                        hi = mid
-                pairs[i] *= lo
-            q = pairs.reshape(-1)
+        for project in self.projections:
+            q = project(q)
         return q
 
-    def inequalities(self, q: np.ndarray):
-        """(G, h) of the constraints that are not bounds, linearised at ``q`` (``G dq <= h``), or (None, None)."""
-        if not self.rows_of:
+    def inequalities(self, q: np.ndarray, q_prev=None):
+        """(G, h) of the constraints that are not bounds, linearised at ``q`` (``G dq <= h``; the coupled
+        ones only with the previous node ``q_prev``), or (None, None)."""
+        rows = [c.rows(q) for c in self.rows_of] + [c.rows(q, q_prev) for c in self.coupled_rows if q_prev is not None]
+        if not rows:
             return None, None
-        rows = [c.rows(q) for c in self.rows_of]
         return np.vstack([g for g, _ in rows]), np.concatenate([h for _, h in rows])
 
 
@@ -175,9 +182,9 @@ class NodeSolver:
     def __init__(self, problem: Problem, opts: QPOptions, tension: TensionLimit | None = None):
         self.problem, self.opts = problem, opts
         self.model = tip_model(problem.arm)
-        self.limits = Limits(problem, opts.limits, opts.max_rate)
+        self.limits = Limits(problem, opts)
         self.qp = QPBackend(opts.solver, problem.arm.dof)
-        self.box_only = self.limits.cmin is None
+        self.box_only = self.limits.box_only
         self.dir_tol = math.radians(opts.dir_tol_deg)
         self.eye = np.eye(problem.arm.dof)
         scene = opts.scene and checks_anything(problem.scene, problem.arm)
@@ -189,10 +196,11 @@ class NodeSolver:
         self.compiled_solves = np.zeros(1, dtype=np.intc)
         """Box QPs solved in compiled code."""
 
-    def linear_rows(self, q):
+    def linear_rows(self, q, prev=None):
         """``(G, h)``, ``G dq <= h``: the rows of the constraints that are not bounds, linearised at ``q``
-        (the relaxed limit, the clearance), or ``(None, None)``."""
-        gin, hin = self.limits.inequalities(q)
+        (the relaxed limit, the coupled rows from the previous node ``prev``, the clearance), or
+        ``(None, None)``."""
+        gin, hin = self.limits.inequalities(q, prev)
         if self.clear is not None:
             gc, hc = self.clear.rows(q)
             if gc is not None:
@@ -204,11 +212,12 @@ class NodeSolver:
     def qp_solves(self) -> int:
         return self.qp.solves + int(self.compiled_solves[0])
 
-    def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter, hold=False):
+    def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter, hold=False, prev=None):
         """Iterate from ``q`` towards ``(p_t, a_t)``.
 
         bounds: (lb, ub) on q for this node (box and rate limits); hold: from a configuration that the
-        cables hold, keep every iterate held (the tension limit's linearised rows and exact checks).
+        cables hold, keep every iterate held (the tension limit's linearised rows and exact checks);
+        prev: the previous node, for coupled rows (None: the first node, which has none).
         Returns ``(q, converged, iterations, pos_err, dir_err)``.
         """
         lb, ub = bounds
@@ -230,7 +239,7 @@ class NodeSolver:
             it += 1
             dlb = np.maximum(lb - q, -opts.max_step)
             dub = np.minimum(ub - q, opts.max_step)
-            gin, hin = self.linear_rows(q)
+            gin, hin = self.linear_rows(q, prev)
             solve = self.qp if not held else self.tension.augmented(self.qp, q)
             dq = None
             first = posture and it == 1 and opts.posture_weight > 0
@@ -333,7 +342,7 @@ class NodeSolver:
             dq = 0.5 * dq
         return None
 
-    def search(self, q, p_t, a_t, bounds, rng, direct=None, opts=None):
+    def search(self, q, p_t, a_t, bounds, rng, direct=None, opts=None, prev=None):
         """Reach one target from ``q`` by any strategy.  Returns (q, ok, iterations, pos_err, dir_err).
 
         direct: the failed ``(q, pos_err, dir_err)`` of a plain iteration from ``q``
@@ -351,7 +360,7 @@ class NodeSolver:
         def run(q0, pt, at, iters, **tols):
             nonlocal total
             iters = max(0, min(iters, budget - total))
-            out = solver.converge(q0, pt, at, bounds, posture=False, max_iter=iters, **tols)
+            out = solver.converge(q0, pt, at, bounds, posture=False, max_iter=iters, prev=prev, **tols)
             total += out[2]
             return out
 

@@ -325,7 +325,7 @@ def _compiled_loop(problem: Problem, opts: QPOptions, solver: NodeSolver):
         and solver.box_only
         and solver.clear is None
         and solver.tension is None
-        and not solver.limits.coupled
+        and not solver.limits.couples
         and opts.posture_weight == 0
     )
     return loop_of(problem.arm) if plain else None
@@ -410,10 +410,11 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             log.info("node %d refused: %s", k, refused[k])
             continue
         lb, ub = solver.limits.lb, solver.limits.ub
-        if solver.limits.coupled and k > 0:
+        prev = None
+        if solver.limits.couples and k > 0:
             # a rate limit couples each node to the one before it as planned (reached or not):
             # the robot passes through both
-            q = out[k - 1]
+            q = prev = out[k - 1]
             lb, ub = solver.limits.node_bounds(q)
         p_t, a_t = tg.positions[k], tg.directions[k]
         guess = _extrapolate(history, k, degree)
@@ -426,11 +427,12 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         if solver.clear is not None and guess is not q and not solver.clear.free(guess):
             guess = q  # a predicted start in collision: from the last node reached, which is free
         posture = k > 0 and opts.posture_weight > 0
-        q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=posture, max_iter=opts.max_iter, **tol)
+        node = dict(max_iter=opts.max_iter, prev=prev, **tol)
+        q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=posture, **node)
         if ok and solver.clear is not None and guess is not q and _jumped(q1, q, history, k):
             # in a scene the clearance rows bend the node sequence, and the polynomial predictor amplifies
             # a bend into an oscillation: from the last node itself, and the answer nearer to it
-            q2, ok2, it2 = solver.converge(q, p_t, a_t, (lb, ub), posture=posture, max_iter=opts.max_iter, **tol)[:3]
+            q2, ok2, it2 = solver.converge(q, p_t, a_t, (lb, ub), posture=posture, **node)[:3]
             it += it2
             if ok2 and np.abs(q2 - q).max() < np.abs(q1 - q).max():
                 q1 = q2
@@ -438,13 +440,13 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             strategies["direct"] += 1
         else:
             plain = guess is q and not posture  # that was already the plain iteration from q
-            q1, ok, it2, ep, ed = solver.search(q, p_t, a_t, (lb, ub), rng, (q1, ep, ed) if plain else None)
+            q1, ok, it2, ep, ed = solver.search(q, p_t, a_t, (lb, ub), rng, (q1, ep, ed) if plain else None, prev=prev)
             it += it2
             strategies["search"] += 1
         if ok and solver.tension is not None and not solver.tension.holdable(q1):
             # the cables cannot hold the node reached: from the last node (or the start), which they
             # hold, along configurations they hold; else the node itself repaired
-            again = solver.converge(q, p_t, a_t, (lb, ub), posture=False, max_iter=opts.max_iter, hold=True, **tol)
+            again = solver.converge(q, p_t, a_t, (lb, ub), posture=False, hold=True, **node)
             q2, ok2 = again[0], again[1]
             if ok2 and solver.tension.holdable(q2):
                 q1 = q2
@@ -467,7 +469,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             unreachable.append(k)
             log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
     info: dict = {}
-    if solver.clear is not None and not unreachable and solver.tension is None and not solver.limits.coupled:
+    if solver.clear is not None and not unreachable and solver.tension is None and not solver.limits.couples:
         out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
     approach, crossing, no_approach = None, [], ""

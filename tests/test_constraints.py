@@ -1,0 +1,235 @@
+"""The node constraints (:mod:`eqplan.constraints`), pink and mink style: each inactive far from its bound,
+active near it, its Jacobian against finite differences, its violation against its definition, bad
+parameters refused; and the interface itself: a new constraint is one builder that both planners and
+the verification take up."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from types import SimpleNamespace
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import eqplan
+from eqplan.constraints import BUILDERS, Constraint, Kind, cache_key, node_constraints
+from eqplan.constraints.box import box
+from eqplan.constraints.rate import rate
+from eqplan.constraints.relaxed import relaxed
+from eqplan.planners import PLANNERS
+from eqplan.planners.node_solver import Limits
+from eqplan.planners.qp import QPOptions
+
+from .conftest import make_problem, random_active
+
+#: Central differences with step 1e-6 rad on functions of unit size: truncation ~1e-12, round-off
+#: ~1e-16 / 1e-6 = 1e-10; the Jacobians must agree to 1e-8.
+FD_STEP, FD_TOL = 1e-6, 1e-8
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return make_problem(segments=3, joints=2, limit_deg=20.0).arm
+
+
+def each(arm):
+    """One of each constraint module's, on ``arm`` (rate: 0.05 rad per node)."""
+    return [box(arm), box(arm, "relaxed"), relaxed(arm), rate(arm, 0.05)]
+
+
+def _g(c: Constraint) -> ca.Function:
+    """``g(q, q_prev)`` as a function."""
+    q, prev = ca.SX.sym("q", c.dof), ca.SX.sym("q_prev", c.dof)
+    return ca.Function("g", [q, prev], [c.symbolic(q, prev)])
+
+
+def _fd_jacobian(c: Constraint, q, q_prev):
+    g = _g(c)
+    cols = []
+    for i in range(c.dof):
+        e = np.zeros(c.dof)
+        e[i] = FD_STEP
+        cols.append((np.asarray(g(q + e, q_prev)) - np.asarray(g(q - e, q_prev))).ravel() / (2 * FD_STEP))
+    return np.column_stack(cols)
+
+
+@pytest.mark.parametrize("index", range(4), ids=["box", "relaxed box", "relaxed", "rate"])
+def test_rows_are_the_exact_linearisation(arm, index):
+    """``rows(q)`` is ``lower - g <= J dq <= upper - g``, J against central differences of ``g``."""
+    c = each(arm)[index]
+    rng = np.random.default_rng(index)
+    q, q_prev = (random_active(rng, arm, 2, 0.3).reshape(2, -1)).astype(float)
+    G, h = c.rows(q, q_prev if c.kind.coupled else None)
+    jac = _fd_jacobian(c, q, q_prev)
+    up, lo = np.isfinite(c.upper), np.isfinite(c.lower)
+    g = np.asarray(_g(c)(q, q_prev)).ravel()
+    assert np.allclose(G, np.vstack([jac[up], -jac[lo]]), atol=FD_TOL, rtol=0)
+    assert np.allclose(h, np.concatenate([(c.upper - g)[up], (g - c.lower)[lo]]), atol=1e-15, rtol=0)
+
+
+@pytest.mark.parametrize("index", range(4), ids=["box", "relaxed box", "relaxed", "rate"])
+def test_inactive_far_away_and_active_past_the_bound(arm, index):
+    """Well inside (angles of 1e-3 rad, changes of 1e-3 rad) no node violates and every row has slack;
+    past the bound by a known amount, the violation is that amount (in degrees, to 1e-9 deg)."""
+    c = each(arm)[index]
+    start = np.zeros(arm.dof)
+    inside = np.full((2, arm.segments, 2), 1e-3)
+    inside[1] += 1e-3
+    assert np.all(c.violation(inside, start) == 0)
+    G, h = c.rows(inside[1].ravel(), inside[0].ravel() if c.kind.coupled else None)
+    assert np.all(h > 0)  # every row has slack: the constraint is inactive there
+    over = 1e-2  # rad past the bound
+    out = inside.copy()
+    if c.name == "box":
+        out[1, 1, 0] = arm.joint_limit + over
+        want = math.degrees(over)
+    elif c.name == "relaxed box":
+        out[1, 1, 0] = arm.relaxed.alpha_max + over
+        want = math.degrees(over)  # alpha of a pure pitch is the pitch
+    elif c.name == "relaxed":
+        out[1, 1] = (arm.relaxed.alpha_max + over, 0.0)
+        want = math.degrees(over)
+    else:
+        out[1, 2, 1] = out[0, 2, 1] + 0.05 + over
+        want = math.degrees(over)
+    v = c.violation(out, start)
+    assert v[0] == 0 and v[1] == pytest.approx(want, abs=1e-9)
+
+
+def test_kinds_and_bounds(arm):
+    """Each module's kind; a coupled bound shifts with the previous node; a coupled constraint asked for
+    without the previous node refuses (it would be linearised against zeros)."""
+    kinds = {c.name: c.kind for c in each(arm)}
+    assert kinds == {
+        "box": Kind.BOUND,
+        "relaxed box": Kind.BOUND,
+        "relaxed": Kind.ROW,
+        "rate": Kind.COUPLED_BOUND,
+    }
+    r = rate(arm, 0.05)
+    prev = np.linspace(-0.1, 0.1, arm.dof)
+    lo, hi = r.bounds(prev)
+    assert np.array_equal(lo, prev - 0.05) and np.array_equal(hi, prev + 0.05)
+    with pytest.raises(ValueError, match="needs the previous node"):
+        r.rows(prev)
+    with pytest.raises(ValueError, match="not a bound"):
+        relaxed(arm).bounds()
+
+
+def test_relaxed_projection_lands_on_the_limit(arm):
+    """The relaxed limit's projection: points outside end on ``cos p cos y = cos alpha_max`` (to 1e-15),
+    points inside are left as they are."""
+    c = relaxed(arm)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-0.8, 0.8, arm.dof)
+    p = c.project(q).reshape(-1, 2)
+    cos = np.cos(p[:, 0]) * np.cos(p[:, 1])
+    was_in = (np.cos(q[0::2]) * np.cos(q[1::2])) >= arm.relaxed.cos_bound()
+    assert np.all(cos >= arm.relaxed.cos_bound())
+    assert np.allclose(cos[~was_in], arm.relaxed.cos_bound(), atol=1e-15, rtol=0)
+    assert np.array_equal(p[was_in], q.reshape(-1, 2)[was_in])
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.inf, math.nan, "1"])
+def test_bad_parameters_raise(arm, bad):
+    with pytest.raises(eqplan.InputError, match="rate limit"):
+        rate(arm, bad)
+
+
+def test_bad_limit_mode_raises(arm):
+    with pytest.raises(eqplan.InputError, match="limits: expected 'box' or 'relaxed'"):
+        box(arm, "soft")
+
+
+def test_assembled_from_the_options_and_keyed_by_them():
+    """``node_constraints`` takes what the options ask for; the cache key changes with any of it."""
+    p = make_problem(segments=3, joints=2)
+    plain = node_constraints(p, QPOptions())
+    assert [c.name for c in plain] == ["box"]
+    both = node_constraints(p, QPOptions(limits="relaxed", max_rate=0.5))
+    assert [c.name for c in both] == ["relaxed box", "relaxed", "rate"]
+    keys = {cache_key(node_constraints(p, QPOptions(max_rate=r))) for r in (None, 0.5, 0.6)}
+    assert len(keys) == 3
+    assert node_constraints(p, SimpleNamespace(limits="none")) == []
+
+
+def _narrow_builder(index: int, upper: float):
+    """A new constraint, as a module would add it: one angle bounded above (a BOUND)."""
+
+    def of(problem, opts):
+        dof = problem.arm.dof
+        hi = np.full(dof, np.inf)
+        hi[index] = upper
+
+        def measure(active, _start):
+            return np.degrees(np.maximum(active.reshape(len(active), -1)[:, index] - upper, 0.0))
+
+        return Constraint("narrow", Kind.BOUND, lambda q, _p: q, np.full(dof, -np.inf), hi, dof, measure, key=(upper,))
+
+    return of
+
+
+def test_a_new_bound_is_held_by_both_planners_and_verified(paper, monkeypatch):
+    """One builder added to the list, nothing else: qp and nlp both keep the new bound (exactly: a bound),
+    the summary reports it, and a plan that breaks it is ``failed`` naming it."""
+    free = eqplan.solve(paper, "qp", motion=False)
+    flat = free.active.reshape(len(free.active), -1)
+    index = int(np.argmax(flat.max(axis=0)))  # the angle that rises highest on the free plan
+    upper = 0.8 * float(flat[:, index].max())
+    monkeypatch.setattr("eqplan.constraints.BUILDERS", [*BUILDERS, _narrow_builder(index, upper)])
+    for planner in ("qp", "nlp"):
+        traj = eqplan.solve(paper, planner, motion=False)
+        assert traj.status is eqplan.Status.OK, traj.plan.message
+        assert traj.active.reshape(len(traj.active), -1)[:, index].max() <= upper
+        assert traj.summary["constraint_violations"]["narrow"] == {"max": 0.0, "unit": "deg"}
+    # a planner that ignores it (the free plan handed back) is failed by the verification
+    spec = PLANNERS["qp"]
+    monkeypatch.setitem(PLANNERS, "qp", replace(spec, plan=lambda problem, opts: free.plan))
+    broken = eqplan.solve(paper, "qp", motion=False)
+    assert broken.status is eqplan.Status.FAILED
+    assert "outside the narrow limit" in broken.plan.message
+
+
+def test_a_planner_that_ignores_max_rate_is_failed(paper, monkeypatch):
+    """``solve`` checks every constraint of the options, the rate limit included, whatever the planner says."""
+    free = eqplan.solve(paper, "qp", motion=False)
+    spec = PLANNERS["qp"]
+    monkeypatch.setitem(PLANNERS, "qp", replace(spec, plan=lambda problem, opts: free.plan))
+    traj = eqplan.solve(paper, "qp", motion=False, max_rate=0.005)
+    assert traj.status is eqplan.Status.FAILED
+    assert "outside the rate limit" in traj.plan.message
+
+
+def test_a_coupled_row_is_linearised_against_the_previous_node():
+    """qp's limits take a coupled row's rows only with the previous node, and from the real one."""
+    p = make_problem(segments=3, joints=2)
+    dof = p.arm.dof
+
+    def of(problem, opts):
+        # |q - q_prev|^2 <= 0.01: a coupled row
+        return Constraint(
+            "step",
+            Kind.COUPLED_ROW,
+            lambda q, prev: ca.sumsqr(q - prev),
+            np.array([-np.inf]),
+            np.array([0.01]),
+            dof,
+            lambda a, s: np.zeros(len(a)),
+        )
+
+    import eqplan.constraints as constraints
+
+    old = constraints.BUILDERS
+    constraints.BUILDERS = [*old, of]
+    try:
+        limits = Limits(p, QPOptions())
+    finally:
+        constraints.BUILDERS = old
+    assert limits.couples and not limits.box_only
+    q, prev = np.full(dof, 0.02), np.full(dof, -0.01)
+    assert limits.inequalities(q) == (None, None)  # the first node: no previous one, no row
+    G, h = limits.inequalities(q, prev)
+    assert np.allclose(G, 2 * (q - prev)[None], atol=1e-15, rtol=0)
+    assert h == pytest.approx([0.01 - np.sum((q - prev) ** 2)], abs=1e-15)
