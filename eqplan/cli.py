@@ -21,10 +21,11 @@ from pathlib import Path
 from . import __version__
 from .errors import EqplanError
 from .interrupt import Terminated, install_handlers
+from .planners.registry import REGISTERED
 
 EXIT_OK, EXIT_PLAN, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
-#: The planners' names, for the parser (checked against the registry by the tests).
-PLANNER_NAMES = ("nlp", "qp", "rr")
+#: The planners' names, for the parser, from the registry (which imports no planner).
+PLANNER_NAMES = tuple(sorted(REGISTERED))
 
 
 #: Caps of ``eqplan workspace`` checked before anything is allocated: tip directions, targets (grid

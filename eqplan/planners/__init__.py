@@ -1,13 +1,14 @@
 """Planners: one call shape, one trajectory type.
 
 ``solve(problem, planner=NAME, **options)`` runs the planner ``NAME``
-(``rr``, ``qp`` or ``nlp``) with its options dataclass built from
+(``rr``, ``qp`` or ``nlp``: :data:`.registry.REGISTERED`) with its options dataclass built from
 ``options``, times it, and verifies the result on the 2*N*n-axis chain.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import logging
 import math
 import time
@@ -21,9 +22,7 @@ from ..errors import OptionsError
 from ..problem import Problem
 from ..verify import measure
 from .base import Plan, Status, Trajectory
-from .nlp import NLPOptions, plan_nlp, prepare_nlp
-from .qp import QPOptions, plan_qp, prepare_qp
-from .rr import RROptions, plan_rr, prepare_rr
+from .registry import REGISTERED
 
 log = logging.getLogger(__name__)
 
@@ -47,9 +46,18 @@ def register(spec: PlannerSpec) -> None:
     PLANNERS[spec.name] = spec
 
 
-register(PlannerSpec("rr", plan_rr, RROptions, "the paper's resolved-rate method (pseudo-inverse)", prepare_rr))
-register(PlannerSpec("qp", plan_qp, QPOptions, "QP differential IK, hardware box held exactly", prepare_qp))
-register(PlannerSpec("nlp", plan_nlp, NLPOptions, "whole-trajectory NLP (IPOPT), smoothest motion", prepare_nlp))
+for _entry in REGISTERED.values():  # the planners of :mod:`.registry`, loaded
+    _module = importlib.import_module(_entry.module, __name__)
+    register(
+        PlannerSpec(
+            _entry.name,
+            getattr(_module, _entry.plan),
+            getattr(_module, _entry.options),
+            _entry.summary,
+            getattr(_module, _entry.prepare, None),
+        )
+    )
+del _entry, _module
 
 
 def planner_options(planner: str, **options):
