@@ -32,8 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics.equivalent import compose, segment
-from .kinematics.rotations import NUMPY, qrotate
+from .kinematics.equivalent import joint_centre_points
+from .kinematics.rotations import NUMPY
 from .obstacles import KINDS, Obstacle, kind_of  # noqa: F401  (KINDS: re-exported)
 from .obstacles.geometry import point_segment, rpy_matrix, segment_segment  # noqa: F401  (re-exported)
 
@@ -53,27 +53,20 @@ class Scene:
 
 # ------------------------------------------------------------------ the body
 def joint_centres(arm, active) -> np.ndarray:
-    """(..., N n + 1, 3) joint centres of the equivalent arm in closed form for active angles (..., N, 2)."""
+    """(..., N n + 1, 3) joint centres of the equivalent arm in closed form for active angles (..., N, 2)
+    (:func:`eqplan.kinematics.equivalent.joint_centre_points`, the planners' formula in numpy)."""
     a = np.asarray(active, dtype=float)
-    n = arm.joints_per_segment
     pitch, yaw = a[..., 0], a[..., 1]
-    out = [np.zeros(a.shape[:-2] + (3,))]
-    base_q = (np.ones(a.shape[:-2]), *(np.zeros(a.shape[:-2]) for _ in range(3)))
-    base_p = tuple(np.zeros(a.shape[:-2]) for _ in range(3))
-    for i in range(arm.segments):
-        for j in range(1, n + 1):  # after j bends: the segment's closed form with j for n
-            _, p = segment(pitch[..., i], yaw[..., i], j, arm.link_lengths[i], NUMPY)
-            d = qrotate(base_q, p)
-            out.append(np.stack([base_p[k] + d[k] for k in range(3)], axis=-1))
-        base_q, base_p = _advance(base_q, base_p, pitch[..., i], yaw[..., i], n, arm.link_lengths[i])
-    return np.stack(out, axis=-2)
-
-
-def _advance(q, p, pitch, yaw, n, length):
-    """The frame after one more segment."""
-    qs, ps = segment(pitch, yaw, n, length, NUMPY)
-    frames = compose([((q[0], q[1], q[2], q[3]), p), (qs, ps)])
-    return frames[-1]
+    n = arm.segments
+    points = joint_centre_points(
+        [pitch[..., i] for i in range(n)],
+        [yaw[..., i] for i in range(n)],
+        arm.joints_per_segment,
+        arm.link_lengths,
+        NUMPY,
+    )
+    shape = a.shape[:-2]
+    return np.stack([np.stack([np.broadcast_to(v, shape) for v in c], axis=-1) for c in points], axis=-2)
 
 
 def chain_joint_centres(arm, active) -> np.ndarray:

@@ -13,27 +13,21 @@ import casadi as ca
 import numpy as np
 
 from .arm import Arm, shared
-from .equivalent import compose, segment
+from .equivalent import joint_centre_points
 from .evaluate import BatchFunction, FastFunction, compiled
-from .rotations import CASADI, qrotate
+from .rotations import CASADI
 
 #: Configurations per call of the compiled map of :meth:`BodyModel.centres` (dense checks of lines).
 MANY_CHUNK = 256
 
 
 def centres_sym(arm: Arm, q: ca.SX) -> ca.SX:
-    """(N n + 1) x 3 SX joint centres of the flat active vector ``q``."""
-    rows = [ca.SX.zeros(1, 3)]
-    frame_q, frame_p = (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
-    for i in range(arm.segments):
-        p, y = q[2 * i], q[2 * i + 1]
-        for j in range(1, arm.joints_per_segment + 1):
-            _, local = segment(p, y, j, arm.link_lengths[i], CASADI)
-            d = qrotate(frame_q, local)
-            rows.append(ca.horzcat(*(frame_p[k] + d[k] for k in range(3))))
-        whole = segment(p, y, arm.joints_per_segment, arm.link_lengths[i], CASADI)
-        frame_q, frame_p = compose([(frame_q, frame_p), whole])[-1]
-    return ca.vertcat(*rows)
+    """(N n + 1) x 3 SX joint centres of the flat active vector ``q`` (:func:`.equivalent.joint_centre_points`)."""
+    n = arm.segments
+    points = joint_centre_points(
+        [q[2 * i] for i in range(n)], [q[2 * i + 1] for i in range(n)], arm.joints_per_segment, arm.link_lengths, CASADI
+    )
+    return ca.vertcat(ca.SX.zeros(1, 3), *(ca.horzcat(*c) for c in points[1:]))
 
 
 class BodyModel:

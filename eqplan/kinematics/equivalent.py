@@ -123,3 +123,23 @@ def arm_frames(pitch, yaw, joints_per_segment: int, lengths, xp):
     lengths: N link lengths [m].
     """
     return compose(segment(pitch[i], yaw[i], joints_per_segment, lengths[i], xp) for i in range(len(lengths)))
+
+
+def joint_centre_points(pitch, yaw, joints_per_segment: int, lengths, xp):
+    """Every joint centre ``(x, y, z)``, base origin first (ARM.md section 7: the origin of the frame after
+    ``k`` subsegments), for the active angles: the position after ``j`` bends of a segment is the segment
+    end's closed form with ``j`` in place of ``n``, carried by the frames of the segments before it.
+
+    pitch, yaw: sequences of N active angles [rad] (scalars, arrays or SX); lengths: N link lengths [m].
+    The base origin is ``(0.0, 0.0, 0.0)`` (plain numbers, whatever the back-end).
+    """
+    out = [(0.0, 0.0, 0.0)]
+    frame_q, frame_p = (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+    for i, length in enumerate(lengths):
+        for j in range(1, joints_per_segment + 1):
+            _, local = segment(pitch[i], yaw[i], j, length, xp)
+            d = qrotate(frame_q, local)
+            out.append(tuple(frame_p[k] + d[k] for k in range(3)))
+        whole = segment(pitch[i], yaw[i], joints_per_segment, length, xp)
+        frame_q, frame_p = compose([(frame_q, frame_p), whole])[-1]
+    return out
