@@ -71,9 +71,9 @@ def write_json(name: str, data: dict) -> Path:
 
 def obstacle(table: dict):
     """One ``[[scene.obstacles]]`` table as an :class:`eqplan.scene.Obstacle`, through the problem file's own parser."""
-    from eqplan.problem import _obstacle
+    from eqplan.problem import obstacle_from_table
 
-    return _obstacle(None, table, 0)
+    return obstacle_from_table(table)
 
 
 def solved(traj) -> bool:

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 import eqplan
-from eqplan.problem import packaged_problem
+from eqplan.problem import packaged_problem, problem_from_dict
 
-from .conftest import PAPER
+from .conftest import PAPER, ROOT
 
 BASE = tomllib.loads(Path(PAPER).read_text())
 
@@ -239,3 +239,43 @@ def test_cli_bad_option(tmp_path):
     assert main(["solve", PAPER, "--out", str(tmp_path / "o"), "-o", "solver=nosuch"]) == 2
     assert main(["solve", PAPER, "--out", str(tmp_path / "o"), "-o", "bogus=1"]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def _key_paths(data, prefix=()):
+    """Every key of a parsed TOML document, as a path (array entries by index)."""
+    for k, v in data.items():
+        yield (*prefix, k)
+        if isinstance(v, dict):
+            yield from _key_paths(v, (*prefix, k))
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for i, entry in enumerate(v):
+                yield from _key_paths(entry, (*prefix, k, i))
+
+
+#: Values of a type no key of a problem file takes (a string is a name for some keys, a list a vector
+#: for others, a table a table: only these three are wrong for every key that is a number or a name).
+WRONG = [{"a": 1}, [["x"]], "not-a-value"]
+
+
+@pytest.mark.parametrize("name", ["clutter_arc", "paper_arc_statics", "window"])
+def test_every_key_refuses_a_wrong_type_naming_it(name):
+    """Each key of a shipped problem given a table, a list of lists of strings or a stray string: a
+    ProblemError whose key names it (its last part), never another exception."""
+    data = tomllib.loads((ROOT / "problems" / f"{name}.toml").read_text())
+    checked = 0
+    for path in _key_paths(data):
+        for wrong in WRONG:
+            d = copy.deepcopy(data)
+            t = d
+            for k in path[:-1]:
+                t = t[k]
+            original = t[path[-1]]
+            table = isinstance(original, dict)
+            if table or (isinstance(original, list) and original and isinstance(original[0], dict)):
+                continue  # a whole table: refused as the table (the cases above)
+            t[path[-1]] = wrong
+            with pytest.raises(eqplan.ProblemError) as info:
+                problem_from_dict(d, path="p.toml")
+            assert str(path[-1]) in info.value.key, (path, wrong, str(info.value))
+            checked += 1
+    assert checked > 30  # the walk reached the keys

@@ -3,7 +3,8 @@
 An obstacle is an :class:`Obstacle` record; what can be done with it depends
 on its kind, a :class:`ObstacleKind` registered in :data:`KINDS` by its module:
 
-* its keys in a problem file and their parsing (:meth:`ObstacleKind.parse`);
+* its table in a problem file (:attr:`ObstacleKind.schema`, a :class:`eqplan.schema.Table`) and the
+  obstacle built from it (:meth:`ObstacleKind.build`);
 * the verifier's exact distance from links, in numpy (:meth:`ObstacleKind.distance`);
 * the planners' CasADi pair kernel (:data:`eqplan.constraints.distance.KERNELS`)
   with its parameters (:meth:`ObstacleKind.kernel_params`);
@@ -54,16 +55,15 @@ class ObstacleKind:
 
     name: str
     """The ``kind`` key's value in a problem file."""
-    keys: frozenset[str]
-    """The keys of its table besides ``kind``."""
+    schema: type
+    """Its ``[[scene.obstacles]]`` table: a :class:`eqplan.schema.Table` with ``kind`` and its own keys."""
     kernel: str
     """The planners' pair kernel (:data:`eqplan.constraints.distance.KERNELS`)."""
     bounded: bool = True
     """Bounded: :meth:`bound` is a bounding sphere; unbounded (a halfspace): its plane."""
 
-    def parse(self, r, name: str) -> Obstacle:
-        """The obstacle of one ``[[scene.obstacles]]`` table, read with ``r`` (the problem reader: its
-        ``number``, ``vector``, ``get`` and ``fail`` name the file and the key ``name.key``)."""
+    def build(self, table, name: str) -> Obstacle:
+        """The obstacle of one validated table (an instance of :attr:`schema`), named ``name``."""
         raise NotImplementedError
 
     def distance(self, a: np.ndarray, b: np.ndarray, ob: Obstacle) -> np.ndarray:

@@ -3,10 +3,31 @@
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Annotated
 
+import numpy as np
+from pydantic import PlainValidator
+
+from ..schema import Table, check_vector, fail, vector
 from . import Obstacle, ObstacleKind, register
 from .geometry import GREY, rpy_matrix
+
+
+def _size(v):
+    size = check_vector(v)
+    if not min(size) > 0:
+        fail(f"expected three edge lengths > 0 m, found {list(size)}")
+    return size
+
+
+class BoxTable(Table):
+    kind: str
+    center: vector()
+    size: Annotated[tuple, PlainValidator(_size)]
+    """Full edge lengths [m] along the box's own axes."""
+    rpy_deg: vector() = (0.0, 0.0, 0.0)
+    """``Rz(yaw) Ry(pitch) Rx(roll)`` [deg]."""
+
 
 #: The eight corners of the unit cube about the origin, (8, 3) signs.
 _CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
@@ -37,18 +58,12 @@ def box_candidates(la: np.ndarray, ld: np.ndarray, h: np.ndarray) -> np.ndarray:
 
 class Box(ObstacleKind):
     name = "box"
-    keys = frozenset({"center", "size", "rpy_deg"})
+    schema = BoxTable
     kernel = "segment_box"
 
-    def parse(self, r, name):
-        size = r.vector("size")
-        if not np.all(size > 0):
-            r.fail("size", f"expected three edge lengths > 0 m, found {size.tolist()}")
-        given = r.get("rpy_deg", required=False)
-        rot = rpy_matrix(*np.radians(r.vector("rpy_deg"))) if given is not None else np.eye(3)
-        return Obstacle(
-            "box", center=tuple(r.vector("center")), size=tuple(size), rotation=tuple(map(tuple, rot)), name=name
-        )
+    def build(self, t, name):
+        rot = rpy_matrix(*np.radians(t.rpy_deg)) if t.given("rpy_deg") else np.eye(3)
+        return Obstacle("box", center=t.center, size=t.size, rotation=tuple(map(tuple, rot)), name=name)
 
     def distance(self, a, b, ob):
         rot = np.asarray(ob.rotation, dtype=float)

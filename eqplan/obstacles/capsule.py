@@ -4,18 +4,25 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..schema import Table, number, vector
 from . import Obstacle, ObstacleKind, register
 from .geometry import GREY, segment_segment, unit_sphere_grid
 
 
+class CapsuleTable(Table):
+    kind: str
+    a: vector()
+    b: vector()
+    radius: number(minimum=0.0)
+
+
 class Capsule(ObstacleKind):
     name = "capsule"
-    keys = frozenset({"a", "b", "radius"})
+    schema = CapsuleTable
     kernel = "segment_segment"
 
-    def parse(self, r, name):
-        a, b = tuple(r.vector("a")), tuple(r.vector("b"))
-        return Obstacle("capsule", a=a, b=b, radius=r.number("radius", minimum=0.0), name=name)
+    def build(self, t, name):
+        return Obstacle("capsule", a=t.a, b=t.b, radius=t.radius, name=name)
 
     def distance(self, a, b, ob):
         pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)

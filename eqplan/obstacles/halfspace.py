@@ -6,18 +6,24 @@ from __future__ import annotations
 import numpy as np
 
 from ..kinematics.directions import unit_vector
+from ..schema import Table, vector
 from . import Obstacle, ObstacleKind, register
+
+
+class HalfspaceTable(Table):
+    kind: str
+    point: vector()
+    normal: vector(nonzero=True)
 
 
 class Halfspace(ObstacleKind):
     name = "halfspace"
-    keys = frozenset({"point", "normal"})
+    schema = HalfspaceTable
     kernel = "segment_halfspace"
     bounded = False
 
-    def parse(self, r, name):
-        normal = tuple(unit_vector(r.vector("normal", nonzero=True)))
-        return Obstacle("halfspace", center=tuple(r.vector("point")), normal=normal, name=name)
+    def build(self, t, name):
+        return Obstacle("halfspace", center=t.point, normal=tuple(unit_vector(np.array(t.normal))), name=name)
 
     def distance(self, a, b, ob):
         n, p = np.asarray(ob.normal), np.asarray(ob.center)

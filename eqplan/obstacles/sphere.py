@@ -4,17 +4,24 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..schema import Table, number, vector
 from . import Obstacle, ObstacleKind, register
 from .geometry import GREY, point_segment, unit_sphere_grid
 
 
+class SphereTable(Table):
+    kind: str
+    center: vector()
+    radius: number(minimum=0.0)
+
+
 class Sphere(ObstacleKind):
     name = "sphere"
-    keys = frozenset({"center", "radius"})
+    schema = SphereTable
     kernel = "segment_segment"  # the centre as a segment of no length
 
-    def parse(self, r, name):
-        return Obstacle("sphere", center=tuple(r.vector("center")), radius=r.number("radius", minimum=0.0), name=name)
+    def build(self, t, name):
+        return Obstacle("sphere", center=t.center, radius=t.radius, name=name)
 
     def distance(self, a, b, ob):
         return np.maximum(point_segment(np.asarray(ob.center), a, b) - ob.radius, 0.0)
