@@ -20,8 +20,8 @@ from pathlib import Path
 
 from . import __version__
 from .errors import EqplanError
-from .interrupt import Terminated, install_handlers
-from .planners.registry import REGISTERED
+from .interrupt import Terminated, install_handlers, settle
+from .planner_registry import REGISTERED
 
 EXIT_OK, EXIT_PLAN, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
 #: The planners' names, for the parser, from the registry (which imports no planner).
@@ -696,9 +696,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"eqplan: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_INPUT
     except Terminated:
+        settle()
         print("eqplan: terminated", file=sys.stderr)
         return EXIT_TERMINATED
     except KeyboardInterrupt:
+        settle()
         print("eqplan: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
 

@@ -31,6 +31,14 @@ def _handler(signum, frame):
     raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
 
+def settle() -> None:
+    """Ignore every later SIGINT and SIGTERM: the run is ending after the first one (a second Ctrl-C
+    during the last words or the interpreter's exit would otherwise raise where nothing catches it)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def install_handlers() -> None:
     """SIGINT -> KeyboardInterrupt and SIGTERM -> :class:`Terminated`, both counted (main thread only)."""
     signal.signal(signal.SIGINT, _handler)

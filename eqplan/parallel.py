@@ -19,8 +19,12 @@ chunk ran.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import signal
+import threading
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -93,14 +97,15 @@ def run_chunks(
     if quiet.getEffectiveLevel() < logging.ERROR and not log.isEnabledFor(logging.DEBUG):
         quiet.setLevel(logging.CRITICAL)
     if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",  # any free port: never a clash with another run
-            silence_logs=logging.ERROR,
-            env=WORKER_ENV,  # passed on to each worker's nanny
-        )
+        with _children_ignore_interrupts():
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",  # any free port: never a clash with another run
+                silence_logs=logging.ERROR,
+                env=WORKER_ENV,  # passed on to each worker's nanny
+            )
         client = Client(cluster)
     else:
         check_scheduler(scheduler)
@@ -118,10 +123,32 @@ def run_chunks(
             cluster.close()
 
 
+@contextlib.contextmanager
+def _children_ignore_interrupts():
+    """SIGINT ignored while the local workers start, so that they start ignoring it.
+
+    A Ctrl-C at a terminal reaches every process of its group: the workers would each die with a
+    ``KeyboardInterrupt`` trace (asyncio's), while this process ends the run itself, closing the
+    cluster.  An ignored signal stays ignored in a child process (across ``exec``), and Python and
+    asyncio then install no handler of their own.  Main thread only; a Ctrl-C during these few
+    seconds of start-up is ignored too.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _map(client, fn, chunks, on_done, retries) -> list[Any]:
     from distributed import as_completed
 
-    futures = client.map(fn, list(chunks), pure=False, retries=retries)
+    with warnings.catch_warnings():  # the chunks are the data (points and seeds): a large graph on purpose
+        warnings.filterwarnings("ignore", message="Sending large graph", category=UserWarning)
+        futures = client.map(fn, list(chunks), pure=False, retries=retries)
     index = {f.key: i for i, f in enumerate(futures)}
     out: list[Any] = [None] * len(futures)
     for fut in as_completed(futures):

@@ -13,6 +13,7 @@ work is done on it.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -216,4 +217,42 @@ def read_result_folder(folder, need_motion: bool = False) -> ResultFolder:
         _fail(csv_path, f"{len(active)} rows, the problem has {problem.targets.nodes} nodes")
     _finite_within(csv_path, "angles", active, MAX_ANGLE_RAD, "rad")
     motion = read_motion(motion_path, n) if motion_path.is_file() else None
+    check_manifest(folder)  # after the values: a damaged file is named by what is wrong in it
     return ResultFolder(folder, problem, summary, active, cols, motion)
+
+
+def check_manifest(folder: Path) -> set[str]:
+    """The result files that ``folder``'s manifest lists, each checked against its size and SHA-256:
+    a folder whose files are not all from one run (an interrupted write, a file edited or replaced
+    by hand) is a :class:`ResultFolderError`; so is a result file that the manifest does not list."""
+    from .results import MANIFEST, RESULT_FILES
+
+    path = folder / MANIFEST
+    if not path.is_file():
+        _fail(
+            path,
+            "not found: the folder was written by an interrupted run or by an eqplan without manifests; solve again",
+        )
+    if path.stat().st_size > 1 << 20:
+        _fail(path, "too large for a manifest")
+    try:
+        files = json.loads(path.read_text(encoding="utf-8"))["files"]
+        listed = {str(name): (int(v["bytes"]), str(v["sha256"])) for name, v in files.items()}
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        _fail(path, f"unreadable ({exc})")
+    for name, (size, digest) in listed.items():
+        if name not in RESULT_FILES:
+            _fail(path, f"lists {name!r}; expected only {', '.join(RESULT_FILES)}")
+        f = folder / name
+        if not f.is_file() or f.stat().st_size != size:
+            _fail(f, f"not the file of this folder's manifest (expected {size} bytes): the result is mixed")
+        h = hashlib.sha256()
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+        if h.hexdigest() != digest:
+            _fail(f, "not the file of this folder's manifest (its SHA-256 differs): the result is mixed")
+    for name in RESULT_FILES:
+        if name not in listed and (folder / name).exists():
+            _fail(folder / name, "not part of this folder's result (its manifest does not list it)")
+    return set(listed)

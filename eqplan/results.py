@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import json
 import math
@@ -134,23 +135,61 @@ def _default_mode() -> int:
     return 0o666 & ~mask
 
 
+#: The manifest of a result folder, written last: the name, size and SHA-256 of every file of the run.
+MANIFEST = "manifest.json"
+#: The files of one result (ARM.md section 5 and 8); a new result replaces all of them, and a folder's
+#: files that its manifest does not list are not part of its result.
+RESULT_FILES = ("trajectory.csv", "summary.json", "motion.csv")
+
+
+def manifest_text(files: dict[str, bytes]) -> str:
+    """The manifest of a folder's result files ``{name: bytes}``."""
+    from . import __version__
+
+    listed = {name: {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()} for name, data in files.items()}
+    return to_json({"written_by": f"eqplan {__version__}", "files": listed})
+
+
 def write_atomically(files: dict[Path, str | bytes]) -> None:
-    """Write every ``path: text or bytes`` to a temporary file beside it, then rename all into place."""
-    temps = []
+    """Write every ``path: text or bytes`` to a temporary file beside it, then rename all into place.
+
+    A folder that gets a ``trajectory.csv`` is a result folder: it also gets a :data:`MANIFEST` of its
+    files, and its result is replaced as a whole.  While SIGINT and SIGTERM are held, the old manifest
+    is removed first, the files are renamed into place, the old result files that the new result does
+    not have (a ``motion.csv``) are removed, and the new manifest is renamed into place last.  Only a
+    process killed outright (SIGKILL, power) can leave a mix, and that folder then has no manifest or
+    one that does not match its files: :func:`eqplan.result_folder.read_result_folder` refuses it.
+    """
+    data = {Path(p): (c.encode("utf-8") if isinstance(c, str) else c) for p, c in files.items()}
+    folders = {p.parent for p in data if p.name == "trajectory.csv"}
+    manifests = {}
+    for folder in folders:
+        own = {p.name: b for p, b in data.items() if p.parent == folder and p.name in RESULT_FILES}
+        manifests[folder / MANIFEST] = manifest_text(own).encode("utf-8")
+    temps, last = [], []
     try:
-        for path, content in files.items():
+        for path, content in [*data.items(), *manifests.items()]:
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-            temps.append((tmp, path))
-            data = content.encode("utf-8") if isinstance(content, str) else content
+            (last if path in manifests else temps).append((tmp, path))
             with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
+                fh.write(content)
             os.chmod(tmp, _default_mode())  # mkstemp makes files private
         with deferred():  # all renamed, or none: a Ctrl-C waits for the last rename
+            for folder in folders:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(folder / MANIFEST)
             for tmp, path in temps:
                 os.replace(tmp, path)
+            for folder in folders:
+                for name in RESULT_FILES:
+                    if folder / name not in data:
+                        with contextlib.suppress(FileNotFoundError):
+                            os.unlink(folder / name)
+            for tmp, path in last:
+                os.replace(tmp, path)
     finally:
-        for tmp, _ in temps:
+        for tmp, _ in temps + last:
             if os.path.exists(tmp):
                 os.unlink(tmp)
 

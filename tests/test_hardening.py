@@ -418,3 +418,66 @@ def test_library_reraises_an_interrupt_ipopt_swallowed():
             eqplan.solve(problem, "nlp", init="start")
     finally:
         timer.cancel()
+
+
+def test_the_command_line_installs_its_handlers_before_the_heavy_imports():
+    """``eqplan.cli`` imports no model code (CasADi, numpy): a Ctrl-C during start-up meets its handlers."""
+    code = "import sys, eqplan.cli; print(sorted({'casadi', 'numpy', 'eqplan.planners'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def _child_sigint(queue):
+    queue.put(str(signal.getsignal(signal.SIGINT)))
+
+
+def test_local_workers_start_ignoring_ctrl_c():
+    """A worker started as the local cluster starts its workers (a spawned process) ignores SIGINT, so a
+    Ctrl-C at the terminal (sent to the whole process group) leaves this process to end the run; the
+    handler here is back afterwards."""
+    import multiprocessing
+
+    from eqplan.parallel import _children_ignore_interrupts
+
+    before = signal.getsignal(signal.SIGINT)
+    ctx = multiprocessing.get_context("spawn")
+    queue = ctx.Queue()
+    with _children_ignore_interrupts():
+        child = ctx.Process(target=_child_sigint, args=(queue,))
+        child.start()
+    got = queue.get(timeout=60)
+    child.join(timeout=60)
+    assert got == str(signal.SIG_IGN)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_result_folder_is_replaced_as_a_whole(tmp_path, paper):
+    """A new result replaces every file of the old one (a motion.csv it does not have is removed) and its
+    manifest lists exactly its files; a folder whose files are not all from one run is refused."""
+    from eqplan.result_folder import ResultFolderError, read_result_folder
+    from eqplan.results import write_results
+
+    out, other = tmp_path / "out", tmp_path / "other"
+    with_motion = eqplan.solve(paper, "qp")
+    write_results(with_motion, out)
+    assert {p.name for p in out.iterdir()} == {"trajectory.csv", "summary.json", "motion.csv", "manifest.json"}
+    assert read_result_folder(out).motion is not None
+    without = eqplan.solve(paper, "qp", motion=False)
+    write_results(without, out)
+    assert {p.name for p in out.iterdir()} == {"trajectory.csv", "summary.json", "manifest.json"}
+    assert read_result_folder(out).motion is None
+    listed = json.loads((out / "manifest.json").read_text())["files"]
+    assert set(listed) == {"trajectory.csv", "summary.json"}
+    # a mix: another run's trajectory (the same problem, another planner) or motion in this folder
+    write_results(eqplan.solve(paper, "nlp"), other)
+    (out / "trajectory.csv").write_bytes((other / "trajectory.csv").read_bytes())
+    with pytest.raises(ResultFolderError, match="trajectory.csv: not the file of this folder's manifest"):
+        read_result_folder(out)
+    write_results(without, out)
+    (out / "motion.csv").write_bytes((other / "motion.csv").read_bytes())
+    with pytest.raises(ResultFolderError, match="motion.csv: not part of this folder's result"):
+        read_result_folder(out)
+    (out / "motion.csv").unlink()
+    (out / "manifest.json").unlink()  # an interrupted write, or an eqplan without manifests
+    with pytest.raises(ResultFolderError, match="manifest.json: not found"):
+        read_result_folder(out)

@@ -180,7 +180,12 @@ def test_batch_reports_each_problem_and_exits_1_when_one_misses(tmp_path, capsys
     report = json.loads((out / "batch.json").read_text())["results"]
     assert [r["status"] for r in report] == ["ok", "unreachable", "ok"]
     for name in ("good", "far", "paper_arc"):
-        assert {p.name for p in (out / name / "qp").iterdir()} == {"trajectory.csv", "summary.json", "motion.csv"}
+        assert {p.name for p in (out / name / "qp").iterdir()} == {
+            "trajectory.csv",
+            "summary.json",
+            "motion.csv",
+            "manifest.json",
+        }
     text = capsys.readouterr().out
     assert "far: unreachable" in text
     # a bad file: exit 2 before any work

@@ -1,7 +1,7 @@
 """Planners: one call shape, one trajectory type.
 
 ``solve(problem, planner=NAME, **options)`` runs the planner ``NAME``
-(``rr``, ``qp`` or ``nlp``: :data:`.registry.REGISTERED`) with its options dataclass built from
+(``rr``, ``qp`` or ``nlp``: :data:`eqplan.planner_registry.REGISTERED`) with its options dataclass built from
 ``options``, times it, and verifies the result on the 2*N*n-axis chain.
 """
 
@@ -19,10 +19,10 @@ import numpy as np
 
 from ..constraints import node_constraints
 from ..errors import OptionsError
+from ..planner_registry import REGISTERED
 from ..problem import Problem
 from ..verify import measure
 from .base import Plan, Status, Trajectory
-from .registry import REGISTERED
 
 log = logging.getLogger(__name__)
 

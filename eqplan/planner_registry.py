@@ -1,7 +1,8 @@
 """The planners' registry: every planner by name, where it lives and what it is, without importing it.
 
 The command line reads its ``--planner`` choices from :data:`REGISTERED`
-(cheap: no model is built to print a usage error); :mod:`eqplan.planners`
+(cheap: this module imports nothing, so that the command line installs its
+signal handlers before the heavy imports); :mod:`eqplan.planners`
 loads each entry into a :class:`~eqplan.planners.PlannerSpec` (its plan
 function, options dataclass and set-up).  A new planner is a module with a
 ``plan_<name>(problem, opts)``, an options dataclass and an optional
