@@ -4,6 +4,8 @@
 * :class:`ProblemError` (in :mod:`eqplan.problem`): a problem file that cannot be used.
 * :class:`OptionsError`: a planner option (or a command-line value) out of its range or of the wrong type.
 * :class:`InputError`: any other value given to the Python API that cannot be used.
+* :class:`CompileError`: the C compiler is missing or failed (the models then run in CasADi's
+  virtual machine, with a log line: callers see it only where they ask for compiled code).
 
 The input errors are also :class:`ValueError`, as they were before the root existed.
 """
@@ -29,3 +31,7 @@ class OptionsError(EqplanError, ValueError):
     def __init__(self, option: str, value, expected: str, message: str | None = None):
         self.option, self.value = option, value
         super().__init__(message or f"option {option}={value!r}: expected {expected}")
+
+
+class CompileError(EqplanError, RuntimeError):
+    """No C compiler, or the compiler failed on generated code: the message says which and its output."""

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from ..errors import InputError
 from ..kinematics.evaluate import FastFunction, compiled
 
 
@@ -90,13 +91,13 @@ class Constraint:
     def symbolic(self, q, q_prev=None):
         """``g`` of symbols (SX or MX) ``q`` and ``q_prev``."""
         if self.kind.coupled and q_prev is None:
-            raise ValueError(f"the {self.kind.value} constraint {self.name!r} needs the previous node")
+            raise InputError(f"the {self.kind.value} constraint {self.name!r} needs the previous node")
         return self.expression(q, q_prev if q_prev is not None else ca.DM.zeros(self.dof))
 
     def bounds(self, q_prev=None) -> tuple[np.ndarray, np.ndarray]:
         """A bound's bounds on ``q`` itself (a coupled bound's shifted by the previous node ``q_prev``)."""
         if not self.kind.bound:
-            raise ValueError(f"{self.name!r} is a {self.kind.value}, not a bound")
+            raise InputError(f"{self.name!r} is a {self.kind.value}, not a bound")
         if not self.kind.coupled:
             return self.lower, self.upper
         shift = np.asarray(q_prev, dtype=float)
@@ -116,7 +117,7 @@ class Constraint:
     def rows(self, q, q_prev=None) -> tuple[np.ndarray, np.ndarray]:
         """``(G, h)`` with ``G dq <= h``: the constraint linearised at ``q`` (both sides where finite)."""
         if self.kind.coupled and q_prev is None:
-            raise ValueError(f"the {self.kind.value} constraint {self.name!r} needs the previous node")
+            raise InputError(f"the {self.kind.value} constraint {self.name!r} needs the previous node")
         qp = np.zeros(self.dof) if q_prev is None else q_prev
         g, jac = self._linear()(np.asarray(q, dtype=float), np.asarray(qp, dtype=float))
         m = len(self.lower)

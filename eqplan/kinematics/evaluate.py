@@ -44,6 +44,7 @@ import threading
 import casadi as ca
 import numpy as np
 
+from ..errors import CompileError
 from . import disk_cache
 
 log = logging.getLogger(__name__)
@@ -124,7 +125,7 @@ def compile_library(name: str, sources: list[str], flags: list[str], link: list[
     """
     cc = _compiler()
     if cc is None:
-        raise RuntimeError("no C compiler found (set CC, or install gcc or clang)")
+        raise CompileError("no C compiler found (set CC, or install gcc or clang)")
     texts = []
     for path in sources:
         with open(path, encoding="utf-8") as fh:
@@ -175,7 +176,7 @@ def _run_compiler(cc: str, arguments: list[str], work: str) -> None:
             env=env,
         )
     except OSError as exc:
-        raise RuntimeError(f"cannot run the C compiler {cc}: {exc}") from exc
+        raise CompileError(f"cannot run the C compiler {cc}: {exc}") from exc
     try:
         _, err = proc.communicate()
     except BaseException:  # Ctrl-C: the compiler got it too; let it clean up, then make sure it is gone
@@ -188,7 +189,7 @@ def _run_compiler(cc: str, arguments: list[str], work: str) -> None:
     if proc.returncode in (-signal.SIGINT, -signal.SIGTERM):
         raise KeyboardInterrupt
     if proc.returncode != 0:
-        raise RuntimeError(f"{cc} failed ({proc.returncode}): {err.strip()[-500:]}")
+        raise CompileError(f"{cc} failed ({proc.returncode}): {err.strip()[-500:]}")
 
 
 @contextlib.contextmanager
