@@ -32,9 +32,18 @@ log = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("nodeloop.c")
 #: Compiler flags of the loop (its model included): the hot path of the free arc.
 FLAGS = ["-O2"]
-_P_DOUBLE = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-_P_INT = np.ctypeslib.ndpointer(dtype=np.intc, flags="C_CONTIGUOUS")
-_P_CHAR = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
+# Arrays go to C as addresses (``ctypes.c_void_p``), each checked by :func:`_ptr`: numpy's ``ndpointer``
+# argument types cost about 30 us per array per call (its ``data_as``), more than a node's C work.
+_P_DOUBLE = _P_INT = _P_CHAR = ctypes.c_void_p
+_KINDS = {"d": np.float64, "i": np.intc, "c": np.uint8}
+
+
+def _ptr(a: np.ndarray, kind: str) -> int:
+    """The address of the C-contiguous array ``a`` of the C type ``kind`` (``d`` double, ``i`` int,
+    ``c`` unsigned char), checked: the C code reads it as such."""
+    if a.dtype != _KINDS[kind] or not a.flags.c_contiguous:
+        raise TypeError(f"the compiled loop needs a C-contiguous {np.dtype(_KINDS[kind])} array, got {a.dtype}")
+    return a.ctypes.data
 
 
 def _casadi_folder() -> Path:
@@ -71,13 +80,15 @@ class CompiledLoop:
         ``(q, converged, iterations, pos_err, dir_err)``; the box QPs solved are added to ``solves``."""
         q = np.array(q, dtype=float)
         iters, errors = np.zeros(1, dtype=np.intc), np.zeros(2)
+        p_t, a_t = np.ascontiguousarray(p_t, dtype=float), np.ascontiguousarray(a_t, dtype=float)
+        lb, ub = np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float)
         ok = self._converge(
             self.dof,
-            q,
-            np.ascontiguousarray(p_t, dtype=float),
-            np.ascontiguousarray(a_t, dtype=float),
-            np.ascontiguousarray(lb, dtype=float),
-            np.ascontiguousarray(ub, dtype=float),
+            _ptr(q, "d"),
+            _ptr(p_t, "d"),
+            _ptr(a_t, "d"),
+            _ptr(lb, "d"),
+            _ptr(ub, "d"),
             pos_tol,
             dir_tol,
             max_iter,
@@ -85,9 +96,9 @@ class CompiledLoop:
             opts.max_step,
             limits["max_damping"],
             limits["slow_damping"],
-            iters,
-            errors,
-            solves,
+            _ptr(iters, "i"),
+            _ptr(errors, "d"),
+            _ptr(solves, "i"),
         )
         if ok < 0:
             raise MemoryError("the compiled node loop could not allocate its work space")
@@ -97,15 +108,16 @@ class CompiledLoop:
         """Plan nodes from ``k0`` on in C; returns the node the Python loop goes on with (``nodes`` when
         all are done).  ``state`` holds the targets, the outputs and the last node and history."""
         s = state
+        lb, ub = np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float)
         k = self._run(
             self.dof,
             s.nodes,
             k0,
-            s.positions,
-            s.directions,
-            s.refused,
-            np.ascontiguousarray(lb, dtype=float),
-            np.ascontiguousarray(ub, dtype=float),
+            _ptr(s.positions, "d"),
+            _ptr(s.directions, "d"),
+            _ptr(s.refused, "c"),
+            _ptr(lb, "d"),
+            _ptr(ub, "d"),
             tol["pos_tol"],
             tol["dir_tol"],
             opts.max_iter,
@@ -114,14 +126,14 @@ class CompiledLoop:
             limits["max_damping"],
             limits["slow_damping"],
             s.degree,
-            s.q,
-            s.hist_k,
-            s.hist_q,
-            s.hist_len,
-            s.out,
-            s.iters,
-            s.errors,
-            s.solves,
+            _ptr(s.q, "d"),
+            _ptr(s.hist_k, "i"),
+            _ptr(s.hist_q, "d"),
+            _ptr(s.hist_len, "i"),
+            _ptr(s.out, "d"),
+            _ptr(s.iters, "i"),
+            _ptr(s.errors, "d"),
+            _ptr(s.solves, "i"),
         )
         if k < 0:
             raise MemoryError("the compiled node loop could not allocate its work space")

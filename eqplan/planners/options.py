@@ -10,6 +10,7 @@ Each failure is an :class:`eqplan.errors.OptionsError` naming the option.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import numbers
 import typing
@@ -26,8 +27,10 @@ def _base(hint):
     return kinds[0], len(kinds) < len(args)
 
 
+@functools.cache
 def field_kinds(cls) -> dict[str, tuple[type, bool]]:
-    """``{name: (type, allows_none)}`` of an options dataclass."""
+    """``{name: (type, allows_none)}`` of an options dataclass (once per class: resolving the hints
+    costs a third of a millisecond)."""
     hints = typing.get_type_hints(cls)
     return {f.name: _base(hints[f.name]) for f in dataclasses.fields(cls)}
 
