@@ -7,6 +7,7 @@ configuration with 2 cm of clearance and a straight-line-then-slide approach exi
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -93,6 +94,9 @@ def test_a_sealed_box_is_unreachable_and_named(tmp_path):
         summary = (tmp_path / planner / "summary.json").read_text()
         assert '"status": "unreachable"' in summary
     assert "scene.obstacles[" in (tmp_path / "qp" / "summary.json").read_text()
+    # nlp tried its other qp seed (the posture pull) before giving up on the node
+    retries = json.loads((tmp_path / "nlp" / "summary.json").read_text())["seed_retries"]
+    assert [r["seed"] for r in retries] == ["qp-posture"] and retries[0]["missed"] == [0]
 
 
 def _solver(kind: str, seed: int):

@@ -335,13 +335,36 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
     guesses: dict[str, np.ndarray] = {}
     out_of_reach = set(refused)
     seed = None
+    retries: list[dict] = []  # the other qp seeds tried when the first missed nodes
     if seeds[0] != "start":  # the first seed also tells which nodes no local search reached
         seed = _qp_seed(problem, opts, seeds[0])
         guesses[seeds[0]] = seed.active.reshape(nodes, -1)
+        missed = set(seed.unreachable_nodes) - set(refused)
+        # a seed that misses nodes the reach bounds allow: the other qp seeds in turn (another search,
+        # with the posture pull), IPOPT then from the one that reaches the most
+        for other in [g for g in seeds[1:] if g != "start"] if missed else []:
+            again = _qp_seed(problem, opts, other)
+            guesses[other] = again.active.reshape(nodes, -1)
+            still = set(again.unreachable_nodes) - set(refused)
+            retries.append({"seed": other, "missed_before": sorted(missed), "missed": sorted(still)})
+            log.info(
+                "nlp: the %s seed missed nodes %s, the %s seed misses %s",
+                seeds[0],
+                sorted(missed),
+                other,
+                sorted(still),
+            )
+            if len(still) < len(missed):
+                seeds = [other] + [g for g in seeds if g != other]
+                seed, missed = again, still
+            if not missed:
+                break
         out_of_reach |= set(seed.unreachable_nodes)
     keep = [k for k in range(nodes) if k not in out_of_reach]
     base = guesses[seeds[0]] if guesses else np.tile(problem.start.reshape(1, -1), (nodes, 1))
     info: dict = {"refused_nodes": {str(k): v for k, v in sorted(refused.items())}}
+    if retries:
+        info["seed_retries"] = retries
     if not keep:
         plan = Plan(base.reshape(nodes, -1, 2).copy(), Status.UNREACHABLE, "", info={"options": asdict(opts)})
     else:
@@ -360,7 +383,8 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
     if out_of_reach:
         missed = sorted(out_of_reach | set(plan.unreachable_nodes))
         first = missed[0]
-        why = refused.get(first, "the qp seed found no configuration within the limits")
+        tried = " and ".join([opts.init] + [r["seed"] for r in retries])
+        why = refused.get(first, f"the {tried} seed{'s' if retries else ''} found no configuration within the limits")
         body = _scene_body(problem, opts)
         if first not in refused and body is not None and seed is not None:
             near = body.minimum(seed.active[first].reshape(-1))  # where the seed's search ended
