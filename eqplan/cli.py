@@ -705,5 +705,24 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def run() -> None:
+    """The ``eqplan`` command: :func:`main`, then exit with its code.
+
+    An interrupted run exits with 130 or 143 itself (after the exit handlers): a Ctrl-C that arrived
+    while an extension module ran Python code of its own during its import (CasADi's) leaves CPython
+    marked as ended by an unhandled ``KeyboardInterrupt``, and it would kill itself with SIGINT at exit
+    although :func:`main` handled it.
+    """
+    code = main()
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        import atexit
+
+        atexit._run_exitfuncs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -67,6 +67,50 @@ def interruptible():
         raise Terminated if _received[-1] == signal.SIGTERM else KeyboardInterrupt
 
 
+class Polled:
+    """The SIGINT and SIGTERM received in a :func:`polled` block; :meth:`check` raises the last one."""
+
+    def __init__(self):
+        self.signals: list[int] = []
+
+    def check(self) -> None:
+        """Raise :class:`Terminated` or :class:`KeyboardInterrupt` for a signal received, at this safe point."""
+        if self.signals:
+            raise Terminated if self.signals[-1] == signal.SIGTERM else KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def polled():
+    """SIGINT (and, under the command line's handlers, SIGTERM) only recorded while the block runs; the
+    block raises them at points it chooses (:meth:`Polled.check`).
+
+    For code that waits on other threads or processes (a Dask cluster): raised from a signal handler,
+    a ``KeyboardInterrupt`` lands wherever the main thread is, a garbage-collection callback or a
+    ``__del__`` included, where it is printed as "Exception ignored" and lost.  Main thread only, and
+    only where the handlers are Python's default or :func:`install_handlers`' (elsewhere the block runs
+    as it is, and ``check`` raises nothing).
+    """
+    poll = Polled()
+    if threading.current_thread() is not threading.main_thread():
+        yield poll
+        return
+
+    def record(signum, frame):
+        _received.append(signum)
+        poll.signals.append(signum)
+
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    ours = {signal.SIGINT: (signal.default_int_handler, _handler), signal.SIGTERM: (_handler,)}
+    taken = [sig for sig, h in previous.items() if h in ours[sig]]
+    for sig in taken:
+        signal.signal(sig, record)
+    try:
+        yield poll
+    finally:
+        for sig in taken:
+            signal.signal(sig, previous[sig])
+
+
 @contextlib.contextmanager
 def deferred():
     """Hold SIGINT and SIGTERM while the block runs (a few renames that must happen together).

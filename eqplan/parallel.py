@@ -24,11 +24,13 @@ import logging
 import os
 import signal
 import threading
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from .errors import EqplanError
+from .interrupt import polled
 
 log = logging.getLogger(__name__)
 
@@ -96,31 +98,66 @@ def run_chunks(
     quiet = logging.getLogger("distributed")
     if quiet.getEffectiveLevel() < logging.ERROR and not log.isEnabledFor(logging.DEBUG):
         quiet.setLevel(logging.CRITICAL)
-    if scheduler is None:
-        with _children_ignore_interrupts():
-            cluster = LocalCluster(
-                n_workers=workers,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":0",  # any free port: never a clash with another run
-                silence_logs=logging.ERROR,
-                env=WORKER_ENV,  # passed on to each worker's nanny
-            )
-        client = Client(cluster)
-    else:
-        check_scheduler(scheduler)
+    client = None
+    with polled() as poll:  # a Ctrl-C is raised here, between waits, never inside Dask's callbacks
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-        except Exception as exc:  # refused, unreachable, no answer in time, or not a Dask scheduler at all
-            raise SchedulerError(
-                f"--scheduler {scheduler}: cannot connect to a Dask scheduler there within {CONNECT_TIMEOUT:g} s: {exc}"
-            ) from exc
-    try:
-        return _map(client, fn, chunks, on_done, retries)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+            if scheduler is None:
+                with _children_ignore_interrupts():  # only until the worker processes exist
+                    cluster = LocalCluster(
+                        n_workers=0,
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=":0",  # any free port: never a clash with another run
+                        silence_logs=logging.ERROR,
+                        env=WORKER_ENV,  # passed on to each worker's nanny
+                    )
+                    cluster.scale(workers)
+                    _wait_spawned(workers)
+                poll.check()
+                client = Client(cluster)
+                _wait_workers(client, workers, poll)
+            else:
+                check_scheduler(scheduler)
+                try:
+                    client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+                except Exception as exc:  # refused, unreachable, no answer in time, or not a Dask scheduler
+                    raise SchedulerError(
+                        f"--scheduler {scheduler}: cannot connect to a Dask scheduler there within "
+                        f"{CONNECT_TIMEOUT:g} s: {exc}"
+                    ) from exc
+            return _map(client, fn, chunks, on_done, retries, poll.check)
+        finally:  # a second Ctrl-C meanwhile is only recorded
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+#: How often a wait on the cluster looks for a Ctrl-C [s].
+POLL = 0.1
+
+
+def _wait_workers(client, count: int, poll) -> None:
+    """Until ``count`` workers are up, looking for a Ctrl-C every :data:`POLL` seconds."""
+    while True:
+        try:
+            client.wait_for_workers(count, timeout=POLL)
+            return
+        except TimeoutError:
+            poll.check()
+
+
+#: Longest wait for the local workers' processes to be spawned [s] (they start within a second here).
+SPAWN_TIMEOUT = 60.0
+
+
+def _wait_spawned(count: int) -> None:
+    """Until ``count`` worker processes of this process exist (spawned by the nannies in the background)."""
+    import multiprocessing
+
+    deadline = time.monotonic() + SPAWN_TIMEOUT
+    while len(multiprocessing.active_children()) < count and time.monotonic() < deadline:
+        time.sleep(0.01)
 
 
 @contextlib.contextmanager
@@ -130,8 +167,10 @@ def _children_ignore_interrupts():
     A Ctrl-C at a terminal reaches every process of its group: the workers would each die with a
     ``KeyboardInterrupt`` trace (asyncio's), while this process ends the run itself, closing the
     cluster.  An ignored signal stays ignored in a child process (across ``exec``), and Python and
-    asyncio then install no handler of their own.  Main thread only; a Ctrl-C during these few
-    seconds of start-up is ignored too.
+    asyncio then install no handler of their own.  (A blocked signal would be held for this process
+    instead of lost, but the workers were measured to start with it unblocked.)  It is held only while
+    the worker processes are spawned (:func:`_wait_spawned`), a fraction of a second: a Ctrl-C then is
+    lost, and one while they start up is this process's.  Main thread only.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -143,17 +182,26 @@ def _children_ignore_interrupts():
         signal.signal(signal.SIGINT, previous)
 
 
-def _map(client, fn, chunks, on_done, retries) -> list[Any]:
-    from distributed import as_completed
+def _map(client, fn, chunks, on_done, retries, check=lambda: None) -> list[Any]:
+    """Every chunk through ``fn`` on the cluster, in order; ``check()`` between waits of :data:`POLL` s."""
+    from distributed import wait
 
     with warnings.catch_warnings():  # the chunks are the data (points and seeds): a large graph on purpose
         warnings.filterwarnings("ignore", message="Sending large graph", category=UserWarning)
         futures = client.map(fn, list(chunks), pure=False, retries=retries)
     index = {f.key: i for i, f in enumerate(futures)}
     out: list[Any] = [None] * len(futures)
-    for fut in as_completed(futures):
-        i = index[fut.key]
-        out[i] = fut.result()
-        if on_done is not None:
-            on_done(i)
+    pending = list(futures)
+    while pending:
+        check()
+        try:
+            done, rest = wait(pending, timeout=POLL, return_when="FIRST_COMPLETED")
+        except TimeoutError:
+            continue
+        for fut in done:
+            i = index[fut.key]
+            out[i] = fut.result()
+            if on_done is not None:
+                on_done(i)
+        pending = list(rest)
     return out

@@ -428,7 +428,7 @@ def test_the_command_line_installs_its_handlers_before_the_heavy_imports():
 
 
 def _child_sigint(queue):
-    queue.put(str(signal.getsignal(signal.SIGINT)))
+    queue.put(signal.getsignal(signal.SIGINT) == signal.SIG_IGN)
 
 
 def test_local_workers_start_ignoring_ctrl_c():
@@ -445,9 +445,8 @@ def test_local_workers_start_ignoring_ctrl_c():
     with _children_ignore_interrupts():
         child = ctx.Process(target=_child_sigint, args=(queue,))
         child.start()
-    got = queue.get(timeout=60)
+    assert queue.get(timeout=60) is True
     child.join(timeout=60)
-    assert got == str(signal.SIG_IGN)
     assert signal.getsignal(signal.SIGINT) is before
 
 
