@@ -330,8 +330,9 @@ def test_solve_checks_limits_it_promises(paper):
 
 
 # ------------------------------------------------------------- interruptions
-def _run_until(args, tmp_path, ready, sig=signal.SIGINT, timeout=120, **env_extra):
-    """Start ``eqplan ARGS`` in a fresh process, send ``sig`` once ``ready(stderr_so_far)`` holds."""
+def _run_until(args, tmp_path, ready, sig=signal.SIGINT, timeout=120, again=None, **env_extra):
+    """Start ``eqplan ARGS`` in a fresh process, send ``sig`` once ``ready(stderr_so_far)`` holds (and once
+    more ``again`` seconds later: a second Ctrl-C)."""
     env = dict(os.environ, TMPDIR=str(tmp_path / "tmp"), PYTHONUNBUFFERED="1", **env_extra)
     (tmp_path / "tmp").mkdir()
     proc = subprocess.Popen(
@@ -350,6 +351,10 @@ def _run_until(args, tmp_path, ready, sig=signal.SIGINT, timeout=120, **env_extr
             pass
         if ready(seen, tmp_path / "tmp"):
             proc.send_signal(sig)
+            if again is not None:
+                time.sleep(again)
+                if proc.poll() is None:
+                    proc.send_signal(sig)
             break
         time.sleep(0.002)
     else:
@@ -394,7 +399,9 @@ def test_signal_during_ipopt_keeps_earlier_results(tmp_path, sig, code, last):
     for name, text in earlier.items():
         (out / name).write_text(text)
     args = ["-vv", "solve", str(problem), "--planner", "nlp", "--out", str(out), "-o", "init=start"]
-    rc, err = _run_until(args, tmp_path, lambda seen, _: "IPOPT: 301 nodes" in seen, sig=sig)
+    # Ctrl-C twice, 0.2 s apart (the second during the clean-up of the first); SIGTERM once
+    again = 0.2 if sig == signal.SIGINT else None
+    rc, err = _run_until(args, tmp_path, lambda seen, _: "IPOPT: 301 nodes" in seen, sig=sig, again=again)
     assert rc == code and err[-1] == f"eqplan: {last}", err[-3:]
     assert {p.name: p.read_text() for p in out.iterdir()} == earlier  # whole, and nothing new
     assert list((tmp_path / "tmp").iterdir()) == []
