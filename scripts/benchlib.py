@@ -26,6 +26,11 @@ def machine() -> dict:
     import numpy
     import qpsolvers
 
+    import eqplan
+
+    here = Path(__file__).resolve().parent.parent / "eqplan"
+    if Path(eqplan.__file__).resolve().parent != here:  # a benchmark measures this tree, not another copy
+        raise SystemExit(f"eqplan is imported from {eqplan.__file__}, not this tree; run pip install -e .")
     return {
         "cpu": cpu,
         "cores": os.cpu_count(),
@@ -35,6 +40,7 @@ def machine() -> dict:
         "numpy": numpy.__version__,
         "qpsolvers": qpsolvers.__version__,
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "eqplan": str(Path(eqplan.__file__).parent),
     }
 
 
