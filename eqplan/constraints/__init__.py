@@ -148,6 +148,24 @@ def node_constraints(problem, opts) -> list[Constraint]:
     return [c for c in (of(problem, opts) for of in BUILDERS) if c is not None]
 
 
+def by_kind(constraints: list[Constraint]) -> dict[Kind, list[Constraint]]:
+    """The constraints grouped by their kind (every kind a key, in the order given)."""
+    out: dict[Kind, list[Constraint]] = {k: [] for k in Kind}
+    for c in constraints:
+        out[c.kind].append(c)
+    return out
+
+
+def intersect_bounds(bounds: list[Constraint], dof: int, q_prev=None) -> tuple[np.ndarray, np.ndarray]:
+    """The intersection of the bounds of ``bounds`` on one node's ``dof`` angles (coupled ones shifted by
+    the previous node ``q_prev``)."""
+    lb, ub = np.full(dof, -np.inf), np.full(dof, np.inf)
+    for c in bounds:
+        lo, hi = c.bounds(q_prev)
+        lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
+    return lb, ub
+
+
 def cache_key(constraints: list[Constraint]) -> tuple:
     """A key of a program built from ``constraints``: their names, kinds and keys."""
     return tuple((c.name, c.kind.value, c.key) for c in constraints)

@@ -46,7 +46,7 @@ def register(spec: PlannerSpec) -> None:
     PLANNERS[spec.name] = spec
 
 
-for _entry in REGISTERED.values():  # the planners of :mod:`.registry`, loaded
+for _entry in REGISTERED.values():  # the planners of :mod:`eqplan.planner_registry`, loaded
     _module = importlib.import_module(_entry.module, __name__)
     register(
         PlannerSpec(

@@ -54,7 +54,7 @@ from dataclasses import asdict, dataclass
 import casadi as ca
 import numpy as np
 
-from ..constraints import Kind, cache_key, node_constraints
+from ..constraints import Kind, by_kind, cache_key, intersect_bounds, node_constraints
 from ..constraints.clearance import BodyClearance, merge_pairs
 from ..constraints.tension import TensionLimit, plan_within_margins
 from ..interrupt import interruptible
@@ -162,24 +162,11 @@ def _build(problem: Problem, opts: NLPOptions):
 
 
 def _by_kind(constraints) -> tuple[list, list, list]:
-    """The constraints as the NLP takes them, one loop over their kinds: bounds on every node's variables,
-    rows of one node (mapped over the nodes), and rows between consecutive nodes (a coupled bound
-    ``q_k - q_{k-1}`` or a coupled row, from the second node on)."""
-    bounds_of, node_rows, coupled = [], [], []
-    for c in constraints:
-        {Kind.BOUND: bounds_of, Kind.ROW: node_rows, Kind.COUPLED_BOUND: coupled, Kind.COUPLED_ROW: coupled}[
-            c.kind
-        ].append(c)
-    return bounds_of, node_rows, coupled
-
-
-def _intersection(bounds_of, dof: int) -> tuple[np.ndarray, np.ndarray]:
-    """The intersection of the bounds ``bounds_of`` on one node's angles."""
-    lb, ub = np.full(dof, -np.inf), np.full(dof, np.inf)
-    for c in bounds_of:
-        lo, hi = c.bounds()
-        lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
-    return lb, ub
+    """The constraints as the NLP takes them: bounds on every node's variables, rows of one node (mapped
+    over the nodes), and rows between consecutive nodes (a coupled bound ``q_k - q_{k-1}`` or a coupled
+    row, from the second node on)."""
+    kinds = by_kind(constraints)
+    return kinds[Kind.BOUND], kinds[Kind.ROW], kinds[Kind.COUPLED_BOUND] + kinds[Kind.COUPLED_ROW]
 
 
 def _make(problem: Problem, opts: NLPOptions, clearance=None):
@@ -265,7 +252,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     if clear_rows:  # a hair above the margin: IPOPT meets its constraints to its own tolerance
         bounds["lbg"] = np.concatenate([bounds["lbg"], np.full(clear_rows, problem.scene.margin + CLEAR_SLACK)])
         bounds["ubg"] = np.concatenate([bounds["ubg"], np.full(clear_rows, np.inf)])
-    lb, ub = _intersection(bounds_of, dof)
+    lb, ub = intersect_bounds(bounds_of, dof)
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
     if limit is not None:  # equilibrium rows (2N per node), then the tensions' bounds
         rows = dof * nodes
@@ -488,7 +475,7 @@ def _plan_nodes(
     # without a scene, the NLP of this arm and node count, built once; with one, each solve's own (below)
     solver, bounds, form = _build(problem, opts) if body is None else (None, None, None)
     least_squares = dof < TASK_ROWS
-    lbx, ubx = (np.tile(v, (nodes, 1)) for v in _intersection(_by_kind(node_constraints(problem, opts))[0], dof))
+    lbx, ubx = (np.tile(v, (nodes, 1)) for v in intersect_bounds(_by_kind(node_constraints(problem, opts))[0], dof))
 
     # --- parameters: the targets and the start
     par = np.zeros((12 + dof, nodes))

@@ -35,7 +35,7 @@ import numpy as np
 import qpsolvers
 from scipy import sparse
 
-from ..constraints import Kind, node_constraints
+from ..constraints import Kind, by_kind, intersect_bounds, node_constraints
 from ..kinematics.directions import slerp, tangent_basis
 from ..problem import Problem
 from ..scene import checks_anything
@@ -66,14 +66,9 @@ class Limits:
     def __init__(self, problem: Problem, opts):
         self.constraints = node_constraints(problem, opts)
         self.dof = problem.arm.dof
-        self.bounds_of, self.coupled, self.rows_of, self.coupled_rows = [], [], [], []
-        for c in self.constraints:
-            {
-                Kind.BOUND: self.bounds_of,
-                Kind.COUPLED_BOUND: self.coupled,
-                Kind.ROW: self.rows_of,
-                Kind.COUPLED_ROW: self.coupled_rows,
-            }[c.kind].append(c)
+        kinds = by_kind(self.constraints)
+        self.bounds_of, self.coupled = kinds[Kind.BOUND], kinds[Kind.COUPLED_BOUND]
+        self.rows_of, self.coupled_rows = kinds[Kind.ROW], kinds[Kind.COUPLED_ROW]
         self.projections = [c.project for c in self.constraints if c.project is not None]
         self.lb, self.ub = self.node_bounds(None)
 
@@ -89,11 +84,7 @@ class Limits:
 
     def node_bounds(self, q_prev) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on a node's angles: every bound, and the coupled ones from the previous node ``q_prev``."""
-        lb, ub = np.full(self.dof, -np.inf), np.full(self.dof, np.inf)
-        for c in self.bounds_of + (self.coupled if q_prev is not None else []):
-            lo, hi = c.bounds(q_prev)
-            lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
-        return lb, ub
+        return intersect_bounds(self.bounds_of + (self.coupled if q_prev is not None else []), self.dof, q_prev)
 
     def project(self, q: np.ndarray) -> np.ndarray:
         """Onto the bounds, then onto each row constraint by its projection (so that the iterate holds it
