@@ -50,7 +50,6 @@ from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
-from pydantic_core import PydanticCustomError
 
 from .errors import EqplanError
 from .kinematics.arm import Arm
@@ -205,11 +204,8 @@ def _start(path, t: StartTable, arm: Arm) -> np.ndarray:
     key = "[start] active_deg"
     if len(v) != arm.segments:
         expected = f'"straight" or a list of {arm.segments} [pitch, yaw] pairs in degrees'
-        raise ProblemError(path, key, f"expected {expected}, found {v!r}")
-    try:
-        pairs = np.array([check_vector(pair, length=2) for pair in v])
-    except PydanticCustomError as exc:
-        raise ProblemError(path, key, exc.context["message"]) from None
+        raise ProblemError(path, key, f"expected {expected}, found {[list(p) for p in v]!r}")
+    pairs = np.array(v)
     rad = np.radians(pairs)
     if np.abs(rad).max() > arm.joint_limit:  # the same conversion as the limit's: a corner is inside
         i, k = np.unravel_index(np.abs(rad).argmax(), rad.shape)

@@ -17,7 +17,20 @@ from pydantic import BeforeValidator, Discriminator, Field, PlainValidator, Tag,
 from .kinematics.cables import ROUTINGS
 from .motion.settings import TIMINGS
 from .obstacles import KINDS
-from .schema import TAG, Flag, Table, check_number, choice, fail, integer, number, numbers, vector, vectors
+from .schema import (
+    TAG,
+    Flag,
+    Table,
+    check_number,
+    check_vector,
+    choice,
+    fail,
+    integer,
+    number,
+    numbers,
+    vector,
+    vectors,
+)
 
 #: Most nodes a task may have (a trajectory of a million nodes is already 100 MB of results).
 MAX_NODES = 1_000_000
@@ -60,7 +73,7 @@ def _active_deg(v):
         return v
     if not isinstance(v, list):
         fail(f'expected "straight" or a list of [pitch, yaw] pairs in degrees, found {v!r}')
-    return v  # the pairs are checked with the arm's segment count (:mod:`eqplan.problem`)
+    return tuple(check_vector(pair, length=2) for pair in v)  # their count is checked with the arm's
 
 
 class StartTable(Table):
