@@ -233,3 +233,142 @@ def test_a_coupled_row_is_linearised_against_the_previous_node():
     G, h = limits.inequalities(q, prev)
     assert np.allclose(G, 2 * (q - prev)[None], atol=1e-15, rtol=0)
     assert h == pytest.approx([0.01 - np.sum((q - prev) ** 2)], abs=1e-15)
+
+
+# ------------------------------------------------------------------ the clearance and the tension limit
+
+
+def _beside(gap: float, link_radius: float = 0.01, margin: float = 0.01, start="straight"):
+    """A 3x2 arm (links of 0.1 m), and a sphere of 0.05 m whose clearance from the arm straight up is
+    ``margin + gap``: beside the fourth link, on the x axis."""
+    p = make_problem(segments=3, joints=2)
+    x = 0.05 + link_radius + margin + gap
+    scene = {"margin": margin, "self_collision": False}
+    scene["obstacles"] = [{"kind": "sphere", "center": [x, 0.0, 0.35], "radius": 0.05}]
+    data = _data(p)
+    data["arm"]["link_radius"] = link_radius
+    data["start"]["active_deg"] = start
+    return eqplan.problem.problem_from_dict({**data, "scene": scene}, name="beside")
+
+
+def _data(p) -> dict:
+    """The tables of the conftest's 3x2 problem (start straight)."""
+    return {
+        "arm": {"segments": 3, "joints_per_segment": 2, "link_length": 0.1, "joint_limit_deg": 15.0},
+        "start": {"active_deg": "straight"},
+        "task": {
+            "kind": "waypoints",
+            "points": p.targets.positions.tolist(),
+            "direction": [0.3, 0.1, 1.0],
+            "node_time": 0.1,
+        },
+    }
+
+
+def test_clearance_is_a_local_row_built_from_the_options():
+    p = _beside(0.5)
+    (c,) = [c for c in node_constraints(p, QPOptions()) if c.name == "clearance"]
+    assert c.kind is Kind.ROW and c.local and c.status == "collision" and c.unit == "m"
+    assert "clearance" not in [c.name for c in node_constraints(p, QPOptions(scene=False))]
+    # its rows are chosen per solve: not part of a built program's key
+    assert cache_key(node_constraints(p, QPOptions())) == cache_key(node_constraints(p, QPOptions(scene=False)))
+    with pytest.raises(eqplan.InputError, match="pairs near contact"):
+        c.symbolic(ca.SX.sym("q", c.dof))
+
+
+def test_clearance_inactive_far_away_active_near_contact():
+    """Beyond ``margin + INFLUENCE`` no row; within it the row of the pair is the velocity damper
+    ``-g . dq <= DAMPER (c - margin)``, ``g`` against central differences of the exact clearance."""
+    from eqplan.constraints.clearance import DAMPER, INFLUENCE
+
+    q = np.zeros(6)
+    far = node_constraints(_beside(INFLUENCE + 0.01), QPOptions())[-1]
+    G, h = far.rows(q)
+    assert G.shape == (0, 6) and h.shape == (0,) and far.admits(q)
+    near = node_constraints(_beside(0.03), QPOptions())[-1]
+    G, h = near.rows(q)
+    i = int(np.argmin(h))
+    c0 = near.nearest(q).clearance
+    # the straight arm is 0.05 + 0.01 + 0.01 + 0.03 m from the sphere's centre, less its radius and the
+    # link's: 0.04 m clear, 0.03 m above the margin (round-off of the closed-form body: 1e-13 m)
+    assert c0 == pytest.approx(0.04, abs=1e-12)
+    assert h[i] == pytest.approx(DAMPER * (c0 - 0.01), abs=1e-15)
+    rng = np.random.default_rng(11)
+    q = rng.uniform(-0.05, 0.05, 6)  # a generic pose: one nearest pair, a smooth clearance
+    G, h = near.rows(q, damper=1.0)
+    i = int(np.argmin(h))
+    fd = np.array(
+        [(near.nearest(q + e).clearance - near.nearest(q - e).clearance) / (2 * FD_STEP) for e in FD_STEP * np.eye(6)]
+    )
+    np.testing.assert_allclose(-G[i], fd, rtol=0, atol=FD_TOL)
+
+
+def test_clearance_violation_is_the_shortfall_on_the_chain():
+    """A sphere 0.004 m inside the margin of the straight arm: the violation is 0.004 m (the chain's joint
+    centres equal the closed form's to 1e-13 m), the exact check refuses the pose, and a plan of it that a
+    planner calls ok is a ``collision`` naming the constraint."""
+    p = _beside(-0.004, start=[[-10.0, 0.0]] * 3)  # the start bent away from the sphere
+    c = node_constraints(p, QPOptions())[-1]
+    straight = np.zeros((1, 3, 2))
+    assert c.violation(straight, np.zeros(6)) == pytest.approx([0.004], abs=1e-12)
+    assert not c.admits(np.zeros(6))
+    assert c.violation(np.radians(np.tile([[-10.0, 0.0]], (1, 3, 1))), np.zeros(6)) == pytest.approx([0.0])
+
+
+def test_a_planner_that_ignores_the_scene_is_a_collision(monkeypatch):
+    """``solve`` checks the clearance of the options whatever the planner says: the blind plan handed back
+    as the planner's is ``collision``, the message naming the clearance."""
+    p = eqplan.load_problem("problems/clutter_arc.toml")
+    blind = eqplan.solve(p, "qp", motion=False, scene=False)
+    assert blind.status is eqplan.Status.COLLISION  # the verification's own clearance, as before
+    spec = PLANNERS["qp"]
+    monkeypatch.setitem(PLANNERS, "qp", replace(spec, plan=lambda problem, opts: blind.plan))
+    traj = eqplan.solve(p, "qp", motion=False)
+    assert traj.status is eqplan.Status.COLLISION
+    assert "outside the clearance limit" in traj.plan.message
+    assert traj.summary["constraint_violations"]["clearance"]["max"] == pytest.approx(
+        p.scene.margin - traj.measured.clearance_m.min(), abs=1e-12
+    )
+
+
+def _held(cap_factor: float):
+    """A 3x3 arm with masses and cables bent by 8 deg per angle, and ``max_tension`` at ``cap_factor``
+    times what its least-norm distribution needs (no cap); and that need [N]."""
+    from eqplan.statics import statics_model
+
+    data = {
+        "arm": {"segments": 3, "joints_per_segment": 3, "link_length": 0.1, "joint_limit_deg": 15.0},
+        "task": {"kind": "waypoints", "points": [[0.05, 0.02, 0.85]], "direction": [0.3, 0.1, 1.0], "node_time": 1.0},
+        "cables": {"per_segment": 3, "radius": 0.012, "disk_offset": 0.008},
+    }
+    data["arm"].update(link_mass=0.05, payload_mass=0.1)
+    q = np.radians(np.full((1, 6), 8.0))
+    need = float(statics_model(eqplan.problem.problem_from_dict(data)).distribute(q, upper=np.inf).tensions.max())
+    data["cables"]["max_tension"] = cap_factor * need
+    return eqplan.problem.problem_from_dict(data), q, need
+
+
+def test_tension_limit_is_a_row_with_the_tensions_as_its_own_unknowns():
+    p, q, need = _held(1.5)
+    (c,) = [c for c in node_constraints(p, QPOptions()) if c.name == "tension"]
+    assert c.kind is Kind.ROW and c.auxiliary == 9 and not c.local and c.status == "tension_infeasible"
+    assert "tension" not in [c.name for c in node_constraints(p, QPOptions(tensions=False))]
+    # the program's structure (layout, masses) is in the key, the bound is not: one program for both caps
+    assert cache_key(node_constraints(p, QPOptions())) == cache_key(node_constraints(_held(3.0)[0], QPOptions()))
+    assert cache_key(node_constraints(p, QPOptions())) != cache_key(node_constraints(p, QPOptions(tensions=False)))
+    lo, hi = c.tension_bounds()
+    assert (lo == 0.0).all() and hi == pytest.approx(np.full(9, 1.5 * need * (1 - c.margin)), rel=1e-15)
+    with pytest.raises(eqplan.InputError, match="hold with its tensions"):
+        c.symbolic(ca.SX.sym("q", c.dof))
+
+
+@pytest.mark.parametrize("factor", [1.5, 0.8])
+def test_tension_violation_is_the_excess_over_max_tension(factor):
+    """Held within the cap: 0 and admitted; under a cap of 0.8 of the need: the excess, ``0.2 need``
+    (the least-norm distribution is the same with and without the cap where it is within it; to
+    round-off, 1e-9 N), and refused."""
+    p, q, need = _held(factor)
+    c = [c for c in node_constraints(p, QPOptions()) if c.name == "tension"][0]
+    v = c.violation(q.reshape(1, 3, 2), np.zeros(6))
+    assert v == pytest.approx([max(0.0, (1 - factor) * need)], abs=1e-9)
+    assert c.admits(q.ravel()) is (factor > 1)

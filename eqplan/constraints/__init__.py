@@ -23,13 +23,30 @@ The planners use it as it is, each with one loop over the kinds:
   second node on) into the NLP; its cache key is the constraints' keys.
 
 :meth:`Constraint.violation` measures a trajectory against the constraint in
-numpy, for :func:`eqplan.solve`'s check and the summary.  The modules:
-:mod:`.box` (the hardware box, or the box that contains the paper's relaxed
-set), :mod:`.relaxed` (paper eq. 29), :mod:`.rate` (a joint rate limit
-between consecutive nodes); the body's clearance (:mod:`.clearance`, whose
-pairs near contact change with the configuration) and the tension limit
-(:mod:`.tension`, with the tensions as extra unknowns) have planner-specific
-forms described there.
+numpy, for :func:`eqplan.solve`'s check and the summary; a plan that breaks a
+constraint gets the constraint's :attr:`Constraint.status` (``failed``, or
+``collision`` for the clearance, ``tension_infeasible`` for the tension
+limit).  Two properties extend the interface for the constraints whose rows
+are not one fixed expression:
+
+* :attr:`Constraint.local`: the rows are those of the pairs near contact at
+  the configuration they are linearised at (the clearance): ``qp`` asks
+  :meth:`Constraint.rows` at each step as for any row; ``nlp`` takes the
+  expressions of the pairs it selects at its guess (the constraint's own
+  methods, see :mod:`.clearance`);
+* :attr:`Constraint.auxiliary`: the rows hold with unknowns of their own
+  besides the angles (the tension limit's tensions): ``qp`` adds them to the
+  step's QP from a configuration that holds the constraint, ``nlp`` to its
+  decision variables (see :mod:`.tension`).
+
+Either kind of row is first order in a step, so :meth:`Constraint.admits`
+checks a configuration exactly: ``qp`` halves a step whose end it refuses.
+
+The modules, in :data:`BUILDERS`' order: :mod:`.box` (the hardware box, or
+the box that contains the paper's relaxed set), :mod:`.relaxed` (paper eq.
+29), :mod:`.rate` (a joint rate limit between consecutive nodes),
+:mod:`.clearance` (the body's clearance from the scene and from itself) and
+:mod:`.tension` (the cables hold every node within ``max_tension``).
 """
 
 from __future__ import annotations
@@ -85,8 +102,20 @@ class Constraint:
     """What the constraint depends on besides the arm: a cache key of the programs built from it."""
     project: Callable[[np.ndarray], np.ndarray] | None = None
     """Optional: a flat configuration brought onto the constraint (a ``ROW``'s exact projection)."""
+    status: str = "failed"
+    """The status (:class:`eqplan.planners.Status`'s value) of a plan that breaks the constraint."""
     _fast: FastFunction | None = field(default=None, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    #: The rows are the pairs near contact where they are linearised (see the module's docstring).
+    local = False
+    #: Unknowns of the constraint's own per node, besides the angles (see the module's docstring).
+    auxiliary = 0
+
+    def admits(self, q) -> bool:
+        """Whether the flat configuration ``q`` holds the constraint exactly.  A bound, or a row with its
+        projection, is held by construction: True; a constraint that is only linearised checks itself."""
+        return True
 
     def symbolic(self, q, q_prev=None):
         """``g`` of symbols (SX or MX) ``q`` and ``q_prev``."""
@@ -167,9 +196,15 @@ def intersect_bounds(bounds: list[Constraint], dof: int, q_prev=None) -> tuple[n
 
 
 def cache_key(constraints: list[Constraint]) -> tuple:
-    """A key of a program built from ``constraints``: their names, kinds and keys."""
-    return tuple((c.name, c.kind.value, c.key) for c in constraints)
+    """A key of a program built from ``constraints``: their names, kinds and keys (a :attr:`local`
+    constraint's rows are chosen per solve, so they are not part of the program it keys)."""
+    return tuple((c.name, c.kind.value, c.key) for c in constraints if not c.local)
+
+
+def named(constraints: list[Constraint], name: str) -> Constraint | None:
+    """The constraint called ``name`` in ``constraints``, or None."""
+    return next((c for c in constraints if c.name == name), None)
 
 
 # the modules register their builders, in this order
-from . import box, relaxed, rate  # noqa: E402, F401, I001
+from . import box, relaxed, rate, clearance, tension  # noqa: E402, F401, I001

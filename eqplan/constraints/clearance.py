@@ -9,10 +9,30 @@ an upper bound of the pair's clearance; pairs whose lower bound is above
 the threshold asked for (or above the least upper bound, for the exact
 minimum) are skipped.
 
-``qp`` linearises the pairs near contact into rows of its step
-(:meth:`BodyClearance.linearise`); ``nlp`` constrains the same expressions
-symbolically (:meth:`BodyClearance.symbolic`); both check configurations
-with :meth:`BodyClearance.minimum`.
+The constraint of the planners is :class:`ClearanceLimit`, a
+:attr:`~eqplan.constraints.Constraint.local` row constraint: its rows are the
+pairs near contact at the configuration they are linearised at.
+
+* ``qp`` asks its rows at each Gauss-Newton step (:meth:`ClearanceLimit.rows`):
+  every pair whose clearance is below ``margin + INFLUENCE`` gives the hard row
+  ``-g_i . dq <= damper * (c_i(q) - margin)``, the clearance linearised by the
+  envelope theorem (:meth:`BodyClearance.linearise`).  That is the velocity
+  damper of the collision-avoidance literature: a step may close at most the
+  fraction ``damper`` of the gap to the margin, so the body slows as it nears
+  an obstacle and the redundancy moves it aside over several steps and nodes,
+  instead of running into the obstacle and stalling there.  First-order rows
+  do not bound a large step (a link may cross a thin obstacle between two
+  configurations), so the *exact* clearance of the step's end is checked
+  (:meth:`ClearanceLimit.admits`) and a step that ends below the margin is
+  halved; the closed-form joint centres used here equal the chain's to
+  1e-13 m.
+* ``nlp`` constrains the expressions of the pairs it selects near its guess
+  (:meth:`BodyClearance.near`, :meth:`BodyClearance.symbolic`).
+
+Its violation (for :func:`eqplan.solve` and the summary) is each node's
+shortfall below the margin [m], measured with the 2Nn-axis chain's joint
+centres (:func:`eqplan.verify.body_clearances`); a plan that breaks it is
+``collision``.
 """
 
 from __future__ import annotations
@@ -22,13 +42,19 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..errors import InputError
 from ..kinematics.body import body_model
 from ..obstacles import kind_of
-from ..scene import SELF_GAP, Nearest, self_pairs
+from ..scene import SELF_GAP, Nearest, checks_anything, self_pairs
+from . import Constraint, Kind, builder
 from .distance import KERNELS, pair_kernel
 
 #: A batch large enough to build the compiled map of the body's joint centres.
 MANY = 65
+#: Pairs closer than margin + this [m] get a row in each step's QP.
+INFLUENCE = 0.1
+#: Fraction of the gap to the margin that one step may close.
+DAMPER = 0.3
 
 
 @dataclass
@@ -297,3 +323,83 @@ def merge_pairs(first: list[Pairs], second: list[Pairs]) -> list[Pairs]:
         if keep:
             out.append(p.subset(keep))
     return out
+
+
+class ClearanceLimit(Constraint):
+    """``clearance(q) >= margin`` for every pair of the problem's scene (see the module's docstring): the
+    rows of one step and the exact check of a configuration.  Not thread-safe (it keeps the last
+    configuration's pairs): one per planner run."""
+
+    local = True
+
+    def __init__(self, problem, body: BodyClearance | None = None):
+        self.body = BodyClearance(problem) if body is None else body
+        self.margin = self.body.margin
+        self._problem = problem
+        self._last = (None, None)  # (q, (clearances, gradients)): a step's end is checked, then linearised
+        super().__init__(
+            "clearance",
+            Kind.ROW,
+            self._expression,
+            np.array([self.margin]),
+            np.array([np.inf]),
+            problem.arm.dof,
+            self._measure,
+            "m",
+            status="collision",
+        )
+
+    def _expression(self, q, q_prev):
+        raise InputError("the clearance's rows are the pairs near contact: use ClearanceLimit.rows or its body")
+
+    def _measure(self, active, _start) -> np.ndarray:
+        from ..verify import body_clearances  # the chain's joint centres, independent of the planners' model
+
+        found = body_clearances(self._problem.arm, self._problem.scene, active)
+        return np.maximum(self.body.margin - np.array([n.clearance for n in found]), 0.0)
+
+    def with_margin(self, margin: float) -> ClearanceLimit:
+        """The same scene's constraint with another margin [m] (sharing the compiled kernels)."""
+        return ClearanceLimit(self._problem, self.body.with_margin(margin))
+
+    @property
+    def checks(self) -> int:
+        """Exact clearance evaluations so far."""
+        return self.body.checks
+
+    def _near(self, q):
+        """The clearances below ``margin + INFLUENCE`` at ``q`` and their gradients (cached for the last ``q``)."""
+        last, near = self._last
+        if last is None or not np.array_equal(last, q):
+            self.body.checks += 1
+            near = self.body.linearise(q, self.margin + INFLUENCE)
+            self._last = (np.array(q, dtype=float), near)
+        return near
+
+    def free(self, q) -> bool:
+        """Whether the flat configuration ``q`` keeps the margin."""
+        values, _ = self._near(q)
+        return not len(values) or values.min() >= self.margin
+
+    def admits(self, q) -> bool:
+        """:meth:`free`."""
+        return self.free(q)
+
+    def rows(self, q, q_prev=None, damper: float = DAMPER) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, h)`` with ``G dq <= h`` for the pairs near contact at ``q`` (no rows when none is);
+        ``damper``: the fraction of the gap to the margin that the step may close (1: the whole
+        first-order gap)."""
+        values, grads = self._near(q)
+        return -grads, damper * (values - self.margin)
+
+    def nearest(self, q) -> Nearest:
+        """The :class:`eqplan.scene.Nearest` pair of ``q``."""
+        return self.body.minimum(q)
+
+
+@builder
+def of(problem, opts) -> ClearanceLimit | None:
+    """The clearance when the options keep it (``scene``) and the problem's scene checks anything."""
+    if getattr(opts, "scene", False) and checks_anything(problem.scene, problem.arm):
+        return ClearanceLimit(problem)
+    return None

@@ -7,7 +7,8 @@ within ``cap = (1 - margin) max_tension``, so that the motion between two
 nodes stays within ``max_tension`` itself; where the sampled lines between
 the nodes still break it (:meth:`TensionLimit.lines_held`) they plan again
 with the next of :data:`MARGINS`.  The tensions are auxiliary unknowns of
-the constraint, not functions of ``q``:
+the constraint (its :attr:`~eqplan.constraints.Constraint.auxiliary` unknowns),
+not functions of ``q``:
 
 * ``nlp`` makes them decision variables of its program, one set per node,
   with ``A(q_k) t_k - b(q_k) = 0`` as constraints and ``[min_tension, cap]``
@@ -21,6 +22,13 @@ the constraint, not functions of ``q``:
   order (:meth:`TensionLimit.repair_step`), where a heavily weighted slack
   on the equilibrium keeps the QP feasible far from held configurations.
   Every configuration it accepts is checked exactly (:meth:`TensionLimit.holdable`).
+
+Its violation (for :func:`eqplan.solve` and ``summary.json``'s
+``constraint_violations``) is each node's excess [N] over ``max_tension``
+of the least-norm distribution that holds it with no upper bound: 0 at a
+node held within ``[min_tension, max_tension]``, ``inf`` at one that no
+tensions >= ``min_tension`` hold (``null`` in JSON).  A plan that breaks it
+is ``tension_infeasible``.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..statics import StaticsModel, statics_model
+from . import Constraint, Kind, builder
 
 log = logging.getLogger(__name__)
 
@@ -52,20 +61,46 @@ STEP_TENSION_WEIGHT = 1e-9
 AIM = 0.02
 
 
-class TensionLimit:
-    """The tension limit of a problem with masses, cables and ``max_tension``."""
+class TensionLimit(Constraint):
+    """The tension limit of a problem with masses, cables and ``max_tension``: a row constraint
+    ``A(q) t - b(q) = 0`` with the tensions ``t`` as :attr:`auxiliary` unknowns in ``[min_tension, cap]``."""
 
     def __init__(self, problem, margin: float = MARGIN):
         model = statics_model(problem)
         if model is None or problem.cables.max_tension is None:
             raise InputError("the tension limit needs masses, [cables] and max_tension")
         self.model: StaticsModel = model
-        self.lower = float(problem.cables.min_tension)
+        self.min_tension = float(problem.cables.min_tension)
+        self.max_tension = float(problem.cables.max_tension)
         self.margin = margin
-        self.cap = float(problem.cables.max_tension) * (1 - margin)
+        self.cap = self.max_tension * (1 - margin)
         self.count = model.count
-        self.dof = problem.arm.dof
+        self.auxiliary = model.count
         self.checks = 0
+        dof = problem.arm.dof
+        zero = np.zeros(dof)
+        # the structure of a program built with it: the cable layout and the masses (the bounds are the solve's)
+        key = (model.cables.without_tensions, model.masses)
+        super().__init__(
+            "tension", Kind.ROW, self._expression, zero, zero, dof, self._measure, "N", key, status="tension_infeasible"
+        )
+
+    def _expression(self, q, q_prev):
+        raise InputError("the tension limit's rows hold with its tensions: use TensionLimit.equilibrium(q, t)")
+
+    def _measure(self, active, _start) -> np.ndarray:
+        q = active.reshape(len(active), -1)
+        held = self.model.distribute(q).feasible
+        out = np.zeros(len(q))
+        if not held.all():
+            free = self.model.distribute(q[~held], upper=np.inf)
+            need = np.where(free.feasible, free.tensions.max(axis=1, initial=0.0) - self.max_tension, np.inf)
+            out[~held] = np.maximum(need, 0.0)
+        return out
+
+    def admits(self, q) -> bool:
+        """Whether ``q`` can be held within ``[min_tension, cap]`` (:meth:`holdable`)."""
+        return self.holdable(q)
 
     @classmethod
     def of(cls, problem, margin: float = MARGIN) -> TensionLimit | None:
@@ -84,12 +119,6 @@ class TensionLimit:
         held = self.model.distribute(q).feasible.reshape(len(way) - 1, LINE_SAMPLES).all(axis=1)
         return None if held.all() else int(np.flatnonzero(~held)[0])
 
-    @property
-    def key(self) -> tuple:
-        """What a built program's structure depends on (the cable layout and the masses; the bounds are
-        the solve's)."""
-        return (self.model.cables.without_tensions, self.model.masses)
-
     # ------------------------------------------------------------------ exact
     def solve(self, q):
         """``(t, lambda, holdable)`` of one flat configuration within ``[min_tension, cap]``
@@ -107,13 +136,13 @@ class TensionLimit:
         return self.model.distribute(q_many, upper=self.cap).tensions
 
     # ------------------------------------------------------------------ nlp
-    def symbolic(self, q, t):
+    def equilibrium(self, q, t):
         """``A(q) t - b(q)`` (2N): equal to 0 at an equilibrium.  ``q``, ``t``: CasADi symbols."""
         return self.model.equilibrium_function(q, t)[0]
 
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def tension_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) bounds of one node's tensions [N]."""
-        return np.full(self.count, self.lower), np.full(self.count, self.cap)
+        return np.full(self.count, self.min_tension), np.full(self.count, self.cap)
 
     # ------------------------------------------------------------------ qp
     def augmented(self, qp, q):
@@ -130,8 +159,8 @@ class TensionLimit:
         big_t = max(float(np.abs(jac).max() / max(np.abs(a).max(), 1e-300)), 1e-9)
         # the band aimed at: below the cap by AIM (t0 always inside); down to min_tension itself, where
         # the least-norm distribution puts many cables
-        ulo = (self.lower - t0) / big_t
-        uhi = (np.maximum(t0, self.cap - AIM * (self.cap - self.lower)) - t0) / big_t
+        ulo = (self.min_tension - t0) / big_t
+        uhi = (np.maximum(t0, self.cap - AIM * (self.cap - self.min_tension)) - t0) / big_t
         eq_rows = np.hstack([jac, a * big_t])
 
         def solve(h, g, lb, ub, G=None, hh=None, A=None, b=None):
@@ -169,8 +198,8 @@ class TensionLimit:
         h[n : n + m, n : n + m] = TENSION_WEIGHT * np.eye(m)
         h[n + m :, n + m :] = SLACK_WEIGHT * np.eye(n)
         g = np.zeros(size)
-        inset = AIM * (self.cap - self.lower)
-        lb = np.concatenate([dlb, (self.lower + inset - t0) / big_t, np.full(n, -1e20)])
+        inset = AIM * (self.cap - self.min_tension)
+        lb = np.concatenate([dlb, (self.min_tension + inset - t0) / big_t, np.full(n, -1e20)])
         ub = np.concatenate([dub, (self.cap - inset - t0) / big_t, np.full(n, 1e20)])
         eq = np.zeros((len(task_rhs) + n, size))
         eq[: len(task_rhs), :n] = task_rows
@@ -200,3 +229,10 @@ def plan_within_margins(problem, plan_once, name: str):
             "%s: line %d breaks max_tension with nodes %.0f %% below it: again, further below", name, line, 100 * margin
         )
     return plan
+
+
+@builder
+def of(problem, opts) -> TensionLimit | None:
+    """The tension limit, at the first of :data:`MARGINS`, when the options keep it (``tensions``) and the
+    problem has one."""
+    return TensionLimit.of(problem) if getattr(opts, "tensions", False) else None

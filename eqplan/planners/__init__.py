@@ -108,7 +108,10 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     (:func:`eqplan.constraints.node_constraints` of its options: the box or
     the paper's relaxed limit of ``limits``, the rate limit of
     ``max_rate``) to :data:`LIMIT_SLACK` (else ``failed``, naming the
-    constraint); and a plan the planner calls
+    constraint); every node of a plan the planner calls ``ok`` within the
+    clearance of ``scene`` and the tension limit of ``tensions`` (else
+    ``collision`` or ``tension_infeasible``, naming the first node); and a
+    plan the planner calls
     ``ok`` has every node within its tolerance on the 2Nn-axis chain (else
     ``inaccurate``).
     """
@@ -128,9 +131,14 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     model = statics_model(problem)
     measured = measure(problem.arm, plan.active, problem.targets, problem.scene, model, constraints, problem.start)
     tol = _tolerance(opts)
-    outside = _outside_limits(measured, constraints, plan.unreachable_nodes)
-    if outside and plan.status is not Status.FAILED:
-        plan.status, plan.message = Status.FAILED, outside
+    broken = _outside_limits(measured, constraints, plan.unreachable_nodes)
+    # a broken limit fails any plan; a plan the planner calls ok gets the status of the first other
+    # constraint it breaks (the clearance's collision, the tension limit's tension_infeasible)
+    failed = [msg for c, msg in broken if c.status == Status.FAILED.value]
+    if failed and plan.status is not Status.FAILED:
+        plan.status, plan.message = Status.FAILED, failed[0]
+    elif broken and plan.status is Status.OK:
+        plan.status, plan.message = Status(broken[0][0].status), broken[0][1]
     if plan.status is Status.OK:
         bad = np.flatnonzero((measured.pos_err_m > tol[0]) | (measured.dir_err_deg > tol[1]))
         if len(bad):
@@ -163,22 +171,30 @@ def retime(traj: Trajectory, settings=None, **motion) -> Trajectory:
     return dataclasses.replace(traj, motion=timed, motion_time_s=time.perf_counter() - t0)
 
 
-def _outside_limits(measured, constraints, unreachable=()) -> str:
-    """A message naming the first constraint of the planner's that some node breaks, and where, or ''.
+def _outside_limits(measured, constraints, unreachable=()) -> list[tuple]:
+    """``(constraint, message)`` for each constraint of the planner's that some node breaks, naming the
+    first such node; empty when every node holds every constraint.
 
     Each constraint's violation (:attr:`eqplan.verify.Measured.violations`) is allowed
-    :data:`LIMIT_SLACK` [rad] (a constraint in other units: that much of its unit).  A coupled
-    constraint binds a node to the one before it only where both were reached: a node left out of the
-    plan (unreachable) is not a place the robot is sent to.
+    :data:`LIMIT_SLACK` [rad] (a constraint in other units: that much of its unit).  A node left out
+    of the plan (unreachable) is not a place the robot is sent to: it is not held to a constraint of
+    its own status (the clearance, the tension limit), nor to a coupled one with its neighbours.
     """
     skip = set(unreachable)
+    out = []
     for c in constraints:
         excess = measured.violations[c.name]
         slack = math.degrees(LIMIT_SLACK) if c.unit == "deg" else LIMIT_SLACK
-        bad = [int(k) for k in np.flatnonzero(excess > slack) if not (c.kind.coupled and {k, k - 1} & skip)]
+        own = c.status != Status.FAILED.value
+        bad = [
+            int(k)
+            for k in np.flatnonzero(~(excess <= slack))
+            if not (c.kind.coupled and {k, k - 1} & skip) and not (own and k in skip)
+        ]
         if bad:
-            return f"{len(bad)} node(s) outside the {c.name} limit, first: {bad[0]} by {excess[bad[0]]:.3g} {c.unit}"
-    return ""
+            msg = f"{len(bad)} node(s) outside the {c.name} limit, first: {bad[0]} by {excess[bad[0]]:.3g} {c.unit}"
+            out.append((c, msg))
+    return out
 
 
 def _sanitised(plan: Plan, problem: Problem) -> Plan:

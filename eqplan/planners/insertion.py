@@ -105,9 +105,7 @@ def _variant(solver, margin: float | None, posture: float | None):
     import copy
     import dataclasses
 
-    out = copy.copy(solver)
-    if margin is not None:
-        out.clear = solver.clear.with_margin(margin)
+    out = copy.copy(solver) if margin is None else solver.with_clearance(solver.clear.with_margin(margin))
     if posture is not None:
         out.opts = dataclasses.replace(solver.opts, posture_weight=posture)
     return out

@@ -55,13 +55,14 @@ import casadi as ca
 import numpy as np
 
 from ..constraints import Kind, by_kind, cache_key, intersect_bounds, node_constraints
+from ..constraints import clearance as clearance_limit
+from ..constraints import tension as tension_limit
 from ..constraints.clearance import BodyClearance, merge_pairs
 from ..constraints.tension import TensionLimit, plan_within_margins
 from ..interrupt import interruptible
 from ..kinematics.directions import tangent_basis
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem, Targets
-from ..scene import checks_anything
 from .approach import Approach, check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .insertion import shortcut
@@ -152,9 +153,7 @@ def _build(problem: Problem, opts: NLPOptions):
     """
     arm = problem.arm
     nodes = problem.targets.nodes
-    limit = _tension_limit(problem, opts)
     key = (arm, nodes, opts.max_iter, opts.ipopt_tol, opts.pos_tol, cache_key(node_constraints(problem, opts)))
-    key += (None if limit is None else limit.key,)
     with _build_lock:
         if key not in _solvers:
             _solvers[key] = _make(problem, opts)
@@ -164,8 +163,10 @@ def _build(problem: Problem, opts: NLPOptions):
 def _by_kind(constraints) -> tuple[list, list, list]:
     """The constraints as the NLP takes them: bounds on every node's variables, rows of one node (mapped
     over the nodes), and rows between consecutive nodes (a coupled bound ``q_k - q_{k-1}`` or a coupled
-    row, from the second node on)."""
-    kinds = by_kind(constraints)
+    row, from the second node on).  The clearance (a local constraint: the rows of the pairs near each
+    node's guess) and the tension limit (its tensions are unknowns of the program) have their own
+    parts of :func:`_make`."""
+    kinds = by_kind([c for c in constraints if not (c.local or c.auxiliary)])
     return kinds[Kind.BOUND], kinds[Kind.ROW], kinds[Kind.COUPLED_BOUND] + kinds[Kind.COUPLED_ROW]
 
 
@@ -216,7 +217,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     if limit is not None:
         tens = ca.MX.sym("T", limit.count, nodes)
         qs, ts = ca.SX.sym("q", dof), ca.SX.sym("t", limit.count)
-        held = ca.Function("equilibrium", [qs, ts], [limit.symbolic(qs, ts)]).map(nodes, "serial")
+        held = ca.Function("equilibrium", [qs, ts], [limit.equilibrium(qs, ts)]).map(nodes, "serial")
         g = ca.vertcat(g, ca.vec(held(x, tens)))
         f = f + TENSION_REGULARISATION * ca.sumsqr(tens / limit.cap)  # a unique distribution per node
         unknowns = ca.vertcat(unknowns, ca.vec(tens))
@@ -258,7 +259,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
         rows = dof * nodes
         bounds["lbg"] = np.concatenate([bounds["lbg"], np.zeros(rows)])
         bounds["ubg"] = np.concatenate([bounds["ubg"], np.zeros(rows)])
-        t_lo, t_hi = limit.bounds()
+        t_lo, t_hi = limit.tension_bounds()
         bounds["lbx"] = np.concatenate([bounds["lbx"], np.tile(t_lo, nodes)])
         bounds["ubx"] = np.concatenate([bounds["ubx"], np.tile(t_hi, nodes)])
     form = {
@@ -507,7 +508,7 @@ def _plan_nodes(
                 solver, bounds, form = _make(problem, opts, (body, near)) if any(near) else _build(problem, opts)
             start = x0.reshape(-1)
             if limit is not None:  # the tensions' bounds, and their guess: the distributions of the guess
-                t_lo, t_hi = limit.bounds()
+                t_lo, t_hi = limit.tension_bounds()
                 bounds = dict(bounds)
                 bounds["lbx"] = np.concatenate([bounds["lbx"][: nodes * dof], np.tile(t_lo, nodes)])
                 bounds["ubx"] = np.concatenate([bounds["ubx"][: nodes * dof], np.tile(t_hi, nodes)])
@@ -583,16 +584,16 @@ def _plan_nodes(
     )
 
 
-def _tension_limit(problem: Problem, opts: NLPOptions):
-    """The problem's :class:`TensionLimit` when the NLP keeps it, else None."""
-    return TensionLimit.of(problem) if opts.tensions else None
+def _tension_limit(problem: Problem, opts: NLPOptions) -> TensionLimit | None:
+    """The problem's tension limit when the NLP keeps it (:mod:`eqplan.constraints.tension`), else None."""
+    return tension_limit.of(problem, opts)
 
 
-def _scene_body(problem: Problem, opts: NLPOptions):
-    """The problem's :class:`BodyClearance` when the NLP keeps clearance, else None."""
-    if not (opts.scene and checks_anything(problem.scene, problem.arm)):
-        return None
-    return BodyClearance(problem)
+def _scene_body(problem: Problem, opts: NLPOptions) -> BodyClearance | None:
+    """The body of the problem's clearance constraint when the NLP keeps it (:mod:`eqplan.constraints.clearance`),
+    else None."""
+    limit = clearance_limit.of(problem, opts)
+    return None if limit is None else limit.body
 
 
 def _qp_seed(problem: Problem, opts: NLPOptions, guess: str) -> Plan:

@@ -5,7 +5,8 @@ its least-squares answers and seeds with, and that the workspace map reaches
 its targets with.  Its parts:
 
 * :class:`Limits`: the feasible set of the active angles (the constraints of
-  :func:`eqplan.constraints.node_constraints`) and the projection onto it;
+  :func:`eqplan.constraints.node_constraints`), its linearised rows, its
+  projection and its exact check;
 * :class:`QPBackend`: one QP of a step (DAQP called directly, every other
   back-end through qpsolvers);
 * :class:`NodeSolver`: :meth:`~NodeSolver.converge` (damped Gauss-Newton from a
@@ -26,6 +27,7 @@ constants are described in :mod:`eqplan.planners.qp`.
 from __future__ import annotations
 
 import contextlib
+import copy
 import logging
 import math
 import warnings
@@ -35,14 +37,13 @@ import numpy as np
 import qpsolvers
 from scipy import sparse
 
-from ..constraints import Kind, by_kind, intersect_bounds, node_constraints
+from ..constraints import Constraint, Kind, by_kind, intersect_bounds, named, node_constraints
 from ..kinematics.directions import slerp, tangent_basis
 from ..problem import Problem
-from ..scene import checks_anything
 from .base import tip_model
-from .clearance import HALVINGS, ClearanceConstraint
 
 if TYPE_CHECKING:
+    from ..constraints.clearance import ClearanceLimit
     from ..constraints.tension import TensionLimit
     from .qp import QPOptions
 
@@ -52,6 +53,9 @@ log = logging.getLogger(__name__)
 _MAX_DAMPING = 1e6
 #: How far below ``damping`` the damping may fall while convergence is only linear.
 _SLOW_DAMPING = 1e-6
+#: Halvings of a step whose end a constraint refuses (:meth:`eqplan.constraints.Constraint.admits`)
+#: before the step is refused.
+HALVINGS = 12
 
 _SOLVER_SETTINGS = {
     # OSQP is a first-order method: ask for an accurate answer (Gauss-Newton needs exact steps).
@@ -60,16 +64,33 @@ _SOLVER_SETTINGS = {
 
 
 class Limits:
-    """The feasible set of the active angles (:func:`eqplan.constraints.node_constraints` of the options:
-    ``limits`` and ``max_rate``) and its projection; one loop over the constraints' kinds."""
+    """The feasible set of the active angles and its projection; one loop over the constraints' kinds.
 
-    def __init__(self, problem: Problem, opts):
-        self.constraints = node_constraints(problem, opts)
+    constraints: default :func:`eqplan.constraints.node_constraints` of the options (``limits``,
+    ``max_rate``, ``scene``, ``tensions``).  A constraint with :attr:`~eqplan.constraints.Constraint.auxiliary`
+    unknowns (the tension limit) is not among the rows of :meth:`inequalities`: its rows join a step
+    with their unknowns (:meth:`eqplan.constraints.tension.TensionLimit.augmented`).
+    """
+
+    def __init__(self, problem: Problem, opts, constraints: list[Constraint] | None = None):
         self.dof = problem.arm.dof
-        kinds = by_kind(self.constraints)
+        self._group(node_constraints(problem, opts) if constraints is None else list(constraints))
+
+    def replacing(self, new: Constraint) -> Limits:
+        """These limits with ``new`` in place of the constraint of its name (e.g. the clearance with
+        another margin)."""
+        out = copy.copy(self)
+        out._group([new if c.name == new.name else c for c in self.constraints])
+        return out
+
+    def _group(self, constraints: list[Constraint]) -> None:
+        self.constraints = constraints
+        kinds = by_kind([c for c in self.constraints if not c.auxiliary])
         self.bounds_of, self.coupled = kinds[Kind.BOUND], kinds[Kind.COUPLED_BOUND]
         self.rows_of, self.coupled_rows = kinds[Kind.ROW], kinds[Kind.COUPLED_ROW]
         self.projections = [c.project for c in self.constraints if c.project is not None]
+        # checked exactly at a step's end: the constraints held only to first order by their rows
+        self.checked = [c for c in self.constraints if c.local or c.auxiliary]
         self.lb, self.ub = self.node_bounds(None)
 
     @property
@@ -79,8 +100,13 @@ class Limits:
 
     @property
     def box_only(self) -> bool:
-        """Only bounds on the angles of a node: a clip is the projection."""
-        return not (self.rows_of or self.coupled_rows)
+        """Only bounds on the angles of a node, besides the local rows (the clearance, no projection): a
+        clip is the projection."""
+        return not (any(not c.local for c in self.rows_of) or self.coupled_rows)
+
+    def named(self, name: str) -> Constraint | None:
+        """The constraint called ``name``, or None."""
+        return named(self.constraints, name)
 
     def node_bounds(self, q_prev) -> tuple[np.ndarray, np.ndarray]:
         """Bounds on a node's angles: every bound, and the coupled ones from the previous node ``q_prev``."""
@@ -96,11 +122,19 @@ class Limits:
 
     def inequalities(self, q: np.ndarray, q_prev=None):
         """(G, h) of the constraints that are not bounds, linearised at ``q`` (``G dq <= h``; the coupled
-        ones only with the previous node ``q_prev``), or (None, None)."""
+        ones only with the previous node ``q_prev``), or (None, None) when there are no rows."""
         rows = [c.rows(q) for c in self.rows_of] + [c.rows(q, q_prev) for c in self.coupled_rows if q_prev is not None]
+        rows = [r for r in rows if len(r[1])]
         if not rows:
             return None, None
+        if len(rows) == 1:
+            return rows[0]
         return np.vstack([g for g, _ in rows]), np.concatenate([h for _, h in rows])
+
+    def admits(self, q: np.ndarray, held: bool = True) -> bool:
+        """Whether ``q`` holds every constraint that is checked exactly (the clearance; with ``held``, the
+        constraints with auxiliary unknowns too: a step from a configuration that holds them keeps them)."""
+        return all(c.admits(q) for c in self.checked if held or not c.auxiliary)
 
 
 class QPBackend:
@@ -171,33 +205,36 @@ class NodeSolver:
     """Gauss-Newton with QP steps towards one target at a time."""
 
     def __init__(self, problem: Problem, opts: QPOptions, tension: TensionLimit | None = None):
+        """tension: the tension limit to keep (at the margin the plan chooses), in place of the options'
+        one; None: none (a node solver keeps the tension limit only when given one)."""
         self.problem, self.opts = problem, opts
         self.model = tip_model(problem.arm)
-        self.limits = Limits(problem, opts)
+        constraints = [c for c in node_constraints(problem, opts) if c.name != "tension"]
+        self.limits = Limits(problem, opts, constraints + ([] if tension is None else [tension]))
         self.qp = QPBackend(opts.solver, problem.arm.dof)
         self.box_only = self.limits.box_only
         self.dir_tol = math.radians(opts.dir_tol_deg)
         self.eye = np.eye(problem.arm.dof)
-        scene = opts.scene and checks_anything(problem.scene, problem.arm)
-        self.clear = ClearanceConstraint(problem) if scene else None
-        self.tension = tension
+        self.clear: ClearanceLimit | None = self.limits.named("clearance")
+        """The clearance constraint, with a scene (the planners' algorithms read its pairs)."""
+        self.tension: TensionLimit | None = tension
         self.compiled = None
         """The compiled loop (:mod:`.compiled_loop`) that :meth:`converge` hands its iterations to, when
         no node has rows besides its bounds (set by the plan)."""
         self.compiled_solves = np.zeros(1, dtype=np.intc)
         """Box QPs solved in compiled code."""
 
+    def with_clearance(self, clear: ClearanceLimit) -> NodeSolver:
+        """A shallow copy of this solver that keeps ``clear`` (the scene's clearance at another margin)."""
+        out = copy.copy(self)
+        out.clear, out.limits = clear, self.limits.replacing(clear)
+        return out
+
     def linear_rows(self, q, prev=None):
         """``(G, h)``, ``G dq <= h``: the rows of the constraints that are not bounds, linearised at ``q``
         (the relaxed limit, the coupled rows from the previous node ``prev``, the clearance), or
         ``(None, None)``."""
-        gin, hin = self.limits.inequalities(q, prev)
-        if self.clear is not None:
-            gc, hc = self.clear.rows(q)
-            if gc is not None:
-                gin = gc if gin is None else np.vstack([gin, gc])
-                hin = hc if hin is None else np.concatenate([hin, hc])
-        return gin, hin
+        return self.limits.inequalities(q, prev)
 
     @property
     def qp_solves(self) -> int:
@@ -293,10 +330,9 @@ class NodeSolver:
         return q if self.box_only else self.limits.project(q)
 
     def keeps(self, q, held: bool) -> bool:
-        """Whether ``q`` keeps the clearance and, from a held configuration (``held``), is held too."""
-        if self.clear is not None and not self.clear.free(q):
-            return False
-        return not held or self.tension.holdable(q)
+        """Whether ``q`` keeps the constraints checked exactly (the clearance) and, from a held
+        configuration (``held``), is held too."""
+        return self.limits.admits(q, held)
 
     def hold(self, q, p_t, a_t, bounds) -> tuple[np.ndarray, bool]:
         """A converged node that its cables cannot hold moved, within the task's null space, until they
@@ -326,7 +362,7 @@ class NodeSolver:
         tol = dict(pos_tol=self.opts.pos_tol * 0.5, dir_tol=self.dir_tol * 0.5)
         for _ in range(HALVINGS):
             q_try = self.inside(q + dq, lb, ub)
-            if self.clear is None or self.clear.free(q_try):
+            if self.limits.admits(q_try, held=False):
                 q2, ok = self.converge(q_try, p_t, a_t, bounds, posture=False, max_iter=self.opts.max_iter, **tol)[:2]
                 if ok:
                     return q2
