@@ -84,9 +84,10 @@ def comparison_rows(trajs: Sequence[Trajectory]) -> list[dict[str, Any]]:
     return rows
 
 
-#: Constraints whose violations :data:`COLUMNS` already shows (the box and eq. 29; the box around the
-#: relaxed set is inside eq. 29's); each other constraint of a plan (the rate limit) gets its own column.
-SHOWN_CONSTRAINTS = ("box", "relaxed box", "relaxed")
+#: Constraints whose violations :data:`COLUMNS` already shows (the box and eq. 29, the box around the
+#: relaxed set being inside eq. 29's; the clearance by the least clearance, the tension limit by the
+#: largest tension); each other constraint of a plan (the rate limit) gets its own column.
+SHOWN_CONSTRAINTS = ("box", "relaxed box", "relaxed", "clearance", "tension")
 
 
 #: Limit excesses below this [deg] are round-off of the conversions (1e-9 deg = 2e-11 rad).

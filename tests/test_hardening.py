@@ -380,10 +380,16 @@ def test_ctrl_c_during_compilation(tmp_path):
     assert not list(cache.glob(".tmp-*"))  # no half-compiled model left in the cache
 
 
+#: Nodes of the paper arc whose IPOPT run (from the start, about 40 iterations) is long enough to
+#: interrupt once its log line is seen: 0.3-0.7 s on this 2-core machine, against the ~10 ms it takes
+#: the signal to arrive and IPOPT to reach its next iteration.
+BIG = 151
+
+
 def _big_arc(tmp_path) -> Path:
     path = tmp_path / "big.toml"
-    text = (ROOT / "problems" / "paper_arc.toml").read_text().replace("nodes = 101", "nodes = 301")
-    assert "nodes = 301" in text
+    text = (ROOT / "problems" / "paper_arc.toml").read_text().replace("nodes = 101", f"nodes = {BIG}")
+    assert f"nodes = {BIG}" in text
     path.write_text(text)
     return path
 
@@ -401,7 +407,7 @@ def test_signal_during_ipopt_keeps_earlier_results(tmp_path, sig, code, last):
     args = ["-vv", "solve", str(problem), "--planner", "nlp", "--out", str(out), "-o", "init=start"]
     # Ctrl-C twice, 0.2 s apart (the second during the clean-up of the first); SIGTERM once
     again = 0.2 if sig == signal.SIGINT else None
-    rc, err = _run_until(args, tmp_path, lambda seen, _: "IPOPT: 301 nodes" in seen, sig=sig, again=again)
+    rc, err = _run_until(args, tmp_path, lambda seen, _: f"IPOPT: {BIG} nodes" in seen, sig=sig, again=again)
     assert rc == code and err[-1] == f"eqplan: {last}", err[-3:]
     assert {p.name: p.read_text() for p in out.iterdir()} == earlier  # whole, and nothing new
     assert list((tmp_path / "tmp").iterdir()) == []
@@ -410,21 +416,37 @@ def test_signal_during_ipopt_keeps_earlier_results(tmp_path, sig, code, last):
 
 def test_library_reraises_an_interrupt_ipopt_swallowed():
     """In Python too: Ctrl-C during IPOPT is KeyboardInterrupt, not a failed plan and another guess."""
+    import logging
     import threading
 
     problem = problem_from_dict(
-        {"arm": ARM, "task": json.loads(json.dumps(eqplan.load_problem(PAPER).task)) | {"nodes": 301}}
+        {"arm": ARM, "task": json.loads(json.dumps(eqplan.load_problem(PAPER).task)) | {"nodes": BIG}}
     )
     from eqplan.planners.nlp import NLPOptions, prepare_nlp
 
     prepare_nlp(problem, NLPOptions(init="start"))
-    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
+
+    class CtrlC(logging.Handler):  # 0.1 s after IPOPT starts (its log line), Ctrl-C: during its iterations
+        def emit(self, record):
+            if record.getMessage().startswith(f"IPOPT: {BIG} nodes"):
+                timers.append(threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT)))
+                timers[-1].start()
+
+    timers: list = []
+
+    log = logging.getLogger("eqplan.planners.nlp")
+    handler, level = CtrlC(), log.level
+    log.addHandler(handler)
+    log.setLevel(logging.DEBUG)
     try:
         with pytest.raises(KeyboardInterrupt):
             eqplan.solve(problem, "nlp", init="start")
     finally:
-        timer.cancel()
+        log.removeHandler(handler)
+        log.setLevel(level)
+        for t in timers:
+            t.cancel()
+    assert len(timers) == 1  # the interrupt came during IPOPT's run, not before it
 
 
 def test_the_command_line_installs_its_handlers_before_the_heavy_imports():
