@@ -287,3 +287,37 @@ def test_nlp_gives_every_nearby_pair_a_constraint_when_a_link_lands_in_a_plate()
     assert first["rounds"] == 4
     assert traj.measured.clearance_m.min() >= problem.scene.margin
     assert traj.measured.pos_err_m.max() <= 1e-12
+
+
+def test_a_jump_between_nodes_is_planned_away_backwards():
+    """Nodes 0-19 of the clutter arc's plan moved to other postures (each converged to its own target from
+    a random offset): a jump at node 20.  Planned again backwards from node 20, every node is back on its
+    target (to the planner's tolerance), no step is a jump, every line between the nodes is certified,
+    and the nodes from 20 on are unchanged."""
+    from eqplan.planners.qp import BACKWARD_FLOOR, BACKWARD_JUMP, _one_homotopy, plan_qp
+
+    problem = eqplan.load_problem(ROOT / "problems" / "clutter_arc.toml")
+    opts = QPOptions()
+    solver = NodeSolver(problem, opts)
+    nodes = plan_qp(problem, opts).active.reshape(problem.targets.nodes, -1)
+    tg, rng = problem.targets, np.random.default_rng(4)
+    tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    bounds = (solver.limits.lb, solver.limits.ub)
+    jumpy = nodes.copy()
+    for j in range(20):
+        seed = np.clip(nodes[j] + rng.uniform(-0.1, 0.1, nodes.shape[1]), *bounds)
+        q, ok = solver.converge(seed, tg.positions[j], tg.directions[j], bounds, posture=False, max_iter=50, **tol)[:2]
+        assert ok
+        jumpy[j] = q
+    steps = np.abs(np.diff(jumpy, axis=0)).max(axis=1)
+    assert steps[19] > BACKWARD_JUMP * np.median(steps) + BACKWARD_FLOOR  # a jump, as the pass defines it
+    out, approach, info = _one_homotopy(problem, solver, jumpy, None, opts, tol)
+    assert info["from_node"] == 20 and approach is not None and approach.ok
+    np.testing.assert_array_equal(out[20:], jumpy[20:])
+    after = np.abs(np.diff(out, axis=0)).max(axis=1)
+    assert after.max() <= BACKWARD_JUMP * np.median(steps) + BACKWARD_FLOOR
+    assert after[:20].max() < 0.2 * steps[19]
+    assert failing_lines(solver.clear.body, out) == []
+    for j in range(20):
+        e = solver.model(out[j], tg.positions[j], tg.directions[j])
+        assert e.pos_err <= opts.pos_tol and e.dir_err <= solver.dir_tol

@@ -55,10 +55,13 @@ every other back-end is called through qpsolvers.
 Constraints come from :mod:`eqplan.constraints` (one definition each, the
 same as ``nlp``'s): the box and the rate limit as bounds on the step, the
 relaxed limit linearised into rows; with a scene, the clearance rows of
-:mod:`.clearance`.  In a scene a node whose step from the last is more than
-:data:`JUMP` times the step before it is also converged from the last node
-itself, and the nearer answer kept (the predictor would amplify the bend
-of a dodge into an oscillation); after the nodes, the whole path is smoothed
+:mod:`eqplan.constraints.clearance`.  In a scene a node whose step from the
+last is more than :data:`JUMP` times the step before it is also converged
+from the last node itself, and the nearer answer kept (the predictor would
+amplify the bend of a dodge into an oscillation); a jump that remains (the
+homotopy of the earlier nodes ended at an obstacle, and the search found the
+node in another) is planned away backwards where the later homotopy reaches
+back to the first node (:func:`_one_homotopy`); after the nodes, the whole path is smoothed
 at once (:mod:`.smoothing`: every node moves in one sparse QP per iteration,
 so that a dodge starts early and consecutive nodes stay on one side of an
 obstacle), then come the approach from the start and the certificate of the
@@ -231,6 +234,58 @@ def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> np.ndarra
         return q1
     log.debug("node %d: reached by continuation from node %d (the search's answer crossed an obstacle)", k, k - 1)
     return q
+
+
+#: A step between consecutive nodes (the largest angle change) of more than this many times the median
+#: step, plus :data:`BACKWARD_FLOOR` [rad], is a jump that :func:`_one_homotopy` tries to remove.
+BACKWARD_JUMP = 10.0
+BACKWARD_FLOOR = 0.05
+
+
+def _one_homotopy(problem, solver, out: np.ndarray, approach, opts: QPOptions, tol: dict):
+    """The nodes before a jump planned again backwards from the node after it, so that every node is in
+    the jump's later homotopy class.  Returns ``(nodes, approach of the first node or None, info)``.
+
+    Marching forwards, a node whose homotopy ends at an obstacle (the arm pressed against it, no
+    continuation further) is reached by the search in another class: every node is clear, but the
+    motion between the two classes crosses an obstacle or is far too fast to keep the task's timing.
+    Marching backwards from the later node, target by target to node 0, keeps that class throughout
+    when it exists there: each backward node converged from the one after it, no step a jump, and every
+    line between them certified (:func:`.approach.failing_lines`).  The plan is changed only then, and
+    only where the new first node has a quick approach (:func:`.approach.plan_approach` without
+    sampling) or the old plan's jump was not certified anyway (its approach is then sampled).  The
+    latest jump is tried first (one backward pass removes every jump before it too).
+    """
+    steps = np.abs(np.diff(out, axis=0)).max(axis=1)
+    if not len(steps):
+        return out, approach, None
+    limit = BACKWARD_JUMP * float(np.median(steps)) + BACKWARD_FLOOR
+    jumps = [int(i) + 1 for i in np.flatnonzero(steps > limit)]
+    if not jumps:
+        return out, approach, None
+    tg, body = problem.targets, solver.clear.body
+    bounds = (solver.limits.lb, solver.limits.ub)
+    for k in reversed(jumps):
+        new = out.copy()
+        q = out[k]
+        for j in range(k - 1, -1, -1):
+            q1, ok = solver.converge(
+                q, tg.positions[j], tg.directions[j], bounds, posture=False, max_iter=opts.max_iter, **tol
+            )[:2]
+            if not ok or np.abs(q1 - q).max() > limit:
+                break
+            new[j] = q = q1
+        else:
+            if failing_lines(body, new[: k + 1]):
+                continue
+            target = (tg.positions[0], tg.directions[0])
+            quick = plan_approach(problem, body, new[0], solver.limits, solver, target, sampling=False)
+            if not (quick.ok or failing_lines(body, out[k - 1 : k + 1])):
+                continue
+            log.debug("nodes 0-%d planned again backwards from node %d, in its homotopy class", k - 1, k)
+            info = {"from_node": k, "jumps": jumps, "largest_step_before_deg": math.degrees(float(steps[k - 1]))}
+            return new, quick if quick.ok else None, info
+    return out, approach, {"jumps": jumps, "replanned": False}
 
 
 def _smooth(problem, solver, nodes: np.ndarray, opts: QPOptions, approach):
@@ -470,6 +525,9 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
     info: dict = {}
     if solver.clear is not None and not unreachable and solver.tension is None and not solver.limits.couples:
+        out, first_approach, backward = _one_homotopy(problem, solver, out, first_approach, opts, tol)
+        if backward is not None:
+            info["backward"] = backward
         out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
     approach, crossing, no_approach = None, [], ""
