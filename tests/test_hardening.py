@@ -381,9 +381,9 @@ def test_ctrl_c_during_compilation(tmp_path):
 
 
 #: Nodes of the paper arc whose IPOPT run (from the start, about 40 iterations) is long enough to
-#: interrupt once its log line is seen: 0.3-0.7 s on this 2-core machine, against the ~10 ms it takes
+#: interrupt once its log line is seen: 0.3-0.5 s on this 2-core machine, against the ~10 ms it takes
 #: the signal to arrive and IPOPT to reach its next iteration.
-BIG = 151
+BIG = 101
 
 
 def _big_arc(tmp_path) -> Path:
