@@ -4,7 +4,9 @@ Exit codes: 0 success; 1 the plan does not meet its tolerance or limits
 (status ``unreachable``, ``failed`` or ``inaccurate``; the files are still
 written, whole); 2 bad input (a problem file, an option, an unusable path),
 nothing written; 130 interrupted (Ctrl-C), 143 terminated (SIGTERM), nothing
-new written.  No input gives a traceback: one only shows a bug in eqplan.
+new written; 141 the reader of the standard output closed it (``| head``), as
+a shell reports a program that SIGPIPE ended: silently, the files written
+until then whole.  No input gives a traceback: one only shows a bug in eqplan.
 
 The signal handlers are installed before the heavy imports (CasADi, numpy),
 which happen inside the guarded part of :func:`main`.
@@ -24,6 +26,7 @@ from .interrupt import Terminated, install_handlers, settle
 from .planner_registry import REGISTERED
 
 EXIT_OK, EXIT_PLAN, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
+EXIT_PIPE = 141
 #: The planners' names, for the parser, from the registry (which imports no planner).
 PLANNER_NAMES = tuple(sorted(REGISTERED))
 
@@ -691,6 +694,10 @@ def main(argv: list[str] | None = None) -> int:
     except EqplanError as exc:
         print(f"eqplan: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except BrokenPipeError:  # the reader took what it wanted; no more output, and none at exit's flush
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_PIPE
     except OSError as exc:  # the file system refused (a full disk, a folder made read-only meanwhile)
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"eqplan: error: {where}{exc.strerror or exc}", file=sys.stderr)

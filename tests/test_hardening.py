@@ -449,6 +449,17 @@ def test_library_reraises_an_interrupt_ipopt_swallowed():
     assert len(timers) == 1  # the interrupt came during IPOPT's run, not before it
 
 
+def test_a_reader_that_closes_the_output_ends_the_command_silently():
+    """``eqplan info ... | head -0``: the pipe closed before the first line is written ends the command
+    with 141 (as a shell reports SIGPIPE) and nothing on stderr, not a "Broken pipe" error of bad input."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "eqplan", "info", str(PAPER)], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    proc.stdout.close()  # the reader is gone before eqplan writes
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141 and err == ""
+
+
 def test_the_command_line_installs_its_handlers_before_the_heavy_imports():
     """``eqplan.cli`` imports no model code (CasADi, numpy): a Ctrl-C during start-up meets its handlers."""
     code = "import sys, eqplan.cli; print(sorted({'casadi', 'numpy', 'eqplan.planners'} & set(sys.modules)))"
