@@ -372,3 +372,31 @@ def test_tension_violation_is_the_excess_over_max_tension(factor):
     v = c.violation(q.reshape(1, 3, 2), np.zeros(6))
     assert v == pytest.approx([max(0.0, (1 - factor) * need)], abs=1e-9)
     assert c.admits(q.ravel()) is (factor > 1)
+
+
+def test_the_readmes_example_constraint_is_held_by_both_planners(paper, monkeypatch, tmp_path):
+    """The README's example module, as written there, loaded as a module of the package: the paper arc's
+    middle joint centre, down to 0.95 m unconstrained, stays at 1 m or above at every node of both
+    planners' plans on the chain (to 1e-12 m: the chain's joint centres equal the closed form's to
+    1e-13 m), the plans stay exact, and the summary reports it."""
+    import importlib.util
+
+    from .conftest import ROOT
+
+    text = (ROOT / "README.md").read_text()
+    start = text.index("  # eqplan/constraints/middle_height.py")
+    code = "\n".join(line[2:] for line in text[start : text.index("  ```", start)].splitlines())
+    path = tmp_path / "middle_height.py"
+    path.write_text(code + "\n")
+    mid = paper.arm.segments * paper.arm.joints_per_segment // 2
+    free = paper.arm.chain_centres(eqplan.solve(paper, "qp", motion=False).active)[:, mid, 2]
+    assert free.min() < 0.96  # active: the unconstrained plan goes below it
+    monkeypatch.setattr("eqplan.constraints.BUILDERS", list(BUILDERS))
+    spec = importlib.util.spec_from_file_location("eqplan.constraints.middle_height", path)
+    spec.loader.exec_module(importlib.util.module_from_spec(spec))  # its @builder registers it
+    for planner in ("qp", "nlp"):
+        traj = eqplan.solve(paper, planner, motion=False)
+        assert traj.status is eqplan.Status.OK, traj.plan.message
+        assert paper.arm.chain_centres(traj.active)[:, mid, 2].min() >= 1.0 - 1e-12
+        assert traj.summary["constraint_violations"]["middle height"]["max"] <= 1e-12
+        assert traj.measured.pos_err_m.max() <= 1e-12

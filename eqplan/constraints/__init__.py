@@ -39,8 +39,9 @@ are not one fixed expression:
   step's QP from a configuration that holds the constraint, ``nlp`` to its
   decision variables (see :mod:`.tension`).
 
-Either kind of row is first order in a step, so :meth:`Constraint.admits`
-checks a configuration exactly: ``qp`` halves a step whose end it refuses.
+Rows are first order in a step, so :meth:`Constraint.admits` checks a
+configuration exactly where no projection holds a row (:attr:`Constraint.checked`):
+``qp`` halves a step whose end it refuses.
 
 The modules, in :data:`BUILDERS`' order: :mod:`.box` (the hardware box, or
 the box that contains the paper's relaxed set), :mod:`.relaxed` (paper eq.
@@ -112,10 +113,20 @@ class Constraint:
     #: Unknowns of the constraint's own per node, besides the angles (see the module's docstring).
     auxiliary = 0
 
+    @property
+    def checked(self) -> bool:
+        """``qp`` checks a step's end with :meth:`admits`: the constraint is held only to first order by its
+        rows (a row of one node without a projection, a local or an auxiliary constraint)."""
+        return self.local or bool(self.auxiliary) or (self.kind is Kind.ROW and self.project is None)
+
     def admits(self, q) -> bool:
         """Whether the flat configuration ``q`` holds the constraint exactly.  A bound, or a row with its
-        projection, is held by construction: True; a constraint that is only linearised checks itself."""
-        return True
+        projection, is held by construction: True; a row without one is evaluated; a local or auxiliary
+        constraint checks itself.  (A coupled row needs the previous node: it is not checked here.)"""
+        if self.kind is not Kind.ROW or self.project is not None:
+            return True
+        g = self._linear()(np.asarray(q, dtype=float), np.zeros(self.dof))[0]
+        return bool(np.all(g >= self.lower) and np.all(g <= self.upper))
 
     def symbolic(self, q, q_prev=None):
         """``g`` of symbols (SX or MX) ``q`` and ``q_prev``."""

@@ -90,7 +90,7 @@ class Limits:
         self.rows_of, self.coupled_rows = kinds[Kind.ROW], kinds[Kind.COUPLED_ROW]
         self.projections = [c.project for c in self.constraints if c.project is not None]
         # checked exactly at a step's end: the constraints held only to first order by their rows
-        self.checked = [c for c in self.constraints if c.local or c.auxiliary]
+        self.checked = [c for c in self.constraints if c.checked]
         self.lb, self.ub = self.node_bounds(None)
 
     @property
