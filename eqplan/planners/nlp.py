@@ -632,9 +632,10 @@ def _reachable(problem: Problem, opts: NLPOptions) -> tuple[dict[int, str], list
 
 def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
     """Build the NLP of the nodes within the reachability bounds (once per arm, node count and
-    options; with a scene the NLP is the problem's own, built when planning) and the qp seed's models."""
+    options) and the qp seed's models.  With a scene this is the program of a guess with no pair near
+    contact (the clutter arc's case); one with clearance rows is the guess's own, built when planning."""
     _, keep = _reachable(problem, opts)
-    if keep and _scene_body(problem, opts) is None:
+    if keep:
         _build(problem if len(keep) == problem.targets.nodes else _subproblem(problem, keep), opts)
     tip_model(problem.arm)
     prepare_qp(problem, QPOptions(limits=opts.limits, scene=opts.scene, tensions=opts.tensions))
