@@ -374,14 +374,19 @@ def test_tension_violation_is_the_excess_over_max_tension(factor):
     assert c.admits(q.ravel()) is (factor > 1)
 
 
-def test_the_readmes_example_constraint_is_held_by_both_planners(paper, monkeypatch, tmp_path):
+def test_the_readmes_example_constraint_is_held_by_both_planners(monkeypatch, tmp_path):
     """The README's example module, as written there, loaded as a module of the package: the paper arc's
-    middle joint centre, down to 0.95 m unconstrained, stays at 1 m or above at every node of both
-    planners' plans on the chain (to 1e-12 m: the chain's joint centres equal the closed form's to
-    1e-13 m), the plans stay exact, and the summary reports it."""
+    middle joint centre (the arc at 21 nodes: a smaller NLP to build), down to 0.95 m unconstrained,
+    stays at 1 m or above at every node of both planners' plans on the chain (to 1e-12 m: the chain's
+    joint centres equal the closed form's to 1e-13 m), the plans stay exact, and the summary reports it."""
     import importlib.util
 
     from .conftest import ROOT
+
+    arc = tmp_path / "arc21.toml"
+    arc.write_text((ROOT / "problems" / "paper_arc.toml").read_text().replace("nodes = 101", "nodes = 21"))
+    paper = eqplan.load_problem(arc)
+    assert paper.targets.nodes == 21
 
     text = (ROOT / "README.md").read_text()
     start = text.index("  # eqplan/constraints/middle_height.py")
