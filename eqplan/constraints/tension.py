@@ -74,7 +74,6 @@ class TensionLimit(Constraint):
         self.max_tension = float(problem.cables.max_tension)
         self.margin = margin
         self.cap = self.max_tension * (1 - margin)
-        self.count = model.count
         self.auxiliary = model.count
         self.checks = 0
         dof = problem.arm.dof
@@ -84,6 +83,11 @@ class TensionLimit(Constraint):
         super().__init__(
             "tension", Kind.ROW, self._expression, zero, zero, dof, self._measure, "N", key, status="tension_infeasible"
         )
+
+    @property
+    def count(self) -> int:
+        """The tensions of one node (N m): the :attr:`auxiliary` unknowns."""
+        return self.auxiliary
 
     def _expression(self, q, q_prev):
         raise InputError("the tension limit's rows hold with its tensions: use TensionLimit.equilibrium(q, t)")

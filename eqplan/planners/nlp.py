@@ -54,7 +54,7 @@ from dataclasses import asdict, dataclass
 import casadi as ca
 import numpy as np
 
-from ..constraints import Kind, by_kind, cache_key, intersect_bounds, node_constraints
+from ..constraints import Kind, by_kind, cache_key, intersect_bounds, named, node_constraints
 from ..constraints import clearance as clearance_limit
 from ..constraints import tension as tension_limit
 from ..constraints.clearance import BodyClearance, merge_pairs
@@ -184,7 +184,8 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     # direction: tan(phi/2) times the error direction (2 rows); 0 only at a = a_t, unbounded near -a_t
     rows = [] if least_squares else [t[:3, 3] - p_t, (basis @ t[:3, 2]) / (1 + ca.dot(t[:3, 2], a_t))]
     rows.append(ca.dot(t[:3, 2], a_t))
-    bounds_of, node_rows, coupled = _by_kind(node_constraints(problem, opts))
+    constraints = node_constraints(problem, opts)
+    bounds_of, node_rows, coupled = _by_kind(constraints)
     rows += [c.symbolic(q) for c in node_rows]
     residual = ca.sumsqr(ca.vertcat(t[:3, 3] - p_t, t[:3, 2] - a_t))
     node = ca.Function("node", [q, p_t, a_t, ca.vec(basis)], [ca.vertcat(*rows), residual])
@@ -212,7 +213,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
             g = ca.vertcat(g, ca.Function("clearance", [xs], [ca.vertcat(*extra)])(x))
             clear_rows = sum(e.shape[0] for e in extra)
     # --- the tension limit: each node's tensions are unknowns, in equilibrium, within their bounds
-    limit = _tension_limit(problem, opts)
+    limit = named(constraints, "tension")
     unknowns = ca.vec(x)
     if limit is not None:
         tens = ca.MX.sym("T", limit.count, nodes)
