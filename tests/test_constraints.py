@@ -405,3 +405,36 @@ def test_the_readmes_example_constraint_is_held_by_both_planners(monkeypatch, tm
         assert paper.arm.chain_centres(traj.active)[:, mid, 2].min() >= 1.0 - 1e-12
         assert traj.summary["constraint_violations"]["middle height"]["max"] <= 1e-12
         assert traj.measured.pos_err_m.max() <= 1e-12
+
+
+def test_nlp_counts_building_its_program_while_planning_as_set_up(monkeypatch):
+    """In a scene nlp builds the program of its arm and node count when planning first needs it (a guess
+    with no pair near contact); that build, kept for the process, is set-up: ``setup_time_s``, not
+    ``solve_time_s``.  The build is made 0.5 s longer here, so the split shows whatever the machine."""
+    import time
+
+    import eqplan.planners.nlp as nlp
+
+    far = _beside(0.5)  # a sphere far from the arm: no pair near contact
+    tip = far.arm.fk_chain(np.radians(np.full((3, 2), 5.0)))  # a target the arm reaches
+    data = _data(far)
+    data["task"].update(points=[tip[:3, 3].tolist()], direction=tip[:3, 2].tolist())
+    data["arm"]["link_radius"] = far.scene.link_radius
+    scene = {"margin": far.scene.margin, "self_collision": False, "obstacles": [{"kind": "sphere"}]}
+    scene["obstacles"][0].update(center=list(far.scene.obstacles[0].center), radius=0.05)
+    p = eqplan.problem.problem_from_dict({**data, "scene": scene}, name="far")
+    make = nlp._make
+
+    def slow_make(problem, opts, clearance=None):
+        time.sleep(0.5)
+        return make(problem, opts, clearance)
+
+    monkeypatch.setattr(nlp, "_solvers", {})  # this process has built no program yet
+    monkeypatch.setattr(nlp, "_make", slow_make)
+    t0 = time.perf_counter()
+    traj = eqplan.solve(p, "nlp", motion=False)
+    wall = time.perf_counter() - t0
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    s = traj.summary
+    assert s["setup_time_s"] >= 0.5 and s["solve_time_s"] < wall - 0.5
+    assert "program_build_s" not in s

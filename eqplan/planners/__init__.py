@@ -100,8 +100,9 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     motion: also time the motion (the problem's ``[motion]``, see
     :func:`retime`); ``motion_time_s`` in the summary.
     Building and compiling the models (once per arm and process) is timed
-    apart: ``summary["setup_time_s"]``; ``solve_time_s`` is the planning
-    alone.  Thread-safe: many threads may plan at once.
+    apart: ``summary["setup_time_s"]``, with what the planner built of them
+    while planning (its ``info["program_build_s"]``, seconds per build);
+    ``solve_time_s`` is the planning alone.  Thread-safe: many threads may plan at once.
 
     What is checked here, whatever the planner says: the angles are finite
     (else ``failed``); every node within the planner's constraints
@@ -123,7 +124,11 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     t1 = time.perf_counter()
     plan = spec.plan(problem, opts)
     elapsed = time.perf_counter() - t1
-    plan.info.setdefault("setup_time_s", t1 - t0)
+    # what the planner spent building models it keeps for the process (nlp's program of an arm and node
+    # count, built when first needed): set-up, as the models built before planning are
+    built = float(sum(plan.info.pop("program_build_s", ())))
+    elapsed -= built
+    plan.info.setdefault("setup_time_s", t1 - t0 + built)
     plan = _sanitised(plan, problem)
     from ..statics import statics_model
 

@@ -49,6 +49,7 @@ import dataclasses
 import logging
 import math
 import threading
+import time
 from dataclasses import asdict, dataclass
 
 import casadi as ca
@@ -143,8 +144,9 @@ _solvers: dict[tuple, tuple[ca.Function, dict, dict]] = {}
 _build_lock = threading.Lock()
 
 
-def _build(problem: Problem, opts: NLPOptions):
-    """``(solver, bounds, form)`` for the problem's arm and node count, built once per process.
+def _build(problem: Problem, opts: NLPOptions, spent: list | None = None):
+    """``(solver, bounds, form)`` for the problem's arm and node count, built once per process; the
+    seconds spent building it (on the first call) appended to ``spent``.
 
     ``form["lock"]`` serialises the calls of one solver: IPOPT's statistics
     are read from the solver's memory after the call, which another thread's
@@ -156,7 +158,10 @@ def _build(problem: Problem, opts: NLPOptions):
     key = (arm, nodes, opts.max_iter, opts.ipopt_tol, opts.pos_tol, cache_key(node_constraints(problem, opts)))
     with _build_lock:
         if key not in _solvers:
+            t0 = time.perf_counter()
             _solvers[key] = _make(problem, opts)
+            if spent is not None:
+                spent.append(time.perf_counter() - t0)
         return _solvers[key]
 
 
@@ -475,7 +480,9 @@ def _plan_nodes(
     nodes, dof = tg.nodes, arm.dof
     body = _scene_body(problem, opts)
     # without a scene, the NLP of this arm and node count, built once; with one, each solve's own (below)
-    solver, bounds, form = _build(problem, opts) if body is None else (None, None, None)
+    # the seconds spent building this arm's and node count's program (kept for the process): set-up
+    spent: list[float] = []
+    solver, bounds, form = _build(problem, opts, spent) if body is None else (None, None, None)
     least_squares = dof < TASK_ROWS
     lbx, ubx = (np.tile(v, (nodes, 1)) for v in intersect_bounds(_by_kind(node_constraints(problem, opts))[0], dof))
 
@@ -492,6 +499,7 @@ def _plan_nodes(
         "options": asdict(opts),
         "formulation": "least squares (2N < 5)" if least_squares else "task as constraints",
         "attempts": [],
+        "program_build_s": spent,
     }
     model = tip_model(arm)
     total_iters, last = 0, None
@@ -506,7 +514,7 @@ def _plan_nodes(
         for round_ in range(rounds):
             if body is not None:  # the pairs near contact at the guess and at the answers so far
                 # none near: the scene-free program, built once for this arm and node count, is this one
-                solver, bounds, form = _make(problem, opts, (body, near)) if any(near) else _build(problem, opts)
+                solver, bounds, form = _make(problem, opts, (body, near)) if any(near) else _build(problem, opts, spent)
             start = x0.reshape(-1)
             if limit is not None:  # the tensions' bounds, and their guess: the distributions of the guess
                 t_lo, t_hi = limit.tension_bounds()
@@ -633,10 +641,11 @@ def _reachable(problem: Problem, opts: NLPOptions) -> tuple[dict[int, str], list
 
 def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
     """Build the NLP of the nodes within the reachability bounds (once per arm, node count and
-    options) and the qp seed's models.  With a scene this is the program of a guess with no pair near
-    contact (the clutter arc's case); one with clearance rows is the guess's own, built when planning."""
+    options) and the qp seed's models.  With a scene the program is built when planning, only when the
+    guess has no pair near contact (and then counted as set-up, see ``program_build_s``): a guess with
+    pairs near contact has its own."""
     _, keep = _reachable(problem, opts)
-    if keep:
+    if keep and _scene_body(problem, opts) is None:
         _build(problem if len(keep) == problem.targets.nodes else _subproblem(problem, keep), opts)
     tip_model(problem.arm)
     prepare_qp(problem, QPOptions(limits=opts.limits, scene=opts.scene, tensions=opts.tensions))
