@@ -70,3 +70,23 @@ def write_waypoints(path, segments, joints, points, directions, link=0.1, limit_
 settings.register_profile("ci", derandomize=True)
 settings.register_profile("explore", max_examples=1000)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+#: The test files that cost the most (CPU seconds, measured), heaviest first.  The suite runs with
+#: ``--dist loadfile`` (pyproject's addopts): each file on one worker, so that the models of a file's
+#: arms are compiled once, not by both workers at the same time (a fresh cache: 183 CPU-s instead of
+#: 202).  The heavy files are handed out first, and the light ones fill in at the end.
+HEAVY_FIRST = (
+    "test_workspace.py",
+    "test_openings.py",
+    "test_scene.py",
+    "test_hardening.py",
+    "test_planners.py",
+    "test_statics.py",
+    "test_constraints.py",
+)
+
+
+def pytest_collection_modifyitems(items):
+    order = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: order.get(Path(str(item.fspath)).name, len(order)))  # stable: in-file order kept
