@@ -334,20 +334,24 @@ class ClearanceLimit(Constraint):
 
     def __init__(self, problem, body: BodyClearance | None = None):
         self.body = BodyClearance(problem) if body is None else body
-        self.margin = self.body.margin
         self._problem = problem
         self._last = (None, None)  # (q, (clearances, gradients)): a step's end is checked, then linearised
         super().__init__(
             "clearance",
             Kind.ROW,
             self._expression,
-            np.array([self.margin]),
+            np.array([self.body.margin]),
             np.array([np.inf]),
             problem.arm.dof,
             self._measure,
             "m",
             status="collision",
         )
+
+    @property
+    def margin(self) -> float:
+        """The clearance every configuration keeps [m] (its body's)."""
+        return self.body.margin
 
     def _expression(self, q, q_prev):
         raise InputError("the clearance's rows are the pairs near contact: use ClearanceLimit.rows or its body")
