@@ -127,6 +127,59 @@ def test_fastest_is_time_optimal_and_within_the_limits(tmp_path, cables):
     assert task.motion.duration > m.duration
 
 
+@pytest.mark.parametrize(("length", "duration"), [(1.0, 2.0), (2.5, 3.5), (0.25, 1.0), (1e-6, 2e-3)])
+def test_a_straight_line_is_timed_by_its_exact_profile(length, duration):
+    """Known answers with v = 1 rad/s and a = 1 rad/s^2: a line of L >= v^2 / a = 1 rad takes L / v + v / a
+    (accelerate, coast, brake), a shorter one 2 sqrt(L / a) (a triangle).  The angle that moves most hits
+    both limits exactly (to 1e-12), none exceeds them, and the line ends where it should at rest."""
+    from eqplan.motion.timing import time_line
+
+    rng = np.random.default_rng(3)
+    a = rng.uniform(-0.2, 0.2, 10)
+    step = rng.normal(size=10)
+    b = a + length * step / np.abs(step).max()
+    line = time_line(a, b, 1.0, 1.0)
+    assert line.duration == pytest.approx(duration, rel=1e-12)
+    t = np.linspace(0.0, line.duration, 4001)
+    q, dq, ddq = line.evaluate(t)
+    np.testing.assert_allclose(q[[0, -1]], [a, b], atol=1e-15, rtol=0)
+    np.testing.assert_array_equal(dq[[0, -1]], 0.0)
+    top = min(1.0, math.sqrt(length))
+    assert np.abs(dq).max() == pytest.approx(top, rel=1e-12) and np.abs(ddq).max() == pytest.approx(1.0, rel=1e-12)
+    # q' and q'' are the derivatives of q: central differences of the samples (h = T / 4000) to O(h^2)
+    h = t[1] - t[0]
+    np.testing.assert_allclose((q[2:] - q[:-2]) / (2 * h), dq[1:-1], atol=4 * h, rtol=0)
+    # on the line: every sample is a + s (b - a), 0 <= s <= 1, s monotone
+    s = (q - a) @ (b - a) / ((b - a) @ (b - a))
+    np.testing.assert_allclose(q, a + s[:, None] * (b - a), atol=1e-15, rtol=0)
+    assert np.all(np.diff(s) >= 0) and s[0] == 0.0 and s[-1] == pytest.approx(1.0, abs=1e-15)
+
+
+def test_the_exact_line_profile_is_toppras_limit():
+    """toppra on finer and finer grids converges to the exact profile from above (each grid solution is
+    feasible for the grid's constraints, and so never faster than the continuous optimum); on 4,000
+    intervals its duration is within 1e-3 of the exact one (its error is O(1/grid))."""
+    import toppra.algorithm as algo
+
+    from eqplan.motion import timing
+    from eqplan.motion.path import HermitePath
+
+    s = MotionSettings()
+    rng = np.random.default_rng(4)
+    for length in (0.02, 0.3, 2.0):
+        a = rng.uniform(-0.2, 0.2, 10)
+        step = rng.normal(size=10)
+        b = a + length * step / np.abs(step).max()
+        exact = timing.time_line(a, b, s.max_velocity, s.max_acceleration).duration
+        path = HermitePath(np.vstack([a, b]))
+        grid = np.linspace(0.0, path.curve.x[-1], 4001)
+        solver = algo.TOPPRA(timing._constraints(10, s, None), path, gridpoints=grid)
+        solver.compute_parameterization(0.0, 0.0)
+        sd = np.maximum(solver.problem_data.sd_vec, 0.0)
+        grid_duration = float(np.sum(2 * np.diff(grid) / (sd[:-1] + sd[1:])))
+        assert exact * (1 - 1e-12) <= grid_duration <= exact * (1 + 1e-3), (length, exact, grid_duration)
+
+
 def test_task_too_fast_exit_1_with_the_slowdown(tmp_path, capsys):
     path = _waypoint_problem(tmp_path, "task")
     path.write_text(path.read_text().replace("node_time = 0.5", "node_time = 0.02"))

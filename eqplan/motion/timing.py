@@ -6,7 +6,9 @@
   toppra holds its constraints at its grid points only, so the exact largest
   rates of the returned motion are measured on a dense sampling and the
   whole motion is slowed by the smallest factor that brings every one back
-  within its limit.
+  within its limit.  A straight line with no cable speed limit (every
+  approach line, a single target's whole motion) needs no grid: its exact
+  bang-coast-bang profile is :func:`time_line`.
 * :func:`time_task`: the task's own timing, node ``k`` at ``k * node_time``,
   with the shape-preserving Hermite curve in time (at rest at both ends);
   when that breaks a limit, the factor by which the node times must be
@@ -151,7 +153,7 @@ def _parts(w: np.ndarray, box: float | None, stops: bool) -> list[tuple[int, int
     :func:`time_optimal` times apart: split at every waypoint (``stops``) or where every coordinate
     turns back; ``smooth``: the part's path is the C2 spline (it stays within ``box``), else the
     shape-preserving curve."""
-    if stops:
+    if stops or len(w) == 2:
         rests = list(range(len(w)))
     else:
         slopes = HermitePath(w).curve.d
@@ -218,14 +220,54 @@ class ExecutedCurve:
         return out
 
 
+def time_line(a: np.ndarray, b: np.ndarray, max_velocity: float, max_acceleration: float) -> Timed:
+    """The fastest rest-to-rest motion along the straight line from ``a`` to ``b`` (2N,) [rad] when every
+    angle has the same velocity and acceleration limits [rad/s, rad/s^2] and nothing else is limited:
+    the exact trapezoidal (or, on a short line, triangular) profile, no grid.
+
+    Along ``q(s) = a + s (b - a) / L`` with ``L = max |b - a|``, the angle that moves most has
+    ``|dq/ds| = 1`` and every other less, so the limits are ``|s'| <= v`` and ``|s''| <= a``: bang-coast-bang
+    is time-optimal (toppra's grid solution converges to it from above).
+    """
+    step = np.asarray(b, dtype=float) - np.asarray(a, dtype=float)
+    length = float(np.abs(step).max())
+    if length == 0.0:
+        return Timed(0.0, np.zeros(2), lambda t: _rest(np.asarray(a, dtype=float), len(np.atleast_1d(t))))
+    unit = step / length
+    v, acc = float(max_velocity), float(max_acceleration)
+    if v * v / acc <= length:  # the top speed is reached: accelerate, coast, brake
+        t_acc = v / acc
+        duration = length / v + t_acc
+    else:  # a triangle: brake as soon as the top speed of this short line is reached
+        v = math.sqrt(length * acc)
+        t_acc = v / acc
+        duration = 2 * t_acc
+    start = np.asarray(a, dtype=float)
+
+    def evaluate(t):
+        t = np.clip(np.asarray(t, dtype=float), 0.0, duration)
+        back = duration - t
+        s = np.where(t < t_acc, 0.5 * acc * t**2, np.where(back < t_acc, length - 0.5 * acc * back**2, 0.0))
+        sd = np.where(t < t_acc, acc * t, np.where(back < t_acc, acc * back, v))
+        sdd = np.where(t < t_acc, acc, np.where(back < t_acc, -acc, 0.0))
+        coast = (t >= t_acc) & (back >= t_acc)
+        s = np.where(coast, 0.5 * v * t_acc + v * (t - t_acc), s)
+        s = np.minimum(s, length)
+        return start + s[:, None] * unit, sd[:, None] * unit, sdd[:, None] * unit
+
+    return Timed(duration, np.array([0.0, duration]), evaluate)
+
+
 def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
-    """toppra on the path through ``w`` (no interior stop), checked and corrected."""
-    path = HermitePath(w, cables, smooth=smooth)
+    """toppra on the path through ``w`` (no interior stop), checked and corrected; a straight line
+    without a cable speed limit by its exact profile (:func:`time_line`)."""
     pieces = len(w) - 1
-    # a straight line without cable limits is timed exactly on any grid (q' constant, q'' = 0);
-    # with them, the cable speed limit varies slowly along the line
+    if pieces == 1 and (cables is None or cables.cables.max_speed is None):
+        return time_line(w[0], w[1], settings.max_velocity, settings.max_acceleration)
+    path = HermitePath(w, cables, smooth=smooth)
+    # a straight line with a cable speed limit: that limit varies slowly along the line
     if pieces == 1:
-        per_piece = _GRID_PER_PIECE if cables is None or cables.cables.max_speed is None else _LINE_GRID
+        per_piece = _LINE_GRID
     else:
         per_piece = max(_GRID_PER_PIECE, math.ceil(_MIN_GRID / pieces))
     knots = path.curve.x
