@@ -294,9 +294,39 @@ def test_compiled_node_loop_equals_the_python_loop_on_the_paper_arc(paper):
     assert compiled.plan.info["node_strategies"] == python.plan.info["node_strategies"]
 
 
+@pytest.mark.parametrize("seed", [5, 6, 7, 8])
+def test_the_search_in_c_is_the_search_driven_from_python(paper, seed):
+    """One C call for the whole search of a node (direct try, homotopy, restarts) against the same search
+    driven from Python one compiled converge at a time: bit for bit the same answer, steps and box QPs,
+    and the generator left in the same state (one configuration drawn per restart begun).  3 steps per
+    converge and 300 in all: the homotopy stalls and the restarts run (the generator moved)."""
+    from eqplan.planners.compiled_loop import loop_of
+    from eqplan.planners.node_solver import NodeSolver
+    from eqplan.planners.qp import QPOptions
+
+    from .conftest import random_active
+
+    arm = paper.arm
+    frame = arm.fk_chain(random_active(np.random.default_rng(seed), arm, 1))[0]
+    opts = QPOptions(max_iter=3, search_budget=300, restarts=8)
+    results = []
+    for in_c in (True, False):
+        solver = NodeSolver(paper, opts)
+        solver.compiled, solver.compiled_search = loop_of(arm), in_c
+        rng = np.random.default_rng(11)
+        bounds = (solver.limits.lb, solver.limits.ub)
+        q, ok, steps, ep, ed = solver.search(np.zeros(arm.dof), frame[:3, 3], frame[:3, 2], bounds, rng)
+        results.append((q, ok, steps, ep, ed, solver.qp_solves, rng.bit_generator.state))
+    (qc, *restc, state_c), (qp_, *restp, state_p) = results
+    np.testing.assert_array_equal(qc, qp_)
+    assert restc == restp and state_c == state_p
+    assert state_c != np.random.default_rng(11).bit_generator.state  # restarts were drawn
+    assert restc[1] >= 3  # at least the direct try and some of the homotopy
+
+
 def test_compiled_node_loop_hands_over_searched_and_refused_nodes(paper):
     """With 4 Gauss-Newton steps per node, the first node (from the straight arm) and three more need the
-    search, which is Python's: the compiled loop stops at each and takes up again after it.  A node 5 m
+    search (one C call of its own): the compiled loop stops at each and takes up again after it.  A node 5 m
     away is refused the same way.  Both loops plan the same nodes the same way."""
     compiled, python = _both_loops(paper, max_iter=4)
     for traj in (compiled, python):

@@ -74,6 +74,11 @@ class CompiledLoop:
         g.argtypes = [i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d, _P_INT, _P_DOUBLE]
         g.argtypes += [_P_INT]
         self._converge = g
+        h = self._lib.eq_search
+        h.restype = ctypes.c_int
+        h.argtypes = [i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d, i, i, _P_DOUBLE]
+        h.argtypes += [d, i, _P_DOUBLE, d, d, _P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT, _P_INT]
+        self._search = h
 
     def converge(self, q, p_t, a_t, lb, ub, *, pos_tol, dir_tol, max_iter, opts, limits, solves: np.ndarray):
         """:meth:`eqplan.planners.node_solver.NodeSolver.converge` of one node in C (no rows, posture or tension):
@@ -103,6 +108,57 @@ class CompiledLoop:
         if ok < 0:
             raise MemoryError("the compiled node loop could not allocate its work space")
         return q, bool(ok), int(iters[0]), float(errors[0]), float(errors[1])
+
+    def search(self, q, p_t, a_t, lb, ub, rng, direct, *, pos_tol, dir_tol, max_iter, budget, restarts, length, opts,
+               limits, solves: np.ndarray):
+        """:meth:`eqplan.planners.node_solver.NodeSolver.search` of one node in C (no rows): the direct
+        iteration (unless ``direct``, its ``(q, pos_err, dir_err)``), the homotopy and the restarts, within
+        ``budget`` Gauss-Newton steps.  ``(q, reached, steps, pos_err, dir_err)``.
+
+        The restarts start from ``rng.uniform(lb, ub)``, drawn here for all of them; afterwards ``rng`` is
+        left where the Python search leaves it, having drawn one configuration per restart begun.
+        """
+        lb, ub = np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float)
+        before = rng.bit_generator.state
+        draws = np.ascontiguousarray(rng.uniform(lb, ub, (restarts, self.dof)))
+        q = np.ascontiguousarray(q, dtype=float)
+        p_t, a_t = np.ascontiguousarray(p_t, dtype=float), np.ascontiguousarray(a_t, dtype=float)
+        q_direct, ep, ed = (q, 0.0, 0.0) if direct is None else direct
+        q_direct = np.ascontiguousarray(q_direct, dtype=float)
+        out, total, errors, drawn = np.empty(self.dof), np.zeros(1, dtype=np.intc), np.zeros(2), np.zeros(1, np.intc)
+        ok = self._search(
+            self.dof,
+            _ptr(q, "d"),
+            _ptr(p_t, "d"),
+            _ptr(a_t, "d"),
+            _ptr(lb, "d"),
+            _ptr(ub, "d"),
+            pos_tol,
+            dir_tol,
+            max_iter,
+            opts.damping,
+            opts.max_step,
+            limits["max_damping"],
+            limits["slow_damping"],
+            budget,
+            restarts,
+            _ptr(draws, "d"),
+            length,
+            direct is not None,
+            _ptr(q_direct, "d"),
+            float(ep),
+            float(ed),
+            _ptr(out, "d"),
+            _ptr(total, "i"),
+            _ptr(errors, "d"),
+            _ptr(solves, "i"),
+            _ptr(drawn, "i"),
+        )
+        if ok < 0:
+            raise MemoryError("the compiled node loop could not allocate its work space")
+        rng.bit_generator.state = before
+        rng.uniform(lb, ub, (int(drawn[0]), self.dof))
+        return out, bool(ok), int(total[0]), float(errors[0]), float(errors[1])
 
     def run(self, k0: int, state: LoopState, lb: np.ndarray, ub: np.ndarray, tol: dict, opts, limits: dict) -> int:
         """Plan nodes from ``k0`` on in C; returns the node the Python loop goes on with (``nodes`` when

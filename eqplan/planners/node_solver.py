@@ -223,6 +223,9 @@ class NodeSolver:
         no node has rows besides its bounds (set by the plan)."""
         self.compiled_solves = np.zeros(1, dtype=np.intc)
         """Box QPs solved in compiled code."""
+        self.compiled_search = True
+        """With the compiled loop, :meth:`search` runs in one C call (``False``: the same search driven from
+        Python, one compiled converge at a time; for the tests that compare the two)."""
 
     def with_clearance(self, clear: ClearanceLimit) -> NodeSolver:
         """A shallow copy of this solver that keeps ``clear`` (the scene's clearance at another margin)."""
@@ -383,6 +386,12 @@ class NodeSolver:
         total = 0
         length = solver.problem.arm.length
         tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+        if self.compiled is not None and self.compiled_search:  # every converge below would be compiled: all in C
+            kw = dict(max_iter=opts.max_iter, budget=budget, restarts=opts.restarts, length=length, **tol)
+            lb, ub = bounds
+            return self.compiled.search(
+                q, p_t, a_t, lb, ub, rng, direct, opts=self.opts, limits=LOOP_LIMITS, solves=self.compiled_solves, **kw
+            )
 
         def run(q0, pt, at, iters, **tols):
             nonlocal total

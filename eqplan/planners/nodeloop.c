@@ -351,3 +351,160 @@ int eq_converge(int n, double *q, const double *p_t, const double *a_t, const do
     *solves += wk.m.solves;
     return ok;
 }
+
+/* eqplan.kinematics.directions.tangent_basis(a)[0]: a unit vector perpendicular to a */
+static void perpendicular(const double *a, double *b1) {
+    double x = a[0], y = a[1], z = a[2];
+    if (fabs(x) <= fabs(y) && fabs(x) <= fabs(z)) {
+        b1[0] = 0.0, b1[1] = z, b1[2] = -y;
+    } else if (fabs(y) <= fabs(z)) {
+        b1[0] = -z, b1[1] = 0.0, b1[2] = x;
+    } else {
+        b1[0] = y, b1[1] = -x, b1[2] = 0.0;
+    }
+    double nb = sqrt(b1[0] * b1[0] + b1[1] * b1[1] + b1[2] * b1[2]);
+    for (int i = 0; i < 3; i++) b1[i] /= nb;
+}
+
+/* eqplan.kinematics.directions.slerp: the unit vector a fraction s of the way from a to b on a great circle */
+static void slerp(const double *a, const double *b, double s, double *out) {
+    double c[3] = {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
+    double ang = atan2(sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]), a[0] * b[0] + a[1] * b[1] + a[2] * b[2]);
+    if (ang < 1e-12) {
+        memcpy(out, b, 3 * sizeof(double));
+        return;
+    }
+    if (ang > M_PI - 1e-9) { /* antipodal: through the perpendicular that tangent_basis picks */
+        double mid[3];
+        perpendicular(a, mid);
+        if (s < 0.5)
+            slerp(a, mid, 2 * s, out);
+        else
+            slerp(mid, b, 2 * s - 1, out);
+        return;
+    }
+    double wa = sin((1 - s) * ang), wb = sin(s * ang), sa = sin(ang);
+    double v[3];
+    for (int i = 0; i < 3; i++) v[i] = (wa * a[i] + wb * b[i]) / sa;
+    double nv = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    for (int i = 0; i < 3; i++) out[i] = v[i] / nv;
+}
+
+/* the search's bookkeeping: the budget of Gauss-Newton steps, the steps spent, the best miss */
+typedef struct {
+    Work *wk;
+    Options o;
+    int budget, total;
+    double best, best_ep, best_ed;
+    double *best_q;
+    const double *lb, *ub;
+} Search;
+
+/* one converge of the search (NodeSolver.search's run): from q0 (copied into q) towards (p_t, a_t), at
+ * most min(iters, budget - total) steps; returns 1 when converged */
+static int search_run(Search *sr, const double *q0, double *q, const double *p_t, const double *a_t, int iters,
+                      double pos_tol, double dir_tol, double *ep, double *ed) {
+    int n = sr->wk->m.n;
+    Options o = sr->o;
+    o.max_iter = iters < sr->budget - sr->total ? iters : sr->budget - sr->total;
+    if (o.max_iter < 0) o.max_iter = 0;
+    o.pos_tol = pos_tol;
+    o.dir_tol = dir_tol;
+    sr->wk->m.p_t = p_t;
+    sr->wk->m.a_t = a_t;
+    if (q != q0) memcpy(q, q0, n * sizeof(double));
+    int it;
+    int ok = converge(&sr->wk->m, &o, q, sr->lb, sr->ub, sr->wk->scratch, &sr->wk->s, &sr->wk->s_new, &it, ep, ed);
+    sr->total += it;
+    return ok;
+}
+
+/* keep q as the best miss when it is strictly nearer (Python's min of (cost, ...) keeps the first) */
+static void search_keep(Search *sr, const double *q, double ep, double ed, double length) {
+    double cost = ep + ed * length;
+    if (cost < sr->best) {
+        sr->best = cost, sr->best_ep = ep, sr->best_ed = ed;
+        memcpy(sr->best_q, q, sr->wk->m.n * sizeof(double));
+    }
+}
+
+/* NodeSolver.search with no rows: the direct iteration from q (unless `direct`: its result, in q_direct with
+ * its errors), a homotopy from the tip pose at q, then restarts from the configurations `draws`
+ * (restarts x n, inside the box), within `budget` Gauss-Newton steps.  The answer (or the best miss) goes
+ * to out; *total gets the steps spent, errors its (pos_err, dir_err), *drawn the restarts begun (the
+ * draws Python's loop would have taken), the box QPs are added to *solves.  Returns 1 when reached, 0 when not, -1 when memory runs out. */
+int eq_search(int n, const double *q, const double *p_t, const double *a_t, const double *lb, const double *ub,
+              double pos_tol, double dir_tol, int max_iter, double damping, double max_step, double max_damping,
+              double slow_damping, int budget, int restarts, const double *draws, double length, int direct,
+              const double *q_direct, double direct_ep, double direct_ed, double *out, int *total, double *errors,
+              int *solves, int *drawn) {
+    Work wk;
+    if (!allocate(n, &wk)) return -1;
+    double *mem = malloc((size_t)4 * n * sizeof(double));
+    if (!mem) {
+        free(wk.mem);
+        return -1;
+    }
+    double *q1 = mem, *qh = mem + n, *q2 = mem + 2 * n, *best_q = mem + 3 * n;
+    *drawn = 0;
+    Search sr = {&wk, {pos_tol, dir_tol, damping, max_step, max_damping, slow_damping, max_iter}, budget, 0,
+                 INFINITY, 0.0, 0.0, best_q, lb, ub};
+    double ep, ed;
+    int ok = 0;
+    if (!direct) {
+        ok = search_run(&sr, q, q1, p_t, a_t, max_iter, pos_tol, dir_tol, &ep, &ed);
+        if (ok) goto found;
+    } else {
+        memcpy(q1, q_direct, n * sizeof(double));
+        ep = direct_ep, ed = direct_ed;
+    }
+    search_keep(&sr, q1, ep, ed, length);
+    /* homotopy from the current tip pose */
+    wk.m.p_t = p_t;
+    wk.m.a_t = a_t;
+    evaluate(&wk.m, q, &wk.s);
+    double p0[3], a0[3], pt[3], at[3];
+    memcpy(p0, wk.s.v, 3 * sizeof(double));
+    memcpy(a0, wk.s.v + 3, 3 * sizeof(double));
+    double s = 0.0, ds = 0.25;
+    memcpy(qh, q, n * sizeof(double));
+    while (s < 1.0 && ds > 1e-3 && sr.total < budget) {
+        double s_try = fmin(1.0, s + ds);
+        for (int i = 0; i < 3; i++) pt[i] = p0[i] + s_try * (p_t[i] - p0[i]);
+        slerp(a0, a_t, s_try, at);
+        double e1, e2;
+        if (search_run(&sr, qh, q2, pt, at, max_iter, 1e-6, 1e-6, &e1, &e2)) {
+            s = s_try;
+            memcpy(qh, q2, n * sizeof(double));
+            ds = fmin(ds * 2, 0.5);
+        } else {
+            ds /= 2;
+        }
+    }
+    if (s >= 1.0) {
+        ok = search_run(&sr, qh, q1, p_t, a_t, max_iter, pos_tol, dir_tol, &ep, &ed);
+        if (ok) goto found;
+        search_keep(&sr, q1, ep, ed, length);
+    }
+    /* seeded restarts */
+    *drawn = 0;
+    for (int r = 0; r < restarts; r++) {
+        if (sr.total >= budget) break;
+        *drawn = r + 1;
+        ok = search_run(&sr, draws + (size_t)r * n, q1, p_t, a_t, 3 * max_iter, pos_tol, dir_tol, &ep, &ed);
+        if (ok) goto found;
+        search_keep(&sr, q1, ep, ed, length);
+    }
+    memcpy(out, best_q, n * sizeof(double));
+    errors[0] = sr.best_ep, errors[1] = sr.best_ed;
+    goto end;
+found:
+    memcpy(out, q1, n * sizeof(double));
+    errors[0] = ep, errors[1] = ed;
+end:
+    *total = sr.total;
+    *solves += wk.m.solves;
+    free(mem);
+    free(wk.mem);
+    return ok;
+}
