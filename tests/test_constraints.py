@@ -315,6 +315,35 @@ def test_clearance_violation_is_the_shortfall_on_the_chain():
     assert c.violation(np.radians(np.tile([[-10.0, 0.0]], (1, 3, 1))), np.zeros(6)) == pytest.approx([0.0])
 
 
+def test_many_configurations_linearised_at_once_are_each_linearised_alone():
+    """The clearance of 60 configurations of the clutter arc's arm (spheres and self pairs) linearised in
+    one broad phase and one kernel call per kind: bit for bit each configuration's own rows, in the same
+    order; inside :meth:`ClearanceLimit.batch` its rows and exact checks are those rows too."""
+    from eqplan.constraints.clearance import INFLUENCE, ClearanceLimit
+
+    p = eqplan.load_problem("problems/clutter_arc.toml")
+    clear = ClearanceLimit(p)
+    qs = eqplan.solve(p, "qp", motion=False, scene=False).active.reshape(-1, p.arm.dof)[::5]
+    qs = np.vstack([qs, qs[:20] + np.random.default_rng(3).normal(0.0, 0.05, (20, p.arm.dof))])
+    within = clear.margin + INFLUENCE
+    many = clear.body.linearise_many(qs, within)
+    assert sum(len(c) for c, _ in many) > 100 and any(len(c) == 0 for c, _ in many)  # rows, and bodies with none
+    for q, (c, g) in zip(qs, many, strict=True):
+        c1, g1 = clear.body.linearise(q, within)
+        np.testing.assert_array_equal(c, c1)
+        np.testing.assert_array_equal(g, g1)
+    alone = [(clear.rows(q), clear.free(q)) for q in qs]
+    with clear.batch(qs):
+        checks = clear.checks
+        batched = [(clear.rows(q), clear.free(q)) for q in qs]
+        assert clear.checks == checks  # nothing computed again
+    for ((ga, ha), fa), ((gb, hb), fb) in zip(alone, batched, strict=True):
+        np.testing.assert_array_equal(ga, gb)
+        np.testing.assert_array_equal(ha, hb)
+        assert fa == fb
+    assert any(f for _, f in batched) and not all(f for _, f in batched)  # the blind plan: free and colliding
+
+
 def test_a_planner_that_ignores_the_scene_is_a_collision(monkeypatch):
     """``solve`` checks the clearance of the options whatever the planner says: the blind plan handed back
     as the planner's is ``collision``, the message naming the clearance."""

@@ -37,6 +37,7 @@ centres (:func:`eqplan.verify.body_clearances`); a plan that breaks it is
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import casadi as ca
@@ -263,6 +264,37 @@ class BodyClearance:
             return np.zeros(0), np.zeros((0, self.arm.dof))
         return np.concatenate(values), np.vstack(grads)
 
+    def linearise_many(self, qs, within: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`linearise` of each flat configuration of ``qs`` (S, 2N): one broad phase and one call of
+        each kernel for all of them (bit for bit the single configuration's answers: the same joint
+        centres, kernels and order of rows)."""
+        qs = np.asarray(qs, dtype=float).reshape(-1, self.arm.dof)
+        bodies = [self.body(q) for q in qs]
+        centres = np.stack([c for c, _ in bodies])
+        jac = np.stack([j for _, j in bodies])  # (S, K, 3, 2N)
+        values: list[list] = [[] for _ in qs]
+        grads: list[list] = [[] for _ in qs]
+        for p, c, g in self.evaluate(centres, within):
+            near = c < within
+            if not near.any():
+                continue
+            s_, k, g = p.sample[near], p.link[near], g[near]
+            ka, kb = moving_ends(p.kernel, k)
+            gq = np.einsum("pi,pij->pj", g[:, 0:3], jac[s_, ka]) + np.einsum("pi,pij->pj", g[:, 3:6], jac[s_, kb])
+            if p.self:
+                l_ = p.other[near]
+                gq += np.einsum("pi,pij->pj", g[:, 6:9], jac[s_, l_]) + np.einsum(
+                    "pi,pij->pj", g[:, 9:12], jac[s_, l_ + 1]
+                )
+            cuts = np.flatnonzero(np.diff(s_)) + 1  # np.nonzero's order: by body, then as for one body
+            parts = zip(np.split(c[near], cuts), np.split(gq, cuts), np.split(s_, cuts), strict=True)
+            for part_c, part_g, part_s in parts:
+                values[part_s[0]].append(part_c)
+                grads[part_s[0]].append(part_g)
+        self.checks += len(qs)
+        empty = (np.zeros(0), np.zeros((0, self.arm.dof)))
+        return [(np.concatenate(v), np.vstack(g)) if v else empty for v, g in zip(values, grads, strict=True)]
+
     # ------------------------------------------------------------ for nlp
     def near(self, q, within: float) -> list[Pairs]:
         """The pairs of ``q`` whose clearance is below ``within`` (for the NLP's constraints)."""
@@ -336,6 +368,7 @@ class ClearanceLimit(Constraint):
         self.body = BodyClearance(problem) if body is None else body
         self._problem = problem
         self._last = (None, None)  # (q, (clearances, gradients)): a step's end is checked, then linearised
+        self._batch: dict[bytes, tuple] = {}  # the configurations of :meth:`batch`, by their bytes
         super().__init__(
             "clearance",
             Kind.ROW,
@@ -375,10 +408,24 @@ class ClearanceLimit(Constraint):
         """The clearances below ``margin + INFLUENCE`` at ``q`` and their gradients (cached for the last ``q``)."""
         last, near = self._last
         if last is None or not np.array_equal(last, q):
-            self.body.checks += 1
-            near = self.body.linearise(q, self.margin + INFLUENCE)
+            near = self._batch.get(np.asarray(q, dtype=float).tobytes()) if self._batch else None
+            if near is None:
+                self.body.checks += 1
+                near = self.body.linearise(q, self.margin + INFLUENCE)
             self._last = (np.array(q, dtype=float), near)
         return near
+
+    @contextlib.contextmanager
+    def batch(self, configs: np.ndarray):
+        """Within the block, :meth:`rows`, :meth:`free` and :meth:`admits` of each flat configuration of
+        ``configs`` (S, 2N) come from one :meth:`BodyClearance.linearise_many` of them all."""
+        configs = np.ascontiguousarray(configs, dtype=float).reshape(-1, self._problem.arm.dof)
+        near = self.body.linearise_many(configs, self.margin + INFLUENCE)
+        self._batch = {q.tobytes(): n for q, n in zip(configs, near, strict=True)}
+        try:
+            yield
+        finally:
+            self._batch = {}
 
     def free(self, q) -> bool:
         """Whether the flat configuration ``q`` keeps the margin."""

@@ -109,8 +109,26 @@ class CompiledLoop:
             raise MemoryError("the compiled node loop could not allocate its work space")
         return q, bool(ok), int(iters[0]), float(errors[0]), float(errors[1])
 
-    def search(self, q, p_t, a_t, lb, ub, rng, direct, *, pos_tol, dir_tol, max_iter, budget, restarts, length, opts,
-               limits, solves: np.ndarray):
+    def search(
+        self,
+        q,
+        p_t,
+        a_t,
+        lb,
+        ub,
+        rng,
+        direct,
+        *,
+        pos_tol,
+        dir_tol,
+        max_iter,
+        budget,
+        restarts,
+        length,
+        opts,
+        limits,
+        solves: np.ndarray,
+    ):
         """:meth:`eqplan.planners.node_solver.NodeSolver.search` of one node in C (no rows): the direct
         iteration (unless ``direct``, its ``(q, pos_err, dir_err)``), the homotopy and the restarts, within
         ``budget`` Gauss-Newton steps.  ``(q, reached, steps, pos_err, dir_err)``.

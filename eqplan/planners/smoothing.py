@@ -200,18 +200,12 @@ class _Path:
         depths = self._depths(q)
         return float(np.sum(self._rows(q) ** 2) / self.nodes + PENALTY * depths.sum()), not depths.any()
 
-    def step(self, q: np.ndarray, step: float, lb, ub):
-        """The moves (K - first, 2N) of the moving nodes that the QP asks for, or None."""
-        solver, tg, kk, n, m, f = self.solver, self.targets, self.nodes, self.dof, self.m, self.first
-        a_rows, b_rows, hard, hard_h, soft, soft_h = [], [], [], [], [], []
-        for k in range(f, kk):
-            rows, rhs = solver.task_rows(q[k], tg.positions[k], tg.directions[k])
-            a_rows.append((len(b_rows) * 5, k - f, rows))
-            b_rows.append(rhs)
-        # every sample (the moving nodes, then points of the executed curve): its clearance rows over
-        # the cushioned margin, the whole gap (the penalty decides), softly; a node's own rows (qp's
-        # damped clearance, the relaxed limit) also hard
-        for i, (config, weights) in enumerate(zip(*self._samples(q), strict=True)):
+    def _clearance_rows(self, configs, weights_of):
+        """The soft clearance rows of every sample and the hard rows of every moving node (blocks for
+        :func:`_stacked`, and their right-hand sides)."""
+        solver, f, kk = self.solver, self.first, self.nodes
+        hard, hard_h, soft, soft_h = [], [], [], []
+        for i, (config, weights) in enumerate(zip(configs, weights_of, strict=True)):
             gc, hc = solver.clear.rows(config, damper=1.0)
             if i < kk - f:
                 gl, hl = solver.linear_rows(config)  # the clearance part from the same linearisation
@@ -223,6 +217,22 @@ class _Path:
             r0 = sum(map(len, soft_h))
             soft.extend((r0, j - f, w * gc) for j, w in weights if j >= f)
             soft_h.append(hc - CUSHION)
+        return hard, hard_h, soft, soft_h
+
+    def step(self, q: np.ndarray, step: float, lb, ub):
+        """The moves (K - first, 2N) of the moving nodes that the QP asks for, or None."""
+        solver, tg, kk, n, m, f = self.solver, self.targets, self.nodes, self.dof, self.m, self.first
+        a_rows, b_rows = [], []
+        for k in range(f, kk):
+            rows, rhs = solver.task_rows(q[k], tg.positions[k], tg.directions[k])
+            a_rows.append((len(b_rows) * 5, k - f, rows))
+            b_rows.append(rhs)
+        # every sample (the moving nodes, then points of the executed curve): its clearance rows over
+        # the cushioned margin, the whole gap (the penalty decides), softly; a node's own rows (qp's
+        # damped clearance, the relaxed limit) also hard; all samples' clearances linearised at once
+        configs, weights_of = self._samples(q)
+        with solver.clear.batch(configs):
+            hard, hard_h, soft, soft_h = self._clearance_rows(configs, weights_of)
         ns = sum(map(len, soft_h))
         width = m + ns
         x_lb = np.concatenate([np.maximum(lb - q[f:], -step).reshape(-1), np.zeros(ns)])
