@@ -6,7 +6,8 @@ one C call: the predictor, the Gauss-Newton iteration, the box QP (DAQP's C libr
 CasADi) and the tip task's model (CasADi-generated C, the same code as :class:`.base.TipModel`) with no
 Python in between.  The call releases the GIL (``ctypes``), so threads that plan other problems run at
 the same time.  It stops at the first node it cannot finish, and the Python loop goes on from there
-(the search of a node the direct iteration misses, refused nodes); then it takes over again.
+(refused nodes; a node the direct iteration misses, whose whole search, the homotopy and the restarts,
+is one more C call: :meth:`CompiledLoop.search`); then it takes over again.
 
 The library is compiled once per arm (and kept in the disk cache).  Without a compiler, with
 ``EQPLAN_NO_JIT`` set, or when the build fails (logged), :func:`loop_of` returns None and the Python

@@ -6,8 +6,10 @@
  * CasADi-generated C, compiled into the same library as this file), the same box QP (DAQP, the library
  * shipped with CasADi), the same damping rules and tolerances, the same predictor.  The loop stops at
  * the first node it cannot finish (a node the direct iteration does not reach, or one the caller
- * refuses), and the caller goes on from there in Python.  It holds no global state: any number of
- * threads may run it at once (Python releases the GIL around the call).
+ * refuses), and the caller goes on from there in Python; the search of such a node (NodeSolver.search:
+ * direct try, homotopy, restarts from configurations the caller draws) is eq_search, one call too.  It
+ * holds no global state: any number of threads may run it at once (Python releases the GIL around the
+ * call).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -335,9 +337,10 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
     return k;
 }
 
-/* NodeSolver.converge of one node from q (updated in place), for the search (homotopy stages and
- * restarts) of a node the loop hands over.  Returns 1 when converged, 0 when not, -1 when memory runs
- * out; iters, errors (pos_err, dir_err) and the box QPs solved (added to *solves) as in the loop. */
+/* NodeSolver.converge of one node from q (updated in place), for the Python loop's direct try at a node
+ * the loop handed over (and the search driven from Python, which the tests compare with eq_search).
+ * Returns 1 when converged, 0 when not, -1 when memory runs out; iters, errors (pos_err, dir_err) and
+ * the box QPs solved (added to *solves) as in the loop. */
 int eq_converge(int n, double *q, const double *p_t, const double *a_t, const double *lb, const double *ub,
                 double pos_tol, double dir_tol, int max_iter, double damping, double max_step, double max_damping,
                 double slow_damping, int *iters, double *errors, int *solves) {
