@@ -184,13 +184,14 @@ class CompiledLoop:
         all are done).  ``state`` holds the targets, the outputs and the last node and history."""
         s = state
         lb, ub = np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float)
+        a = s.address
         k = self._run(
             self.dof,
             s.nodes,
             k0,
-            _ptr(s.positions, "d"),
-            _ptr(s.directions, "d"),
-            _ptr(s.refused, "c"),
+            a["positions"],
+            a["directions"],
+            a["refused"],
             _ptr(lb, "d"),
             _ptr(ub, "d"),
             tol["pos_tol"],
@@ -201,14 +202,14 @@ class CompiledLoop:
             limits["max_damping"],
             limits["slow_damping"],
             s.degree,
-            _ptr(s.q, "d"),
-            _ptr(s.hist_k, "i"),
-            _ptr(s.hist_q, "d"),
-            _ptr(s.hist_len, "i"),
-            _ptr(s.out, "d"),
-            _ptr(s.iters, "i"),
-            _ptr(s.errors, "d"),
-            _ptr(s.solves, "i"),
+            a["q"],
+            a["hist_k"],
+            a["hist_q"],
+            a["hist_len"],
+            a["out"],
+            a["iters"],
+            a["errors"],
+            a["solves"],
         )
         if k < 0:
             raise MemoryError("the compiled node loop could not allocate its work space")
@@ -234,6 +235,10 @@ class LoopState:
         self.hist_q = np.zeros((degree + 1, len(self.q)))
         self.hist_len = np.zeros(1, dtype=np.intc)
         self.solves = solves
+        kinds = {"positions": "d", "directions": "d", "refused": "c", "out": "d", "iters": "i", "errors": "d"}
+        kinds |= {"q": "d", "hist_k": "i", "hist_q": "d", "hist_len": "i", "solves": "i"}
+        self.address = {name: _ptr(getattr(self, name), kind) for name, kind in kinds.items()}
+        """Each buffer's checked address (the buffers are updated in place, never replaced)."""
 
     def put_history(self, history: list) -> None:
         """The Python loop's history ``[(node, q), ...]`` into the buffers."""

@@ -80,6 +80,7 @@ DAQP's steps were measured to lose the accuracy that such steps need.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 from dataclasses import asdict, dataclass
@@ -572,7 +573,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         node_iterations=node_it,
         unreachable_nodes=unreachable,
         info={
-            "options": asdict(opts),
+            "options": dict(_options_dict(opts)),
             **({} if solver.tension is None else {"unholdable_nodes": unholdable}),
             "qp_solves": solver.qp_solves,
             "compiled_loop": fast is not None,
@@ -585,6 +586,12 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         },
         approach=approach,
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _options_dict(opts: QPOptions) -> dict:
+    """``asdict(opts)`` (the options are frozen: once per value; the plan's info gets a copy)."""
+    return asdict(opts)
 
 
 def prepare_qp(problem: Problem, opts: QPOptions) -> None:
