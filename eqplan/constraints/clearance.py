@@ -48,6 +48,7 @@ from ..kinematics.body import body_model
 from ..obstacles import kind_of
 from ..scene import SELF_GAP, Nearest, checks_anything, self_pairs
 from . import Constraint, Kind, builder
+from .compiled_clearance import PackedScene, library_of
 from .distance import KERNELS, pair_kernel
 
 #: A batch large enough to build the compiled map of the body's joint centres.
@@ -114,6 +115,10 @@ class BodyClearance:
                 index, par, radius, centre, extent = (np.array(v, dtype=float) for v in zip(*obs, strict=True))
                 self.groups.append((kernel, index.astype(int), par, radius, centre, extent))
         self.self_pairs = self_pairs(self.links) if self.scene.self_collision and self.links > SELF_GAP else None
+        library = library_of(self.arm)
+        self.compiled = None if library is None else PackedScene(library, self)
+        """The same clearance in one C call per configuration (:mod:`.compiled_clearance`), or None (no
+        compiler): then through numpy."""
 
     def with_margin(self, margin: float) -> BodyClearance:
         """This body's clearance with another margin [m] (the same pairs and kernels)."""
@@ -130,6 +135,7 @@ class BodyClearance:
         if self.self_pairs is not None:
             pair_kernel("segment_segment")
         self.body.centres(np.zeros((MANY, self.arm.dof)))  # compiles the map of the dense checks
+        library_of(self.arm)
 
     # ---------------------------------------------------------------- pairs
     def pairs(self, centres: np.ndarray, within: float | None) -> list[Pairs]:
@@ -215,6 +221,12 @@ class BodyClearance:
     def minimum(self, q) -> Nearest:
         """The exact least clearance of the flat configuration ``q`` and its pair."""
         self.checks += 1
+        if self.compiled is not None:
+            found = self.compiled.minimum(q)
+            if found is None:
+                return None
+            clearance, is_self, link, other = found
+            return Nearest(clearance, link, f"link {other}" if is_self else self.names[other])
         centres, _ = self.body(q)
         best = None
         for p, c, _ in self.evaluate(centres, None):
@@ -227,11 +239,15 @@ class BodyClearance:
     def free(self, q) -> bool:
         """Whether ``q`` keeps the margin (only the pairs that could break it are computed)."""
         self.checks += 1
+        if self.compiled is not None:
+            return bool(self.compiled.least(q, self.margin) >= self.margin)
         centres, _ = self.body(q)
         return bool(self.along(centres[None], self.margin)[0] >= self.margin)
 
     def along(self, centres: np.ndarray, within: float) -> np.ndarray:
         """(S,) the least clearance of each body of joint centres (S, K, 3), ``inf`` where it is above ``within``."""
+        if self.compiled is not None:
+            return self.compiled.along(centres, within)
         out = np.full(len(centres), np.inf)
         for p, c, _ in self.evaluate(centres, within):
             np.minimum.at(out, p.sample, c)
@@ -246,6 +262,8 @@ class BodyClearance:
     # ------------------------------------------------------------ for qp
     def linearise(self, q, within: float):
         """``(c, G)``: clearances (P,) below ``within`` and their gradients (P, 2N) at ``q``."""
+        if self.compiled is not None:
+            return self.compiled.rows(q, within)
         centres, jac = self.body(q)
         values, grads = [], []
         for p, c, g in self.evaluate(centres, within):
@@ -269,6 +287,9 @@ class BodyClearance:
         each kernel for all of them (bit for bit the single configuration's answers: the same joint
         centres, kernels and order of rows)."""
         qs = np.asarray(qs, dtype=float).reshape(-1, self.arm.dof)
+        if self.compiled is not None:
+            self.checks += len(qs)
+            return [self.compiled.rows(q, within) for q in qs]
         bodies = [self.body(q) for q in qs]
         centres = np.stack([c for c, _ in bodies])
         jac = np.stack([j for _, j in bodies])  # (S, K, 3, 2N)

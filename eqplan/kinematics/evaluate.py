@@ -225,6 +225,14 @@ def compiled(f: ca.Function) -> ca.Function:
         return f
 
 
+def compiled_library(f: ca.Function) -> ctypes.CDLL:
+    """The shared library of :func:`compiled` ``(f)`` (the same build, from the disk cache when it holds it),
+    loaded with :mod:`ctypes` for C code that calls ``f`` through its address.  Raises as
+    :func:`compile_library`."""
+    work = work_folder()
+    return compile_library(f.name(), [generate_source(f, work)], SINGLE_FLAGS, [], ctypes.CDLL, work)
+
+
 class FastFunction:
     """Call a CasADi Function of dense inputs on numpy vectors with little overhead.
 

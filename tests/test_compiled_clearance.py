@@ -1,0 +1,90 @@
+"""The body's clearance in one C call (constraints/clearance.c) against the numpy path it replaces.
+
+Both compute the same pairs with the same compiled body model and kernels; only the broad phase and the
+chain rule are written twice (numpy and C), each as a sum in the same order.  So the answers must agree
+bit for bit, pair for pair and in the same order: any difference is a bug, not round-off.  The numpy
+path is itself checked against coal's distances in test_scene.py.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from eqplan.constraints.clearance import INFLUENCE, BodyClearance
+from eqplan.problem import problem_from_dict
+
+#: Every obstacle kind, near a 4 x 5 arm (links of 0.08 m) bent about, with self collision.
+SCENE = {
+    "margin": 0.01,
+    "self_collision": True,
+    "obstacles": [
+        {"kind": "sphere", "center": [0.25, 0.1, 1.3], "radius": 0.08},
+        {"kind": "capsule", "a": [-0.3, -0.3, 0.9], "b": [-0.3, 0.3, 1.1], "radius": 0.04},
+        {"kind": "box", "center": [0.0, -0.35, 1.2], "size": [0.4, 0.1, 0.3], "rpy_deg": [10.0, 20.0, 30.0]},
+        {"kind": "box", "center": [0.3, 0.3, 0.8], "size": [0.2, 0.2, 0.2]},
+        {"kind": "halfspace", "point": [0.45, 0.0, 0.0], "normal": [-1.0, 0.0, 0.2]},
+        {"kind": "sphere", "center": [-0.2, 0.25, 1.45], "radius": 0.05},
+    ],
+}
+
+
+@pytest.fixture(scope="module")
+def bodies():
+    arm = {"segments": 4, "joints_per_segment": 5, "link_length": 0.08, "joint_limit_deg": 18.0}
+    arm["link_radius"] = 0.015
+    task = {"kind": "waypoints", "points": [[0.2, 0.0, 1.3]], "direction": [1, 0, 0], "node_time": 0.1}
+    p = problem_from_dict({"arm": arm, "task": task, "scene": SCENE}, name="every_kind")
+    compiled = BodyClearance(p)
+    assert compiled.compiled is not None, "no compiled clearance on a machine with a compiler"
+    numpy_path = copy.copy(compiled)
+    numpy_path.compiled = None
+    rng = np.random.default_rng(12)
+    qs = rng.uniform(-p.arm.joint_limit, p.arm.joint_limit, (400, p.arm.dof))
+    return compiled, numpy_path, qs
+
+
+def test_rows_are_the_numpy_paths_bit_for_bit(bodies):
+    compiled, numpy_path, qs = bodies
+    within = compiled.margin + INFLUENCE
+    rows = 0
+    for q in qs:
+        c1, g1 = numpy_path.linearise(q, within)
+        c2, g2 = compiled.linearise(q, within)
+        np.testing.assert_array_equal(c2, c1)
+        np.testing.assert_array_equal(g2, g1)
+        rows += len(c1)
+    assert rows >= len(qs)  # near contact often enough: on average a row per configuration
+
+
+def test_checks_minimum_and_dense_checks_are_the_numpy_paths(bodies):
+    compiled, numpy_path, qs = bodies
+    kinds = set()
+    for q in qs:
+        a, b = numpy_path.minimum(q), compiled.minimum(q)
+        assert (a.clearance, a.link, a.other) == (b.clearance, b.link, b.other)
+        kinds.add(
+            "link" if b.other.startswith("link ") else SCENE["obstacles"][int(b.other.split("[")[1][:-1])]["kind"]
+        )
+        assert numpy_path.free(q) == compiled.free(q)
+    assert {"sphere", "capsule", "box", "halfspace", "link"} <= kinds  # each kind sets some minimum
+    free = [compiled.free(q) for q in qs]
+    assert any(free) and not all(free)
+    centres = compiled.body.centres(qs)
+    for within in (compiled.margin, compiled.margin + INFLUENCE, 1.0):
+        np.testing.assert_array_equal(compiled.along(centres, within), numpy_path.along(centres, within))
+
+
+def test_no_scene_pairs_measure_nothing():
+    """An arm too short to meet itself, with no obstacles: no rows, no minimum, nothing below any threshold."""
+    arm = {"segments": 1, "joints_per_segment": 3, "link_length": 0.1, "joint_limit_deg": 20.0}
+    task = {"kind": "waypoints", "points": [[0.0, 0.0, 0.3]], "direction": [0, 0, 1], "node_time": 0.1}
+    p = problem_from_dict({"arm": arm, "task": task, "scene": {"self_collision": True}}, name="alone")
+    body = BodyClearance(p)
+    q = np.zeros(p.arm.dof)
+    c, g = body.linearise(q, 1.0)
+    assert c.shape == (0,) and g.shape == (0, p.arm.dof)
+    assert body.minimum(q) is None and body.free(q)
+    assert np.isinf(body.along(body.body.centres(q[None]), 1.0)).all()
