@@ -7,7 +7,8 @@
    reports the median of ``--repeats`` plans after warming up.  The table gives the medians over the
    rounds and the ratios of each round's medians (median over rounds).
 2. **Threads**: ``eqplan.solve`` (motion included) and ``plan_qp`` alone on 64 reachable single targets,
-   from 1 and from 2 threads, interleaved; throughput ratios, and whether the answers are identical.
+   from 1 and from 2 threads, interleaved over ``--thread-rounds`` rounds; the throughput ratio of the
+   medians, the median and quartiles of the per-round ratios, and whether the answers are identical.
 
 Writes ``results/bench_node_loop.json``.  Usage: ``python scripts/bench_node_loop.py [--rounds 5]``.
 """
@@ -121,7 +122,16 @@ def threads(count: int, repeats: int) -> dict:
                 times[n].append(time.perf_counter() - t0)
         same = all(np.array_equal(a, b) for a, b in zip(answers[1], answers[2], strict=True))
         one, two = statistics.median(times[1]), statistics.median(times[2])
-        out[name] = {"one_thread_s": one, "two_threads_s": two, "throughput_ratio": one / two, "identical": same}
+        ratios = sorted(a / b for a, b in zip(times[1], times[2], strict=True))  # per round: load falls on both
+        quartiles = statistics.quantiles(ratios, n=4)
+        out[name] = {
+            "one_thread_s": one,
+            "two_threads_s": two,
+            "throughput_ratio": one / two,
+            "median_round_ratio": statistics.median(ratios),
+            "round_ratio_quartiles": [quartiles[0], quartiles[2]],
+            "identical": same,
+        }
     for pool in pools.values():
         pool.shutdown()
     return {"targets": count, "repeats": repeats, "jobs": out}
@@ -132,9 +142,10 @@ def main() -> int:
     ap.add_argument("--base", default="2971964", help="the commit to compare with (default 2971964)")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--repeats", type=int, default=21, help="plans timed per process")
+    ap.add_argument("--thread-rounds", type=int, default=31, help="rounds of 1 then 2 threads")
     args = ap.parse_args()
     data = {"machine": machine(), "free_arc": free_arc(args.base, args.rounds, args.repeats)}
-    data["threads"] = threads(64, 7)
+    data["threads"] = threads(64, args.thread_rounds)
     path = write_json("bench_node_loop.json", data)
     fa = data["free_arc"]
     key = f"ratio_to_{fa['base']}"
@@ -143,8 +154,11 @@ def main() -> int:
     rows = []
     for name, r in data["threads"]["jobs"].items():
         one, two = f"{r['one_thread_s'] * 1e3:.1f} ms", f"{r['two_threads_s'] * 1e3:.1f} ms"
-        rows.append([name, one, two, f"{r['throughput_ratio']:.2f}x", str(r["identical"])])
-    print(table(["64 single targets", "1 thread", "2 threads", "throughput", "identical"], rows))
+        lo, hi = r["round_ratio_quartiles"]
+        spread = f"{r['median_round_ratio']:.2f}x ({lo:.2f}-{hi:.2f})"
+        rows.append([name, one, two, f"{r['throughput_ratio']:.2f}x", spread, str(r["identical"])])
+    head = ["64 single targets", "1 thread", "2 threads", "throughput", "per round (quartiles)", "identical"]
+    print(table(head, rows))
     print(f"wrote {path}")
     return 0
 
