@@ -22,6 +22,7 @@ from eqplan.planners.insertion import retraction, standoff
 from eqplan.planners.node_solver import NodeSolver
 from eqplan.planners.qp import QPOptions
 from eqplan.scene import clearance, joint_centres
+from eqplan.verify import body_clearances
 
 from .conftest import ROOT
 
@@ -272,7 +273,7 @@ def test_the_generator_builds_what_it_promises():
         f = problem.arm.fk_chain(q)
         assert np.linalg.norm(f[:3, 3] - problem.targets.positions[0]) <= 1e-8
         line = np.linspace(0, 1, 200)[:, None, None] * q[None]
-        worst = min(clearance(problem.scene, joint_centres(problem.arm, c)).clearance for c in line)
+        worst = min(n.clearance for n in body_clearances(problem.arm, problem.scene, line))  # the verifier's
         assert worst < problem.scene.margin, kind
 
 
