@@ -44,7 +44,10 @@ def _ptr(a: np.ndarray, kind: str) -> int:
     ``c`` unsigned char), checked: the C code reads it as such."""
     if a.dtype != _KINDS[kind] or not a.flags.c_contiguous:
         raise TypeError(f"the compiled loop needs a C-contiguous {np.dtype(_KINDS[kind])} array, got {a.dtype}")
-    return a.ctypes.data
+    try:  # a third of ``a.ctypes.data``'s cost
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError):  # read-only or empty
+        return a.ctypes.data
 
 
 def _casadi_folder() -> Path:
@@ -221,23 +224,38 @@ class LoopState:
 
     def __init__(self, positions, directions, refused, out, q, degree: int, solves: np.ndarray):
         """solves: the (1,) count of box QPs solved in compiled code, added to by every call."""
-        self.nodes = len(out)
-        self.positions = np.ascontiguousarray(positions, dtype=float)
-        self.directions = np.ascontiguousarray(directions, dtype=float)
-        self.refused = np.zeros(self.nodes, dtype=np.uint8)
+        self.nodes = n = len(out)
+        q = np.asarray(q, dtype=float)
+        dof, keep = len(q), degree + 1
+        # the doubles and the ints each in one block, cut into views: a plan takes 5 addresses, not 11
+        d = np.zeros(8 * n + dof + keep * dof)
+        self.positions, self.directions = d[: 3 * n].reshape(n, 3), d[3 * n : 6 * n].reshape(n, 3)
+        self.errors, self.q = d[6 * n : 8 * n].reshape(n, 2), d[8 * n : 8 * n + dof]
+        self.hist_q = d[8 * n + dof :].reshape(keep, dof)
+        i = np.zeros(n + keep + 1, dtype=np.intc)
+        self.iters, self.hist_k, self.hist_len = i[:n], i[n : n + keep], i[n + keep :]
+        self.positions[:] = positions
+        self.directions[:] = directions
+        self.q[:] = q
+        self.refused = np.zeros(n, dtype=np.uint8)
         self.refused[list(refused)] = 1
         self.out = out
-        self.iters = np.zeros(self.nodes, dtype=np.intc)
-        self.errors = np.zeros((self.nodes, 2))
-        self.q = np.array(q, dtype=float)
         self.degree = degree
-        self.hist_k = np.zeros(degree + 1, dtype=np.intc)
-        self.hist_q = np.zeros((degree + 1, len(self.q)))
-        self.hist_len = np.zeros(1, dtype=np.intc)
         self.solves = solves
-        kinds = {"positions": "d", "directions": "d", "refused": "c", "out": "d", "iters": "i", "errors": "d"}
-        kinds |= {"q": "d", "hist_k": "i", "hist_q": "d", "hist_len": "i", "solves": "i"}
-        self.address = {name: _ptr(getattr(self, name), kind) for name, kind in kinds.items()}
+        pd, pi = _ptr(d, "d"), _ptr(i, "i")
+        self.address = {
+            "positions": pd,
+            "directions": pd + 8 * 3 * n,
+            "errors": pd + 8 * 6 * n,
+            "q": pd + 8 * 8 * n,
+            "hist_q": pd + 8 * (8 * n + dof),
+            "iters": pi,
+            "hist_k": pi + 4 * n,
+            "hist_len": pi + 4 * (n + keep),
+            "refused": _ptr(self.refused, "c"),
+            "out": _ptr(out, "d"),
+            "solves": _ptr(solves, "i"),
+        }
         """Each buffer's checked address (the buffers are updated in place, never replaced)."""
 
     def put_history(self, history: list) -> None:

@@ -373,6 +373,18 @@ JUMP = 2.0
 JUMP_FLOOR = 1e-3
 
 
+class _LazyGenerator:
+    """``numpy.random.default_rng(seed)``, made on first use (most plans never draw: 12 us saved)."""
+
+    def __init__(self, seed: int):
+        self._seed, self._rng = seed, None
+
+    def __getattr__(self, name):
+        if self._rng is None:
+            self._rng = np.random.default_rng(self._seed)
+        return getattr(self._rng, name)
+
+
 def _compiled_loop(problem: Problem, opts: QPOptions, solver: NodeSolver):
     """The compiled node loop when every node of this plan has no rows besides the box, else None."""
     plain = (
@@ -427,7 +439,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     """:func:`plan_qp` with one tension limit (or none)."""
     solver = NodeSolver(problem, opts, tension)
     tg = problem.targets
-    rng = np.random.default_rng(opts.seed)
+    rng = _LazyGenerator(opts.seed)
     q = solver.limits.project(problem.start.reshape(-1).astype(float))
     refused = ReachBounds.of(problem.arm).refusals(tg.positions, tg.directions, opts.pos_tol, solver.dir_tol)
     out = np.zeros((tg.nodes, problem.arm.dof))
