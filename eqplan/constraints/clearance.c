@@ -140,6 +140,43 @@ static void gradient(const double *jac, int count, int n, const double *g, int k
     }
 }
 
+/* what one call collects: the rows (ROWS) or the least pair (LEAST, MINIMUM) */
+typedef struct {
+    int mode, n, count;
+    double within;
+    const double *jac;
+    double *values, *grads;
+    int *ids;
+    int rows;
+    double best;
+} Collect;
+
+/* One pair's clearance from its kernel's output `out` (the distance, then its gradient), as
+ * BodyClearance.evaluate: the distance less `inner` (what the pair's offset leaves after the link's own
+ * radius) is the core; where a link's axis meets the set (`can_meet`: a sphere, a capsule or a link) the
+ * core is 0 and the gradient too; the clearance is the core less `own`, the link's (or the two links')
+ * radius.  The gradient's joint centres: ka, kb (and l, l + 1 for a pair of links, l >= 0). */
+static void collect(Collect *cl, const double *out, double inner, double own, int can_meet, int ka, int kb, int l,
+                    int is_self, int link, int other) {
+    double core = out[0] - inner;
+    int meet = can_meet && core < 0;
+    if (meet) core = 0.0;
+    double value = core - own;
+    if (cl->mode == ROWS) {
+        if (!(value < cl->within)) return;
+        double *g = cl->grads + (size_t)cl->rows * cl->n;
+        if (meet) {
+            memset(g, 0, (size_t)cl->n * sizeof(double));
+        } else {
+            gradient(cl->jac, cl->count, cl->n, out + 1, ka, kb, l, g);
+        }
+        cl->values[cl->rows++] = value;
+    } else if (value < cl->best) {
+        cl->best = value;
+        if (cl->ids) cl->ids[0] = is_self, cl->ids[1] = link, cl->ids[2] = other;
+    }
+}
+
 /* The pairs of one body with joint centres c ((links + 1) x 3) and, for ROWS, their Jacobian jac.
  * ROWS: fills values, grads (rows x n) and returns the row count; LEAST: *least = the least clearance of the
  * pairs the broad phase keeps (inf: none), returns 0; MINIMUM: *least and ids (self, link, other) of the
@@ -190,8 +227,7 @@ static int clearance(const Scene *s, const double *c, const double *jac, int n, 
         if (!any) return 0;
     }
     double x[12 + PARAMS], out[13];
-    int rows = 0;
-    double best = INFINITY;
+    Collect cl = {mode, n, L + 1, within, jac, values, grads, ids, 0, INFINITY};
     for (int g = 0; g < s->groups; g++) {
         int kid = s->kernel[g], width = 6 + KERNEL_PARAMS[kid];
         for (int k = 0; k < L; k++) {
@@ -215,24 +251,7 @@ static int clearance(const Scene *s, const double *c, const double *jac, int n, 
                 memcpy(x + 3, b, 3 * sizeof(double));
                 memcpy(x + 6, ob, (size_t)(width - 6) * sizeof(double));
                 kernel(kid, x, out, sp);
-                /* as BodyClearance.evaluate: the distance less the obstacle's radius, less the link's */
-                double core = out[0] - ((radius + r) - r);
-                int meet = kid == SEGMENT_SEGMENT && core < 0;
-                if (meet) core = 0.0;
-                double value = core - r;
-                if (mode == ROWS) {
-                    if (!(value < within)) continue;
-                    values[rows] = value;
-                    if (meet) {
-                        memset(grads + (size_t)rows * n, 0, (size_t)n * sizeof(double));
-                    } else {
-                        gradient(jac, L + 1, n, out + 1, ka, k + 1, -1, grads + (size_t)rows * n);
-                    }
-                    rows++;
-                } else if (value < best) {
-                    best = value;
-                    if (ids) ids[0] = 0, ids[1] = k, ids[2] = s->index[o];
-                }
+                collect(&cl, out, (radius + r) - r, r, kid == SEGMENT_SEGMENT, ka, k + 1, -1, 0, k, s->index[o]);
             }
         }
     }
@@ -244,26 +263,10 @@ static int clearance(const Scene *s, const double *c, const double *jac, int n, 
         memcpy(x, c + 3 * k, 6 * sizeof(double));
         memcpy(x + 6, c + 3 * l, 6 * sizeof(double));
         kernel(SEGMENT_SEGMENT, x, out, sp);
-        double core = out[0] - (2 * r - 2 * r);
-        int meet = core < 0;
-        if (meet) core = 0.0;
-        double value = core - 2 * r;
-        if (mode == ROWS) {
-            if (!(value < within)) continue;
-            values[rows] = value;
-            if (meet) {
-                memset(grads + (size_t)rows * n, 0, (size_t)n * sizeof(double));
-            } else {
-                gradient(jac, L + 1, n, out + 1, k, k + 1, l, grads + (size_t)rows * n);
-            }
-            rows++;
-        } else if (value < best) {
-            best = value;
-            if (ids) ids[0] = 1, ids[1] = k, ids[2] = l;
-        }
+        collect(&cl, out, 2 * r - 2 * r, 2 * r, 1, k, k + 1, l, 1, k, l);
     }
-    if (least) *least = best;
-    return mode == ROWS ? rows : (mode == MINIMUM ? 1 : 0);
+    if (least) *least = cl.best;
+    return mode == ROWS ? cl.rows : (mode == MINIMUM ? 1 : 0);
 }
 
 /* The clearance of the flat configuration q (n angles), its joint centres from the body model.

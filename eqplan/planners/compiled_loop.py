@@ -89,29 +89,19 @@ class CompiledLoop:
         ``(q, converged, iterations, pos_err, dir_err)``; the box QPs solved are added to ``solves``."""
         q = np.array(q, dtype=float)
         iters, errors = np.zeros(1, dtype=np.intc), np.zeros(2)
-        p_t, a_t = np.ascontiguousarray(p_t, dtype=float), np.ascontiguousarray(a_t, dtype=float)
-        lb, ub = np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float)
-        ok = self._converge(
-            self.dof,
-            _ptr(q, "d"),
-            _ptr(p_t, "d"),
-            _ptr(a_t, "d"),
-            _ptr(lb, "d"),
-            _ptr(ub, "d"),
-            pos_tol,
-            dir_tol,
-            max_iter,
-            opts.damping,
-            opts.max_step,
-            limits["max_damping"],
-            limits["slow_damping"],
-            _ptr(iters, "i"),
-            _ptr(errors, "d"),
-            _ptr(solves, "i"),
-        )
+        head, _keep = self._node(q, p_t, a_t, lb, ub, pos_tol, dir_tol, max_iter, opts, limits)
+        ok = self._converge(*head, _ptr(iters, "i"), _ptr(errors, "d"), _ptr(solves, "i"))
         if ok < 0:
             raise MemoryError("the compiled node loop could not allocate its work space")
         return q, bool(ok), int(iters[0]), float(errors[0]), float(errors[1])
+
+    def _node(self, q, p_t, a_t, lb, ub, pos_tol, dir_tol, max_iter, opts, limits) -> tuple[list, list]:
+        """The arguments that :c:func:`eq_converge` and :c:func:`eq_search` begin with (one node's start,
+        target, bounds, tolerances and damping), and the arrays they point into (kept alive by the caller
+        during the call)."""
+        arrays = [np.ascontiguousarray(v, dtype=float) for v in (q, p_t, a_t, lb, ub)]
+        head = [self.dof, *(_ptr(a, "d") for a in arrays), pos_tol, dir_tol, max_iter, opts.damping, opts.max_step]
+        return head + [limits["max_damping"], limits["slow_damping"]], arrays
 
     def search(
         self,
@@ -144,24 +134,12 @@ class CompiledLoop:
         before = rng.bit_generator.state
         draws = np.ascontiguousarray(rng.uniform(lb, ub, (restarts, self.dof)))
         q = np.ascontiguousarray(q, dtype=float)
-        p_t, a_t = np.ascontiguousarray(p_t, dtype=float), np.ascontiguousarray(a_t, dtype=float)
         q_direct, ep, ed = (q, 0.0, 0.0) if direct is None else direct
         q_direct = np.ascontiguousarray(q_direct, dtype=float)
         out, total, errors, drawn = np.empty(self.dof), np.zeros(1, dtype=np.intc), np.zeros(2), np.zeros(1, np.intc)
+        head, _keep = self._node(q, p_t, a_t, lb, ub, pos_tol, dir_tol, max_iter, opts, limits)
         ok = self._search(
-            self.dof,
-            _ptr(q, "d"),
-            _ptr(p_t, "d"),
-            _ptr(a_t, "d"),
-            _ptr(lb, "d"),
-            _ptr(ub, "d"),
-            pos_tol,
-            dir_tol,
-            max_iter,
-            opts.damping,
-            opts.max_step,
-            limits["max_damping"],
-            limits["slow_damping"],
+            *head,
             budget,
             restarts,
             _ptr(draws, "d"),
