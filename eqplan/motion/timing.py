@@ -190,12 +190,21 @@ class ExecutedCurve:
         self.w = w
         self.pieces = len(w) - 1
         self._segments = []  # per piece: (curve, x0, x1) or None for a repeated node
-        if self.pieces < 1:
-            return
+        if self.pieces >= 1:
+            self._segments = self._pieces(w, settings, node_time, box)
+        # the same per piece as arrays: the index of its curve (-1: a repeated node) and its knots
+        self._curves = list({id(seg[0]): seg[0] for seg in self._segments if seg is not None}.values())
+        index = {id(c): k for k, c in enumerate(self._curves)}
+        self._curve_of = np.array([-1 if seg is None else index[id(seg[0])] for seg in self._segments], dtype=int)
+        self._x0 = np.array([0.0 if seg is None else seg[1] for seg in self._segments])
+        self._x1 = np.array([0.0 if seg is None else seg[2] for seg in self._segments])
+
+    @staticmethod
+    def _pieces(w, settings, node_time, box) -> list:
+        """Per piece between consecutive nodes ``w``: ``(curve, x0, x1)``, or None for a repeated node."""
         if settings.timing == "task":
             curve = HermiteCurve(np.arange(len(w)) * node_time, w)
-            self._segments = [(curve, curve.x[i], curve.x[i + 1]) for i in range(self.pieces)]
-            return
+            return [(curve, curve.x[i], curve.x[i + 1]) for i in range(len(w) - 1)]
         keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
         wd = w[keep]
         where = {}  # distinct waypoint index -> (curve, knot) in its part
@@ -204,19 +213,20 @@ class ExecutedCurve:
             for k in range(a, b):
                 where[k] = (curve, curve.x[k - a], curve.x[k - a + 1])
         index = np.cumsum(keep) - 1  # node -> its distinct waypoint
-        for i in range(self.pieces):
-            self._segments.append(None if not keep[i + 1] else where[int(index[i])])
+        return [None if not keep[i + 1] else where[int(index[i])] for i in range(len(w) - 1)]
 
     def at(self, piece: np.ndarray, frac: np.ndarray) -> np.ndarray:
+        """The curve at fractions ``frac`` (n,) of pieces ``piece`` (n,): (n, 2N), one evaluation per curve."""
+        piece, frac = np.asarray(piece, dtype=int), np.asarray(frac, dtype=float)
         out = np.empty((len(piece), self.w.shape[1]))
-        for i in np.unique(piece):
-            m = piece == i
-            seg = self._segments[int(i)]
-            if seg is None:
-                out[m] = self.w[int(i)]
+        which = self._curve_of[piece]
+        for c in np.unique(which):
+            m = which == c
+            if c < 0:
+                out[m] = self.w[piece[m]]
             else:
-                curve, x0, x1 = seg
-                out[m] = curve(x0 + frac[m] * (x1 - x0))
+                x0, x1 = self._x0[piece[m]], self._x1[piece[m]]
+                out[m] = self._curves[c](x0 + frac[m] * (x1 - x0))
         return out
 
 
