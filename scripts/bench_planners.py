@@ -19,6 +19,7 @@ import eqplan
 
 CONFIGS = [
     ("qp", {"solver": "daqp"}),
+    ("qp", {"solver": "daqp", "compiled_loop": False}),  # the pure-Python path (machines without a compiler)
     ("qp", {"solver": "osqp"}),
     ("nlp", {"init": "qp"}),
     ("nlp", {"init": "start"}),

@@ -128,9 +128,11 @@ def main() -> int:
     eqplan.solve(data, "qp")  # warm-ups
     run_pink(model, q0, problem.targets, 50)
     # interleaved repeats: load that shifts during the run falls on both sides alike
-    eq_runs, pk_runs = [], []
+    eqplan.solve(data, "qp", compiled_loop=False)
+    eq_runs, py_runs, pk_runs = [], [], []
     for _ in range(args.repeats):
         eq_runs.append(eqplan.solve(data, "qp"))
+        py_runs.append(eqplan.solve(data, "qp", compiled_loop=False))  # the pure-Python path
         pk_runs.append(run_pink(model, q0, problem.targets, 50))
     eq, pk = eq_runs[-1], pk_runs[-1]
     pk_q = pk["q"][:, idx].reshape(len(pk["q"]), arm.segments, 2)
@@ -146,6 +148,7 @@ def main() -> int:
     )
 
     eq_time = statistics.median(t.solve_time_s for t in eq_runs)
+    py_time, py = statistics.median(t.solve_time_s for t in py_runs), py_runs[-1]
     pk_time = statistics.median(r["time_s"] for r in pk_runs)
     ratios = [r["time_s"] / t.solve_time_s for t, r in zip(eq_runs, pk_runs, strict=True)]
     eq_steps = eq.plan.iterations
@@ -162,6 +165,15 @@ def main() -> int:
             "max_pos_err_m": eq.summary["max_pos_err_m"],
             "max_dir_err_deg": eq.summary["max_dir_err_deg"],
             "box_excess_deg": eq.summary["max_limit_violation_deg"],
+        },
+        "eqplan_qp_python_loop": {
+            "arc_time_s": py_time,
+            "qp_steps": py.plan.iterations,
+            "steps_per_node": py.plan.iterations / problem.targets.nodes,
+            "time_per_step_us": py_time / py.plan.iterations * 1e6,
+            "max_pos_err_m": py.summary["max_pos_err_m"],
+            "max_dir_err_deg": py.summary["max_dir_err_deg"],
+            "box_excess_deg": py.summary["max_limit_violation_deg"],
         },
         "pink": {
             "arc_time_s": pk_time,
@@ -186,6 +198,7 @@ def main() -> int:
             "first_node_qp_steps": int(first.plan.node_iterations[0]),
         },
         "speedup_eqplan_vs_pink": pk_time / eq_time,
+        "speedup_python_loop_vs_pink": pk_time / py_time,
         "repeats": args.repeats,
         "interleaved": True,
         "median_of_per_repeat_ratios": statistics.median(ratios),
@@ -194,15 +207,18 @@ def main() -> int:
     e, p = results["eqplan_qp"], results["pink"]
     rows = [
         [
-            "eqplan qp",
-            f"{e['arc_time_s'] * 1e3:.1f}",
-            f"{e['steps_per_node']:.2f}",
-            f"{e['time_per_step_us']:.0f}",
+            name,
+            f"{r['arc_time_s'] * 1e3:.1f}",
+            f"{r['steps_per_node']:.2f}",
+            f"{r['time_per_step_us']:.0f}",
             f"{problem.targets.nodes}/{problem.targets.nodes}",
-            f"{e['max_pos_err_m']:.2e}",
-            f"{e['max_dir_err_deg']:.2e}",
-            f"{e['box_excess_deg']:.3g}",
-        ],
+            f"{r['max_pos_err_m']:.2e}",
+            f"{r['max_dir_err_deg']:.2e}",
+            f"{r['box_excess_deg']:.3g}",
+        ]
+        for name, r in (("eqplan qp", e), ("eqplan qp, Python loop", results["eqplan_qp_python_loop"]))
+    ]
+    rows += [
         [
             "pink (DAQP)",
             f"{p['arc_time_s'] * 1e3:.1f}",
@@ -229,7 +245,8 @@ def main() -> int:
     print(
         f"eqplan qp is {results['speedup_eqplan_vs_pink']:.1f}x faster than pink on the whole arc "
         f"(medians of {args.repeats} interleaved repeats; median of the per-repeat ratios "
-        f"{results['median_of_per_repeat_ratios']:.1f}x)"
+        f"{results['median_of_per_repeat_ratios']:.1f}x); its Python loop "
+        f"{results['speedup_python_loop_vs_pink']:.1f}x"
     )
     s = p["from_straight_to_first_node"]
     print(
