@@ -88,3 +88,29 @@ def test_no_scene_pairs_measure_nothing():
     assert c.shape == (0,) and g.shape == (0, p.arm.dof)
     assert body.minimum(q) is None and body.free(q)
     assert np.isinf(body.along(body.body.centres(q[None]), 1.0)).all()
+
+
+def test_without_the_compiled_clearance_the_numpy_path_measures(monkeypatch, caplog):
+    """A failed build (here: the compiler's error raised by the driver's build) is logged once and leaves the
+    numpy path, with the same answers; so does ``EQPLAN_NO_JIT``."""
+    from eqplan.constraints import compiled_clearance
+    from eqplan.errors import CompileError
+
+    def broken():
+        raise CompileError("gcc failed (1): planted")
+
+    monkeypatch.setattr(compiled_clearance, "_driver", broken)
+    # an arm no other test builds, so that its library is not already made in this process
+    arm = {"segments": 2, "joints_per_segment": 4, "link_length": 0.07, "joint_limit_deg": 21.0, "link_radius": 0.01}
+    task = {"kind": "waypoints", "points": [[0.0, 0.0, 0.5]], "direction": [0, 0, 1], "node_time": 0.1}
+    scene = {"obstacles": [{"kind": "sphere", "center": [0.1, 0.0, 0.3], "radius": 0.05}]}
+    p = problem_from_dict({"arm": arm, "task": task, "scene": scene}, name="no_library")
+    with caplog.at_level("WARNING", logger="eqplan.constraints.compiled_clearance"):
+        body = BodyClearance(p)
+    assert body.compiled is None and "planted" in caplog.text
+    q = np.radians(np.tile([[12.0, -5.0]], (2, 1))).reshape(-1)
+    c, g = body.linearise(q, 10.0)  # every pair is within 10 m: a row for each link and sphere, and link pair
+    pairs = body.links + len(body.self_pairs)
+    assert g.shape == (pairs, p.arm.dof) and body.minimum(q).clearance == pytest.approx(c.min(), abs=1e-15)
+    monkeypatch.setenv("EQPLAN_NO_JIT", "1")
+    assert compiled_clearance.library_of(p.arm) is None
