@@ -17,15 +17,14 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
-import os
 import threading
 from pathlib import Path
 
 import numpy as np
 
-from ..kinematics.arm import Arm, shared
+from ..kinematics.arm import Arm, shared_compiled
 from ..kinematics.body import body_model
-from ..kinematics.evaluate import compile_library, compiled_library, work_folder
+from ..kinematics.evaluate import checked_address, compile_library, compiled_library, work_folder
 from .distance import KERNELS
 
 log = logging.getLogger(__name__)
@@ -42,12 +41,6 @@ ROWS, LEAST, MINIMUM = 0, 1, 2
 _KERNEL_IDS = {name: i for i, name in enumerate(KERNELS)}
 
 _P = ctypes.c_void_p
-
-
-def _address(a: np.ndarray, dtype) -> int:
-    if a.dtype != dtype or not a.flags.c_contiguous:
-        raise TypeError(f"the compiled clearance needs a C-contiguous {np.dtype(dtype)} array, got {a.dtype}")
-    return a.ctypes.data
 
 
 class ClearanceLibrary:
@@ -127,14 +120,14 @@ class PackedScene:
         self.doubles = np.ascontiguousarray(np.concatenate([[body.r], *rows]) if rows else [body.r], dtype=float)
         self.most = self.links * len(index) + len(pairs)
         """Rows at most of one configuration."""
-        self._scene = (_address(self.ints, np.intc), _address(self.doubles, np.float64))
+        self._scene = (checked_address(self.ints, np.intc), checked_address(self.doubles, np.float64))
 
     def _call(self, q, within: float, mode: int, *outputs) -> int:
         """One :c:func:`eq_clearance` call at the flat configuration ``q``; ``outputs``: values, grads, ids
         and least (arrays or None)."""
         q = np.ascontiguousarray(q, dtype=float)
         pointers = [None if a is None else a.ctypes.data for a in outputs]
-        at = _address(q, np.float64)
+        at = checked_address(q, np.float64)
         found = self.lib._one(self.lib.functions, self.dof, at, *self._scene, within, mode, *pointers)
         if found < 0:
             raise MemoryError("the compiled clearance could not allocate its work space")
@@ -165,7 +158,7 @@ class PackedScene:
         the pairs the broad phase keeps for ``within``."""
         centres = np.ascontiguousarray(centres, dtype=float).reshape(-1, self.links + 1, 3)
         out = np.empty(len(centres))
-        at = _address(centres, np.float64)
+        at = checked_address(centres, np.float64)
         if self.lib._along(self.lib.functions, len(centres), at, *self._scene, within, out.ctypes.data):
             raise MemoryError("the compiled clearance could not allocate its work space")
         return out
@@ -173,14 +166,5 @@ class PackedScene:
 
 def library_of(arm: Arm) -> ClearanceLibrary | None:
     """The compiled clearance of ``arm`` (built once per arm and process), or None without it."""
-    if os.environ.get("EQPLAN_NO_JIT"):
-        return None
-    return shared(arm, "compiled_clearance", _build)
-
-
-def _build(arm: Arm) -> ClearanceLibrary | None:
-    try:
-        return ClearanceLibrary(arm)
-    except (RuntimeError, OSError) as exc:
-        log.warning("could not compile the body's clearance, measuring it through numpy: %s", exc)
-        return None
+    failure = "could not compile the body's clearance, measuring it through numpy"
+    return shared_compiled(arm, "compiled_clearance", ClearanceLibrary, failure, log)

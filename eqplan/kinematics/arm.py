@@ -15,6 +15,8 @@ is ``yaw_{i+1}``, in [rad].  The flat vector used by the solvers is
 
 from __future__ import annotations
 
+import logging
+import os
 import threading
 from dataclasses import dataclass
 
@@ -50,6 +52,24 @@ def shared(arm: Arm, name: str, build):
         if key not in _SHARED:
             _SHARED[key] = build(arm)
         return _SHARED[key]
+
+
+def shared_compiled(arm: Arm, name: str, build, failure: str, logger: logging.Logger):
+    """:func:`shared` ``build(arm)`` of compiled code, or None: with ``EQPLAN_NO_JIT`` set, or when the build
+    fails (no compiler, a compiler error, a library that does not load), warned on ``logger`` as
+    ``failure`` (what could not be compiled and what the caller does instead) with the error's message;
+    None is then kept for this arm and process."""
+    if os.environ.get("EQPLAN_NO_JIT"):
+        return None
+
+    def attempt(arm):
+        try:
+            return build(arm)
+        except (RuntimeError, OSError) as exc:
+            logger.warning("%s: %s", failure, exc)
+            return None
+
+    return shared(arm, name, attempt)
 
 
 class shared_property:

@@ -225,6 +225,16 @@ def compiled(f: ca.Function) -> ca.Function:
         return f
 
 
+def checked_address(a: np.ndarray, dtype) -> int:
+    """The address of the C-contiguous array ``a`` of ``dtype``, checked (C code reads it as such)."""
+    if a.dtype != dtype or not a.flags.c_contiguous:
+        raise TypeError(f"compiled code needs a C-contiguous {np.dtype(dtype)} array, got {a.dtype}")
+    try:  # a third of ``a.ctypes.data``'s cost
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError):  # read-only or empty
+        return a.ctypes.data
+
+
 def compiled_library(f: ca.Function) -> ctypes.CDLL:
     """The shared library of :func:`compiled` ``(f)`` (the same build, from the disk cache when it holds it),
     loaded with :mod:`ctypes` for C code that calls ``f`` through its address.  Raises as

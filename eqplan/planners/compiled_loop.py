@@ -18,14 +18,13 @@ from __future__ import annotations
 
 import ctypes
 import logging
-import os
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from ..kinematics.arm import Arm, shared
-from ..kinematics.evaluate import compile_library, generate_source, work_folder
+from ..kinematics.arm import Arm, shared_compiled
+from ..kinematics.evaluate import checked_address, compile_library, generate_source, work_folder
 from .base import tip_model
 
 log = logging.getLogger(__name__)
@@ -42,12 +41,7 @@ _KINDS = {"d": np.float64, "i": np.intc, "c": np.uint8}
 def _ptr(a: np.ndarray, kind: str) -> int:
     """The address of the C-contiguous array ``a`` of the C type ``kind`` (``d`` double, ``i`` int,
     ``c`` unsigned char), checked: the C code reads it as such."""
-    if a.dtype != _KINDS[kind] or not a.flags.c_contiguous:
-        raise TypeError(f"the compiled loop needs a C-contiguous {np.dtype(_KINDS[kind])} array, got {a.dtype}")
-    try:  # a third of ``a.ctypes.data``'s cost
-        return ctypes.addressof(ctypes.c_char.from_buffer(a))
-    except (TypeError, ValueError):  # read-only or empty
-        return a.ctypes.data
+    return checked_address(a, _KINDS[kind])
 
 
 def _casadi_folder() -> Path:
@@ -249,14 +243,5 @@ class LoopState:
 
 def loop_of(arm: Arm) -> CompiledLoop | None:
     """The compiled node loop of ``arm`` (built once per arm and process), or None without it."""
-    if os.environ.get("EQPLAN_NO_JIT"):
-        return None
-    return shared(arm, "compiled_node_loop", _build)
-
-
-def _build(arm: Arm) -> CompiledLoop | None:
-    try:
-        return CompiledLoop(arm)
-    except (RuntimeError, OSError) as exc:
-        log.warning("could not compile qp's node loop, planning node by node in Python: %s", exc)
-        return None
+    failure = "could not compile qp's node loop, planning node by node in Python"
+    return shared_compiled(arm, "compiled_node_loop", CompiledLoop, failure, log)
