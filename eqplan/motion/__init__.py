@@ -101,10 +101,8 @@ def _sample_times(total: float, period: float, nodes: np.ndarray) -> tuple[np.nd
         grid = np.array([0.0, total])
     keep = np.ones(len(grid), dtype=bool)
     pos = np.clip(np.searchsorted(grid, nodes), 1, len(grid) - 1)
-    for p, tn in zip(pos, nodes, strict=True):
-        for j in (p - 1, p):
-            if abs(grid[j] - tn) < MERGE * period:
-                keep[j] = False
+    near = np.concatenate([pos - 1, pos])  # the grid rows on either side of each node
+    keep[near[np.abs(grid[near] - np.concatenate([nodes, nodes])) < MERGE * period]] = False
     keep[0] = True  # the motion starts at t = 0 whatever the first node's time
     times = np.union1d(grid[keep], nodes)
     return times, np.searchsorted(times, nodes)

@@ -82,6 +82,14 @@ class HermiteCurve:
             return (k00 * y0 + k10 * d0 + k01 * y1 + k11 * d1) / h**2
         raise InputError(f"order must be 0, 1 or 2, got {order}")
 
+    def ppoly(self) -> tuple[np.ndarray, np.ndarray]:
+        """The curve as a piecewise polynomial: knots ``x`` (M+1,) and coefficients (4, M, d), the highest
+        power first, in ``x - x_i`` on piece ``i`` (scipy's ``PPoly`` layout)."""
+        h = self.h[:, None]
+        y0, y1, d0, d1 = self.y[:-1], self.y[1:], self.d[:-1], self.d[1:]
+        secant = (y1 - y0) / h
+        return self.x, np.stack([(d0 + d1 - 2 * secant) / h**2, (3 * secant - 2 * d0 - d1) / h, d0, y0])
+
     def derivative_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact largest ``|y'|`` and ``|y''|`` of each coordinate over the whole curve, each (d,).
 
@@ -118,6 +126,29 @@ class SplineCurve:
     def __call__(self, x, order: int = 0) -> np.ndarray:
         return self._spline(np.atleast_1d(np.asarray(x, dtype=float)), order)
 
+    def ppoly(self) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`HermiteCurve.ppoly` (the spline's own coefficients)."""
+        return self._spline.x, self._spline.c
+
+    def largest_magnitude(self) -> float:
+        """The exact largest ``|y|`` over the whole curve and every coordinate: on each piece at its ends
+        or where its derivative, a quadratic, vanishes inside it."""
+        c3, c2, c1, c0 = self._spline.c
+        h = np.diff(self.x)[:, None]
+        cand = [np.abs(c0), np.abs(((c3 * h + c2) * h + c1) * h + c0)]
+        # 3 c3 t^2 + 2 c2 t + c1 = 0 for 0 < t < h (the linear case where c3 = 0)
+        qa, qb, qc = 3 * c3, 2 * c2, c1
+        disc = qb * qb - 4 * qa * qc
+        with np.errstate(divide="ignore", invalid="ignore"):
+            root = np.sqrt(np.maximum(disc, 0.0))
+            roots = [(-qb + root) / (2 * qa), (-qb - root) / (2 * qa), -qc / qb]
+        valid = [(qa != 0) & (disc >= 0), (qa != 0) & (disc >= 0), (qa == 0) & (qb != 0)]
+        for t, ok in zip(roots, valid, strict=True):
+            inside = ok & (t > 0) & (t < h)
+            t = np.where(inside, t, 0.0)
+            cand.append(np.where(inside, np.abs(((c3 * t + c2) * t + c1) * t + c0), 0.0))
+        return float(np.max(cand))
+
 
 class HermitePath(AbstractGeometricPath):
     """The curve through configurations (M+1, 2N) at their chord lengths ``s``, for toppra; optionally with cables.
@@ -138,12 +169,18 @@ class HermitePath(AbstractGeometricPath):
     displacements [m].
     """
 
-    def __init__(self, waypoints: np.ndarray, cables=None, smooth: bool = False):
+    def __init__(self, waypoints: np.ndarray, cables=None, smooth: bool = False, curve=None):
+        """``curve``: the curve through ``waypoints`` at their chord lengths already built (a
+        :class:`SplineCurve` of an earlier ``HermitePath(waypoints, smooth=True)``), used as it is."""
         w = np.asarray(waypoints, dtype=float)
-        # chord-length knots: |q'(s)| ~ 1, which toppra's solver needs (index knots on the
-        # paper's arc, 6e-4 rad apart, were measured 'not controllable')
-        knots = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(w, axis=0), axis=1))])
-        self.curve = SplineCurve(knots, w) if smooth and len(w) > 2 else HermiteCurve(knots, w, ends="secant")
+        if curve is not None:
+            self.curve = curve
+        else:
+            # chord-length knots: |q'(s)| ~ 1, which toppra's solver needs (index knots on the
+            # paper's arc, 6e-4 rad apart, were measured 'not controllable')
+            knots = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(w, axis=0), axis=1))])
+            smooth = smooth and len(w) > 2
+            self.curve = SplineCurve(knots, w) if smooth else HermiteCurve(knots, w, ends="secant")
         self.cables = cables
         self.angles = w.shape[1]
 

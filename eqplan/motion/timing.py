@@ -2,7 +2,8 @@
 
 * :func:`time_optimal`: the fastest motion along a :class:`.path.HermitePath`
   from rest to rest under the joint velocity and acceleration limits and the
-  cable speed limit, by TOPP-RA (toppra), then *checked and corrected*:
+  cable speed limit, by TOPP-RA (toppra's algorithm and constraints; its two passes in compiled
+  code, :mod:`.topp`, toppra's own answer to the bit), then *checked and corrected*:
   toppra holds its constraints at its grid points only, so the exact largest
   rates of the returned motion are measured on a dense sampling and the
   whole motion is slowed by the smallest factor that brings every one back
@@ -26,10 +27,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import toppra.algorithm as algo
 import toppra.constraint as constraint
 
 from ..errors import EqplanError
+from . import topp
 from .path import HermiteCurve, HermitePath
 
 log = logging.getLogger(__name__)
@@ -43,6 +44,8 @@ _CHECK_PER_INTERVAL = 4
 _GRID_PER_PIECE = 16
 _MIN_GRID = 2000
 _LINE_GRID = 256
+#: TOPP-RA's passes in compiled code (:mod:`.topp`; toppra's own loops when False or without a compiler).
+COMPILED_TOPP = True
 
 # its INFO lines are per call, and its warnings repeat a failure that MotionError reports in one line
 logging.getLogger("toppra").setLevel(logging.ERROR)
@@ -126,7 +129,7 @@ def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None
     w = w[keep]  # a repeated waypoint adds nothing to the path
     if len(w) < 2:
         return Timed(0.0, np.zeros(len(keep)), lambda t: _rest(w[0], len(t)))
-    parts = [_time_optimal_part(w[a : b + 1], settings, cables, smooth) for a, b, smooth in _parts(w, box, stops)]
+    parts = [_time_optimal_part(w[a : b + 1], settings, cables, spline) for a, b, spline in _parts(w, box, stops)]
     starts = np.concatenate([[0.0], np.cumsum([p.duration for p in parts])])
     passes = np.concatenate([[0.0]] + [st + p.passes[1:] for st, p in zip(starts, parts, strict=False)])
     # waypoints that were repeated pass at the time of their twin
@@ -148,31 +151,26 @@ def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None
     return Timed(float(starts[-1]), full, evaluate, max(p.slowdown for p in parts))
 
 
-def _parts(w: np.ndarray, box: float | None, stops: bool) -> list[tuple[int, int, bool]]:
-    """The parts ``(first, last, smooth)`` of the path through distinct waypoints ``w`` that
+def _parts(w: np.ndarray, box: float | None, stops: bool) -> list[tuple[int, int, object]]:
+    """The parts ``(first, last, spline)`` of the path through distinct waypoints ``w`` that
     :func:`time_optimal` times apart: split at every waypoint (``stops``) or where every coordinate
-    turns back; ``smooth``: the part's path is the C2 spline (it stays within ``box``), else the
-    shape-preserving curve."""
+    turns back; ``spline``: the part's path, the C2 spline :class:`.path.SplineCurve` through its
+    waypoints at their chord lengths where it stays within ``box``, else None: the shape-preserving
+    curve."""
     if stops or len(w) == 2:
         rests = list(range(len(w)))
     else:
         slopes = HermitePath(w).curve.d
-        rests = [0, *[k for k in range(1, len(w) - 1) if not np.any(slopes[k])], len(w) - 1]
+        rests = [0, *(np.flatnonzero(~slopes[1:-1].any(axis=1)) + 1).tolist(), len(w) - 1]
     out = []
     for a, b in zip(rests[:-1], rests[1:], strict=True):
-        smooth = b - a > 1
-        if smooth and box is not None:
-            curve = HermitePath(w[a : b + 1], smooth=True).curve
-            s = np.interp(np.arange((b - a) * _BOX_CHECKS + 1) / _BOX_CHECKS, np.arange(b - a + 1), curve.x)
-            smooth = bool(np.abs(curve(s)).max() <= box)
-            if not smooth:
+        spline = HermitePath(w[a : b + 1], smooth=True).curve if b - a > 1 else None
+        if spline is not None and box is not None:
+            if spline.largest_magnitude() > box:
                 log.debug("the spline through the waypoints leaves the box: the shape-preserving curve instead")
-        out.append((a, b, smooth))
+                spline = None
+        out.append((a, b, spline))
     return out
-
-
-#: Samples per waypoint interval on which the spline is checked to stay within the box.
-_BOX_CHECKS = 64
 
 
 class ExecutedCurve:
@@ -208,8 +206,8 @@ class ExecutedCurve:
         keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
         wd = w[keep]
         where = {}  # distinct waypoint index -> (curve, knot) in its part
-        for a, b, smooth in _parts(wd, box, False) if len(wd) > 1 else []:
-            curve = HermitePath(wd[a : b + 1], smooth=smooth).curve
+        for a, b, spline in _parts(wd, box, False) if len(wd) > 1 else []:
+            curve = spline if spline is not None else HermitePath(wd[a : b + 1]).curve
             for k in range(a, b):
                 where[k] = (curve, curve.x[k - a], curve.x[k - a + 1])
         index = np.cumsum(keep) - 1  # node -> its distinct waypoint
@@ -268,13 +266,14 @@ def time_line(a: np.ndarray, b: np.ndarray, max_velocity: float, max_acceleratio
     return Timed(duration, np.array([0.0, duration]), evaluate)
 
 
-def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
-    """toppra on the path through ``w`` (no interior stop), checked and corrected; a straight line
-    without a cable speed limit by its exact profile (:func:`time_line`)."""
+def _time_optimal_part(w: np.ndarray, settings, cables, spline) -> Timed:
+    """toppra on the path through ``w`` (no interior stop; ``spline``: its C2 spline, or None: the
+    shape-preserving curve), checked and corrected; a straight line without a cable speed limit by its
+    exact profile (:func:`time_line`)."""
     pieces = len(w) - 1
     if pieces == 1 and (cables is None or cables.cables.max_speed is None):
         return time_line(w[0], w[1], settings.max_velocity, settings.max_acceleration)
-    path = HermitePath(w, cables, smooth=smooth)
+    path = HermitePath(w, cables, curve=spline)
     # a straight line with a cable speed limit: that limit varies slowly along the line
     if pieces == 1:
         per_piece = _LINE_GRID
@@ -284,16 +283,14 @@ def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
     grid = np.interp(np.arange(pieces * per_piece + 1) / per_piece, np.arange(pieces + 1), knots)
     grid[::per_piece] = knots  # every waypoint's s exactly
     at_knots = np.searchsorted(grid, knots)
-    solver = algo.TOPPRA(_constraints(w.shape[1], settings, cables), path, gridpoints=grid)
-    solver.compute_parameterization(0.0, 0.0)
-    data = solver.problem_data
-    sd = data.sd_vec
-    if data.return_code != algo.ParameterizationReturnCode.Ok or sd is None:
+    try:
+        sd = topp.parametrise(_constraints(w.shape[1], settings, cables), path, grid, compiled=COMPILED_TOPP)
+    except topp.ToppError as exc:
         raise MotionError(
             f"the motion cannot be timed under these [motion] and [cables] limits: toppra found no "
-            f"parametrisation ({data.return_code.value})"
-        )
-    sd = np.maximum(np.asarray(sd, dtype=float), 0.0)
+            f"parametrisation ({exc.code.value})"
+        ) from None
+    sd = np.maximum(sd, 0.0)
     # toppra's own constant-acceleration parametrisation, evaluated vectorised:
     # s(t) = s_i + v_i tau + u_i tau^2 / 2 on each grid interval
     ds = np.diff(grid)
@@ -317,9 +314,7 @@ def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
     slow = 1.0
     for _ in range(2):
         count = max(len(grid) * _CHECK_PER_INTERVAL, _check_count(duration * slow, settings))
-        dense = np.unique(np.concatenate([np.linspace(0, duration, count), ts]))
-        q, dq, ddq = raw(dense)
-        rv, ra, rc = rate_ratios(q, dq, ddq, settings, cables)
+        rv, ra, rc = _check(np.linspace(0, duration, count), raw, (duration, ts, grid, sd, us, curve), settings, cables)
         before, slow = slow, max(slow, max(1.0, rv, math.sqrt(ra), rc) * (1 + 1e-9))
         if slow < before * 1.01:  # the sampling was already fine enough for this slow-down
             break
@@ -331,6 +326,23 @@ def _time_optimal_part(w: np.ndarray, settings, cables, smooth: bool) -> Timed:
         return q, dq / slow, ddq / slow**2
 
     return Timed(duration * slow, passes * slow, evaluate, slow)
+
+
+def _check(even, raw, profile, settings, cables) -> tuple[float, float, float]:
+    """:func:`rate_ratios` of the motion ``raw`` at the times ``even`` and at the grid points' times
+    ``profile[1]``: in one C call each without a cable speed limit (:func:`.topp.largest_rates` of
+    ``profile``), else from the samples."""
+    ts = profile[1]
+    if cables is None or cables.cables.max_speed is None:
+        top = topp.largest_rates(even, *profile, compiled=COMPILED_TOPP)
+        if top is not None:
+            at_grid = topp.largest_rates(ts, *profile, compiled=COMPILED_TOPP)
+            return (
+                max(top[0], at_grid[0]) / settings.max_velocity,
+                max(top[1], at_grid[1]) / settings.max_acceleration,
+                0.0,
+            )
+    return rate_ratios(*raw(np.unique(np.concatenate([even, ts]))), settings, cables)
 
 
 #: Dense check samples per control period of the motion (the limits hold at the motion's own samples,

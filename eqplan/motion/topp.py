@@ -1,0 +1,142 @@
+"""TOPP-RA's passes in compiled code (:file:`topp.c`): toppra's own answer without its per-stage Python.
+
+toppra (``toppra.algorithm.TOPPRA`` with its Seidel solver, the one installed here) spends about 25 us of
+Python per grid stage around a Cython LP of about 1 us: 55 ms on the 2,000 stages the fastest timing
+needs.  :func:`parametrise` runs the controllable sets and the forward pass in C, a port of toppra's
+loops and its Seidel LP step for step (the same LPs in the same order, warm starts, constants and
+safeguards), with the stage rows of toppra's joint velocity and acceleration constraints built in C from
+the path's derivatives at the grid points as toppra builds them.  The profile is toppra's to the bit (the
+tests compare the two on random paths and limits).  The call releases the GIL.
+
+Without a compiler, with ``EQPLAN_NO_JIT`` set, or when the build fails (logged once), toppra itself runs.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import toppra.algorithm as algo
+import toppra.constraint as constraint
+
+from ..kinematics.evaluate import checked_address, compile_library, work_folder
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("topp.c")
+FLAGS = ["-O2"]
+#: The Seidel wrapper's bounds on ``u`` and ``x`` where no constraint gives one.
+_VAR = 1e8
+#: eq_topp's return codes -> toppra's.
+_CODES = {
+    1: algo.ParameterizationReturnCode.FailUncontrollable,
+    2: algo.ParameterizationReturnCode.FailUncontrollable,
+    3: algo.ParameterizationReturnCode.ErrUnknown,
+}
+_P = ctypes.c_void_p
+
+
+class ToppError(RuntimeError):
+    """No parametrisation: ``code`` is toppra's ``ParameterizationReturnCode``."""
+
+    def __init__(self, code):
+        super().__init__(code.value)
+        self.code = code
+
+
+@functools.cache
+def _library():
+    """:file:`topp.c` compiled (once per process, kept in the disk cache), or None (logged)."""
+    if os.environ.get("EQPLAN_NO_JIT"):
+        return None
+    try:
+        lib = compile_library("topp", [str(SOURCE)], FLAGS, ["-lm"], ctypes.CDLL, work_folder())
+    except (RuntimeError, OSError) as exc:
+        log.warning("the compiled TOPP-RA passes cannot be built, toppra's own loops time the motion: %s", exc)
+        return None
+    i, d = ctypes.c_int, ctypes.c_double
+    lib.eq_topp.restype, lib.eq_topp.argtypes = i, [i, i, _P, _P, _P, _P, _P, d, d, _P, _P, _P, _P, _P]
+    lib.eq_rates.restype, lib.eq_rates.argtypes = None, [i, _P, d, i, _P, _P, _P, _P, i, i, _P, _P, _P]
+    return lib
+
+
+def _limits(constraints):
+    """``(vlim, alim)`` (dof, 2) when ``constraints`` are one joint velocity and one joint acceleration
+    constraint of toppra's (the latter in its Interpolation discretisation), else None."""
+    vel = [c for c in constraints if type(c) is constraint.JointVelocityConstraint]
+    acc = [c for c in constraints if type(c) is constraint.JointAccelerationConstraint]
+    if len(constraints) != 2 or len(vel) != 1 or len(acc) != 1:
+        return None
+    if acc[0].discretization_type != constraint.DiscretizationType.Interpolation or constraints[0] is not vel[0]:
+        return None
+    return np.ascontiguousarray(vel[0].vlim, dtype=float), np.ascontiguousarray(acc[0].alim, dtype=float)
+
+
+def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True) -> np.ndarray:
+    """The path velocities ``sd`` (N+1,) of TOPP-RA from rest to rest on ``grid`` under ``constraints``
+    (toppra's ``problem_data.sd_vec``); raises :class:`ToppError` when there is none.
+
+    ``constraints``: toppra's ``[JointVelocityConstraint, JointAccelerationConstraint]``, which the C
+    passes evaluate as toppra does; any other list, ``compiled=False``, or no compiled passes: toppra's own
+    loops."""
+    grid = np.asarray(grid, dtype=float)
+    lib = _library() if compiled else None
+    limits = _limits(constraints) if lib is not None else None
+    if limits is None:
+        solver = algo.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
+        solver.compute_parameterization(0.0, 0.0)
+        data = solver.problem_data
+        if data.return_code != algo.ParameterizationReturnCode.Ok or data.sd_vec is None:
+            raise ToppError(data.return_code)
+        return np.asarray(data.sd_vec, dtype=float)
+    vlim, alim = limits
+    n, dof = len(grid) - 1, path.dof
+    if vlim.shape != (dof, 2) or alim.shape != (dof, 2):
+        raise ValueError(f"constraints of {len(vlim)} and {len(alim)} coordinates on a path of {dof}")
+    d1 = np.ascontiguousarray(path(grid, 1), dtype=float).reshape(n + 1, dof)
+    d2 = np.ascontiguousarray(path(grid, 2), dtype=float).reshape(n + 1, dof)
+    deltas = np.ascontiguousarray(np.diff(grid))
+    nc = 2 + 4 * dof
+    K, xs, us = np.zeros((n + 1, 2)), np.zeros(n + 1), np.zeros(max(n, 1))
+    work, iwork = np.zeros(6 * nc + 8 + 2 * (n + 1)), np.zeros(nc, dtype=np.intc)
+    inputs = [checked_address(x, np.float64) for x in (d1, d2, vlim, alim, deltas)]
+    out = [checked_address(x, np.float64) for x in (K, xs, us, work)] + [checked_address(iwork, np.intc)]
+    code = lib.eq_topp(n, dof, *inputs, 0.0, 0.0, *out)
+    if code:
+        raise ToppError(_CODES[code])
+    return np.sqrt(xs)
+
+
+def largest_rates(times, duration: float, ts, grid, sd, us, curve, compiled: bool = True):
+    """``(max |q'|, max |q''|)`` over the coordinates of ``curve`` and the sorted ``times`` (clipped to
+    ``[0, duration]``) of the motion along it with TOPP-RA's constant-acceleration profile: grid interval
+    ``i`` begins at time ``ts[i]`` at path position ``grid[i]`` with path velocity ``sd[i]`` and path
+    acceleration ``us[i]``.  One C call, no array of the samples; None without the compiled code (or with
+    ``compiled=False``): the caller samples the motion itself."""
+    lib = _library() if compiled else None
+    if lib is None:
+        return None
+    x, coef = (np.ascontiguousarray(a, dtype=float) for a in curve.ppoly())
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in (times, ts, grid, sd, us)]
+    out = np.zeros(2)
+    t, ts_, grid_, sd_, us_ = (checked_address(a, np.float64) for a in arrays)
+    lib.eq_rates(
+        len(arrays[0]),
+        t,
+        float(duration),
+        len(arrays[1]) - 1,
+        ts_,
+        grid_,
+        sd_,
+        us_,
+        coef.shape[1],
+        coef.shape[2],
+        checked_address(x, np.float64),
+        checked_address(coef, np.float64),
+        checked_address(out, np.float64),
+    )
+    return float(out[0]), float(out[1])

@@ -1,0 +1,143 @@
+"""The compiled TOPP-RA passes (eqplan/motion/topp.c) against toppra itself, and the exact curve helpers
+the fastest timing uses.
+
+The C code ports toppra's loops and its Seidel LP step for step, and builds the stage rows of toppra's
+joint velocity and acceleration constraints as toppra does, so the profile must be toppra's *to the bit*
+on any path, grid and limits: the comparisons below are exact equalities, not tolerances.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+import toppra.algorithm as algo
+import toppra.constraint as constraint
+
+from eqplan.motion import topp
+from eqplan.motion.path import HermiteCurve, HermitePath, SplineCurve
+
+
+def _toppra(constraints, path, grid):
+    solver = algo.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
+    solver.compute_parameterization(0.0, 0.0)
+    return solver.problem_data
+
+
+def _case(rng, dof, pieces, smooth, symmetric):
+    """A random path through ``pieces + 1`` waypoints, an uneven grid on it and random limits (some
+    coordinates, like the cables', with limits 1e9)."""
+    w = np.cumsum(rng.normal(scale=0.2, size=(pieces + 1, dof)), axis=0)
+    path = HermitePath(w, smooth=smooth)
+    end = path.curve.x[-1]
+    grid = np.concatenate([[0.0], np.sort(rng.uniform(0.0, end, rng.integers(50, 400))), [end]])
+    grid = np.unique(grid)
+    v = rng.uniform(0.2, 2.0, dof)
+    a = rng.uniform(0.5, 5.0, dof)
+    v[rng.random(dof) < 0.2] = 1e9
+    vel = np.column_stack([-v, v]) if symmetric else np.column_stack([-v * rng.uniform(0.5, 1.5, dof), v])
+    acc = np.column_stack([-a, a]) if symmetric else np.column_stack([-a * rng.uniform(0.5, 1.5, dof), a])
+    return [constraint.JointVelocityConstraint(vel), constraint.JointAccelerationConstraint(acc)], path, grid
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_compiled_passes_give_toppras_profile_to_the_bit(seed):
+    rng = np.random.default_rng(seed)
+    for dof, pieces, smooth, symmetric in [(3, 1, False, True), (10, 6, True, True), (14, 12, False, False)]:
+        constraints, path, grid = _case(rng, dof, pieces, smooth, symmetric)
+        data = _toppra(constraints, path, grid)
+        assert data.return_code == algo.ParameterizationReturnCode.Ok
+        np.testing.assert_array_equal(topp.parametrise(constraints, path, grid), data.sd_vec)
+        # and the eqplan entry point without the C passes is toppra itself
+        np.testing.assert_array_equal(topp.parametrise(constraints, path, grid, compiled=False), data.sd_vec)
+
+
+def test_no_parametrisation_is_toppras_failure():
+    """An acceleration that must stay positive cannot bring the path to rest: toppra reports the path
+    uncontrollable, and so do the C passes, with toppra's code."""
+    rng = np.random.default_rng(11)
+    constraints, path, grid = _case(rng, 4, 3, True, True)
+    constraints[1] = constraint.JointAccelerationConstraint(np.column_stack([np.full(4, 0.5), np.full(4, 2.0)]))
+    code = _toppra(constraints, path, grid).return_code
+    assert code != algo.ParameterizationReturnCode.Ok
+    with pytest.raises(topp.ToppError) as err:
+        topp.parametrise(constraints, path, grid)
+    assert err.value.code == code
+
+
+def test_a_failed_build_leaves_toppra_timing(monkeypatch, caplog):
+    """Without the compiled passes (a failing compiler, logged once; or EQPLAN_NO_JIT) toppra's own loops
+    give the same profile."""
+    from eqplan.errors import CompileError
+
+    def broken(*args, **kwargs):
+        raise CompileError("gcc failed (1): planted")
+
+    rng = np.random.default_rng(5)
+    constraints, path, grid = _case(rng, 5, 4, True, True)
+    expected = _toppra(constraints, path, grid).sd_vec
+    topp._library.cache_clear()
+    monkeypatch.setattr(topp, "compile_library", broken)
+    try:
+        with caplog.at_level(logging.WARNING, logger="eqplan.motion.topp"):
+            np.testing.assert_array_equal(topp.parametrise(constraints, path, grid), expected)
+        assert "planted" in caplog.text and topp.largest_rates([0.0], 1.0, [0, 1], [0, 1], [0, 0], [0], None) is None
+        topp._library.cache_clear()
+        monkeypatch.setenv("EQPLAN_NO_JIT", "1")
+        assert topp._library() is None
+    finally:
+        topp._library.cache_clear()
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_the_largest_rates_are_those_of_the_sampled_motion(smooth):
+    """eq_rates against the same profile sampled in numpy (the curve's own evaluation): the two evaluate
+    the cubic in different but exact forms, so they agree to round-off, 1e-12 of the largest value."""
+    rng = np.random.default_rng(8)
+    constraints, path, grid = _case(rng, 6, 5, smooth, True)
+    sd = topp.parametrise(constraints, path, grid)
+    ds = np.diff(grid)
+    ts = np.concatenate([[0.0], np.cumsum(2 * ds / (sd[:-1] + sd[1:]))])
+    us = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * ds)
+    t = np.sort(rng.uniform(-0.1, ts[-1] + 0.1, 5000))  # some outside [0, duration]: clipped
+    tc = np.clip(t, 0.0, ts[-1])
+    i = np.clip(np.searchsorted(ts, tc, side="right") - 1, 0, len(ds) - 1)
+    tau = tc - ts[i]
+    s = np.minimum(grid[i] + sd[i] * tau + 0.5 * us[i] * tau**2, grid[-1])
+    v = (sd[i] + us[i] * tau)[:, None]
+    d1, d2 = path.curve(s, 1), path.curve(s, 2)
+    top_v, top_a = np.abs(d1 * v).max(), np.abs(d2 * v**2 + d1 * us[i][:, None]).max()
+    got = topp.largest_rates(t, ts[-1], ts, grid, sd, us, path.curve)
+    assert got == pytest.approx((top_v, top_a), rel=1e-12)
+
+
+def test_the_hermite_curve_as_a_piecewise_polynomial():
+    """HermiteCurve.ppoly evaluated by scipy's PPoly gives the curve and its two derivatives (1e-12 of the
+    values' scale: a change of basis, round-off only)."""
+    from scipy.interpolate import PPoly
+
+    rng = np.random.default_rng(2)
+    x = np.cumsum(rng.uniform(0.05, 1.0, 9)) - 0.05
+    curve = HermiteCurve(x, rng.normal(size=(9, 4)), ends="secant")
+    knots, coef = curve.ppoly()
+    poly = PPoly(coef, knots)
+    s = np.linspace(x[0], x[-1], 2001)
+    for order in (0, 1, 2):
+        ref = curve(s, order)
+        np.testing.assert_allclose(poly(s, order), ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_the_splines_largest_magnitude_is_exact():
+    """The exact largest |y| of a spline is at least every sample's, and exceeds the densest sampling by
+    no more than Taylor's bound max|y''| dt^2 / 8 (the sampled point nearest the maximum is dt / 2 from
+    it, where y' = 0), plus round-off."""
+    rng = np.random.default_rng(6)
+    for _ in range(5):
+        x = np.cumsum(rng.uniform(0.1, 1.0, 12)) - 0.1
+        spline = SplineCurve(x, rng.normal(size=(12, 3)))
+        s = np.linspace(x[0], x[-1], 400_001)
+        sampled = np.abs(spline(s)).max()
+        bound = np.abs(spline(s, 2)).max() * (s[1] - s[0]) ** 2 / 8
+        exact = spline.largest_magnitude()
+        assert sampled - 1e-14 <= exact <= sampled + bound + 1e-14
