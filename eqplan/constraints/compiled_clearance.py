@@ -72,6 +72,8 @@ class ClearanceLibrary:
         g = self._lib.eq_clearance_along
         g.restype, g.argtypes = ctypes.c_int, [_P, i, _P, _P, _P, d, _P]
         self._one, self._along = f, g
+        self.address = ctypes.cast(self._lib.eq_clearance, ctypes.c_void_p).value
+        """:c:func:`eq_clearance`'s address, for C code that calls it (the compiled node loop in a scene)."""
 
 
 _kernel_libraries: dict[str, ctypes.CDLL] = {}
@@ -121,6 +123,9 @@ class PackedScene:
         self.most = self.links * len(index) + len(pairs)
         """Rows at most of one configuration."""
         self._scene = (checked_address(self.ints, np.intc), checked_address(self.doubles, np.float64))
+        self.c_arguments = (library.address, ctypes.addressof(library.functions), *self._scene, self.most)
+        """What C code that calls :c:func:`eq_clearance` itself needs (the compiled node loop in a scene):
+        its address, the functions' array, the packed scene's two arrays and the rows at most."""
 
     def _call(self, q, within: float, mode: int, *outputs) -> int:
         """One :c:func:`eq_clearance` call at the flat configuration ``q``; ``outputs``: values, grads, ids

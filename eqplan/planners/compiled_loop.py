@@ -48,6 +48,36 @@ def _casadi_folder() -> Path:
     return Path(ca.__file__).parent
 
 
+# a scene's arguments of eq_converge and eq_search: eq_clearance's address, the functions, the packed
+# scene (ints, doubles), margin, within, damper, rows at most, the clearances' count
+_SCENE = [ctypes.c_void_p] * 4 + [ctypes.c_double] * 3 + [ctypes.c_int, _P_INT]
+_NO_SCENE = (None, None, None, None, 0.0, 0.0, 0.0, 0, None)
+
+
+class SceneRows:
+    """The clearance of a :class:`~eqplan.constraints.clearance.ClearanceLimit` for the compiled loop: its
+    rows in each step's QP (the pairs below ``margin + INFLUENCE``, damped by ``DAMPER``) and the exact
+    check of each step's end, as the constraint gives them to the Python loop."""
+
+    def __init__(self, clear):
+        from ..constraints.clearance import DAMPER, INFLUENCE
+
+        self.clear = clear
+        packed = clear.body.compiled
+        fn, functions, ints, doubles, most = packed.c_arguments
+        margin = clear.margin
+        self._head = (fn, functions, ints, doubles, margin, margin + INFLUENCE, DAMPER, most)
+        self._packed = packed  # keeps the scene's arrays alive
+
+    def arguments(self, checks: int) -> tuple:
+        """The scene's arguments of :c:func:`eq_converge` and :c:func:`eq_search`, counting into ``checks``."""
+        return (*self._head, checks)
+
+    def counted(self, checks: int) -> None:
+        """Add the clearances the C code computed to the constraint's count (as the Python loop's would)."""
+        self.clear.body.checks += checks
+
+
 class CompiledLoop:
     """The compiled node loop of one arm (thread-safe: the C code keeps no state between calls)."""
 
@@ -70,21 +100,29 @@ class CompiledLoop:
         g = self._lib.eq_converge
         g.restype = ctypes.c_int
         g.argtypes = [i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d, _P_INT, _P_DOUBLE]
-        g.argtypes += [_P_INT]
+        g.argtypes += [_P_INT, *_SCENE]
         self._converge = g
         h = self._lib.eq_search
         h.restype = ctypes.c_int
         h.argtypes = [i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d, i, i, _P_DOUBLE]
-        h.argtypes += [d, i, _P_DOUBLE, d, d, _P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT, _P_INT]
+        h.argtypes += [d, i, _P_DOUBLE, d, d, _P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT, _P_INT, *_SCENE, i]
         self._search = h
 
-    def converge(self, q, p_t, a_t, lb, ub, *, pos_tol, dir_tol, max_iter, opts, limits, solves: np.ndarray):
-        """:meth:`eqplan.planners.node_solver.NodeSolver.converge` of one node in C (no rows, posture or tension):
-        ``(q, converged, iterations, pos_err, dir_err)``; the box QPs solved are added to ``solves``."""
+    def converge(
+        self, q, p_t, a_t, lb, ub, *, pos_tol, dir_tol, max_iter, opts, limits, solves: np.ndarray, scene=None
+    ):
+        """:meth:`eqplan.planners.node_solver.NodeSolver.converge` of one node in C (no posture or tension, no
+        rows but the clearance of ``scene``, a :class:`SceneRows` or None): ``(q, converged, iterations,
+        pos_err, dir_err)``; the box QPs solved are added to ``solves``, the clearances computed to the
+        scene's count."""
         q = np.array(q, dtype=float)
         iters, errors = np.zeros(1, dtype=np.intc), np.zeros(2)
         head, _keep = self._node(q, p_t, a_t, lb, ub, pos_tol, dir_tol, max_iter, opts, limits)
-        ok = self._converge(*head, _ptr(iters, "i"), _ptr(errors, "d"), _ptr(solves, "i"))
+        checks = np.zeros(1, dtype=np.intc)
+        tail = _NO_SCENE if scene is None else scene.arguments(_ptr(checks, "i"))
+        ok = self._converge(*head, _ptr(iters, "i"), _ptr(errors, "d"), _ptr(solves, "i"), *tail)
+        if scene is not None:
+            scene.counted(int(checks[0]))
         if ok < 0:
             raise MemoryError("the compiled node loop could not allocate its work space")
         return q, bool(ok), int(iters[0]), float(errors[0]), float(errors[1])
@@ -116,22 +154,29 @@ class CompiledLoop:
         opts,
         limits,
         solves: np.ndarray,
+        scene=None,
+        restart_draws: int = 0,
     ):
-        """:meth:`eqplan.planners.node_solver.NodeSolver.search` of one node in C (no rows): the direct
-        iteration (unless ``direct``, its ``(q, pos_err, dir_err)``), the homotopy and the restarts, within
-        ``budget`` Gauss-Newton steps.  ``(q, reached, steps, pos_err, dir_err)``.
+        """:meth:`eqplan.planners.node_solver.NodeSolver.search` of one node in C (no rows but the clearance
+        of ``scene``, as :meth:`converge`): the direct iteration (unless ``direct``, its ``(q, pos_err,
+        dir_err)``), the homotopy and the restarts, within ``budget`` Gauss-Newton steps.  ``(q, reached,
+        steps, pos_err, dir_err)``.
 
-        The restarts start from ``rng.uniform(lb, ub)``, drawn here for all of them; afterwards ``rng`` is
-        left where the Python search leaves it, having drawn one configuration per restart begun.
+        The restarts start from ``rng.uniform(lb, ub)``, drawn here for all of them (with a scene, each
+        restart draws until a configuration keeps the margin, ``1 + restart_draws`` at most); afterwards
+        ``rng`` is left where the Python search leaves it, having drawn the configurations it would have.
         """
         lb, ub = np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float)
         before = rng.bit_generator.state
-        draws = np.ascontiguousarray(rng.uniform(lb, ub, (restarts, self.dof)))
+        per_restart = 1 if scene is None else 1 + restart_draws
+        draws = np.ascontiguousarray(rng.uniform(lb, ub, (restarts * per_restart, self.dof)))
         q = np.ascontiguousarray(q, dtype=float)
         q_direct, ep, ed = (q, 0.0, 0.0) if direct is None else direct
         q_direct = np.ascontiguousarray(q_direct, dtype=float)
         out, total, errors, drawn = np.empty(self.dof), np.zeros(1, dtype=np.intc), np.zeros(2), np.zeros(1, np.intc)
         head, _keep = self._node(q, p_t, a_t, lb, ub, pos_tol, dir_tol, max_iter, opts, limits)
+        checks = np.zeros(1, dtype=np.intc)
+        tail = _NO_SCENE if scene is None else scene.arguments(_ptr(checks, "i"))
         ok = self._search(
             *head,
             budget,
@@ -147,7 +192,11 @@ class CompiledLoop:
             _ptr(errors, "d"),
             _ptr(solves, "i"),
             _ptr(drawn, "i"),
+            *tail,
+            restart_draws,
         )
+        if scene is not None:
+            scene.counted(int(checks[0]))
         if ok < 0:
             raise MemoryError("the compiled node loop could not allocate its work space")
         rng.bit_generator.state = before

@@ -226,6 +226,40 @@ class NodeSolver:
         self.compiled_search = True
         """With the compiled loop, :meth:`search` runs in one C call (``False``: the same search driven from
         Python, one compiled converge at a time; for the tests that compare the two)."""
+        self.scene_loop = self._scene_loop(problem, opts)
+        """The compiled loop that runs :meth:`converge` and :meth:`search` with the scene's clearance (its
+        rows and checks from the compiled clearance), when the clearance is the only row constraint and
+        the clip the only projection (no tension, rate limit or relaxed limit), else None."""
+        self._scene_rows = None
+
+    def _scene_loop(self, problem, opts):
+        from .compiled_loop import loop_of
+
+        limits = self.limits
+        plain = (
+            opts.compiled_loop
+            and opts.solver == "daqp"
+            and self.clear is not None
+            and self.tension is None
+            and not limits.couples
+            and not limits.projections
+            and [c.name for c in limits.rows_of] == ["clearance"]
+            and [c.name for c in limits.checked] == ["clearance"]
+            and self.clear.body.compiled is not None
+        )
+        return loop_of(problem.arm) if plain else None
+
+    def _scene(self):
+        """The :class:`.compiled_loop.SceneRows` of the solver's clearance (at its margin) for
+        :attr:`scene_loop`, or None."""
+        if self.scene_loop is None or self.clear is None:
+            return None
+        rows = self._scene_rows
+        if rows is None or rows.clear is not self.clear:
+            from .compiled_loop import SceneRows
+
+            rows = self._scene_rows = SceneRows(self.clear)
+        return rows
 
     def with_clearance(self, clear: ClearanceLimit) -> NodeSolver:
         """A shallow copy of this solver that keeps ``clear`` (the scene's clearance at another margin)."""
@@ -253,9 +287,13 @@ class NodeSolver:
         """
         lb, ub = bounds
         opts = self.opts
-        if self.compiled is not None and not hold and not (posture and opts.posture_weight > 0):
+        if not hold and not (posture and opts.posture_weight > 0):
             kw = dict(pos_tol=pos_tol, dir_tol=dir_tol, max_iter=max_iter, opts=opts, limits=LOOP_LIMITS)
-            return self.compiled.converge(q, p_t, a_t, lb, ub, solves=self.compiled_solves, **kw)
+            if self.compiled is not None:
+                return self.compiled.converge(q, p_t, a_t, lb, ub, solves=self.compiled_solves, **kw)
+            scene = self._scene()
+            if scene is not None:
+                return self.scene_loop.converge(q, p_t, a_t, lb, ub, solves=self.compiled_solves, scene=scene, **kw)
         floor = opts.damping
         lam = floor
         s = self.model(q, p_t, a_t)
@@ -386,10 +424,14 @@ class NodeSolver:
         total = 0
         length = solver.problem.arm.length
         tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
-        if self.compiled is not None and self.compiled_search:  # every converge below would be compiled: all in C
+        scene = None if self.compiled is not None else self._scene()
+        if (self.compiled is not None or scene is not None) and self.compiled_search:
+            # every converge below would be compiled: all in C
+            loop = self.compiled if scene is None else self.scene_loop
             kw = dict(max_iter=opts.max_iter, budget=budget, restarts=opts.restarts, length=length, **tol)
+            kw.update(scene=scene, restart_draws=RESTART_DRAWS)
             lb, ub = bounds
-            return self.compiled.search(
+            return loop.search(
                 q, p_t, a_t, lb, ub, rng, direct, opts=self.opts, limits=LOOP_LIMITS, solves=self.compiled_solves, **kw
             )
 

@@ -2,6 +2,11 @@
  * loop over nodes of eqplan.planners.qp._plan_qp with its polynomial predictor, for the case with no
  * rows besides the bounds (the hardware box, no scene, no tension cap, no rate limit, no posture).
  *
+ * With a scene (the clearance the only rows besides the bounds: no tension cap, rate limit or posture),
+ * eq_converge and eq_search take the scene too: each step's QP gets the clearance's damped rows (DAQP with
+ * general rows), and a step whose end breaks the margin is halved, as NodeSolver.converge does; the
+ * clearance comes from eq_clearance (eqplan/constraints/clearance.c) through its address.
+ *
  * It is the same algorithm as the Python code, step for step: the same model (the tip task's
  * CasADi-generated C, compiled into the same library as this file), the same box QP (DAQP, the library
  * shipped with CasADi), the same damping rules and tolerances, the same predictor.  The loop stops at
@@ -174,15 +179,170 @@ static int box_qp(int n, const double *jtj, const double *jtr, double lam, const
     return ok;
 }
 
+/* eq_clearance of eqplan/constraints/clearance.c (its ROWS mode) */
+typedef int (*ClearanceFn)(void *const *functions, int n, const double *q, const int *si, const double *sd,
+                           double within, int mode, double *values, double *grads, int *ids, double *least);
+#define CLEARANCE_ROWS 0
+/* NodeSolver's halvings of a step whose end breaks the margin (node_solver.HALVINGS) */
+#define HALVINGS 12
+
+/* The scene of a converge: ClearanceLimit's rows and its check, with ClearanceLimit._near's one-entry
+ * cache (the rows at the last configuration asked), so that the clearances computed, and counted, are
+ * the Python code's. */
+typedef struct {
+    ClearanceFn fn;
+    void *const *functions;
+    const int *si;
+    const double *sd;
+    double margin, within, damper; /* within: margin + INFLUENCE */
+    int most;                      /* rows at most */
+    double *last, *values, *grads; /* the cache: the configuration, its rows' clearances and gradients */
+    double *g, *h;                 /* a step's rows g dq <= h */
+    int count, valid;              /* rows in the cache; whether it holds anything */
+    int checks;                    /* clearances computed */
+    int failed;                    /* eq_clearance ran out of memory */
+} Clear;
+
+/* the rows at q (ClearanceLimit._near): the count, the cache filled */
+static int clear_rows(Clear *cl, int n, const double *q) {
+    if (cl->valid && memcmp(cl->last, q, (size_t)n * sizeof(double)) == 0) return cl->count;
+    cl->checks++;
+    int count = cl->fn(cl->functions, n, q, cl->si, cl->sd, cl->within, CLEARANCE_ROWS, cl->values, cl->grads, NULL,
+                       NULL);
+    if (count < 0) {
+        cl->failed = 1;
+        count = 0;
+    }
+    memcpy(cl->last, q, (size_t)n * sizeof(double));
+    cl->count = count, cl->valid = 1;
+    return count;
+}
+
+/* The scene of eq_converge and eq_search (fn NULL: none) with its work space; 0 when memory runs out. */
+typedef struct {
+    void *fn;
+    void *const *functions;
+    const int *si;
+    const double *sd;
+    double margin, within, damper;
+    int most;
+} SceneArgs;
+
+static int clear_open(Clear *cl, const SceneArgs *a, int n) {
+    size_t most = a->most > 0 ? (size_t)a->most : 1;
+    double *mem = malloc(((size_t)n + 2 * most + 2 * most * n) * sizeof(double));
+    if (!mem) return 0;
+    *cl = (Clear){(ClearanceFn)a->fn, a->functions, a->si, a->sd, a->margin, a->within, a->damper, a->most, mem,
+                  mem + n, mem + n + most, mem + n + most + most * n, mem + n + most + 2 * most * n, 0, 0, 0, 0};
+    return 1;
+}
+
+/* ClearanceLimit.free: no row's clearance below the margin */
+static int clear_free(Clear *cl, int n, const double *q) {
+    int count = clear_rows(cl, n, q);
+    for (int i = 0; i < count; i++)
+        if (!(cl->values[i] >= cl->margin)) return 0;
+    return 1;
+}
+
+/* DAQP's answer with general rows made exact on its active set, as polish does for the box: the bounds
+ * it holds and the rows it holds as equalities, the KKT system of the others solved; kept when the
+ * answer keeps every bound and row (to 1e-12 of the row's scale). */
+static void polish_rows(int n, int rows, const double *h, const double *f, const double *dlb, const double *dub,
+                        const double *g, const double *hin, const double *lam, double *x, double *work) {
+    int free_[n > 0 ? n : 1], act[rows > 0 ? rows : 1], nf = 0, na = 0;
+    for (int i = 0; i < n; i++) {
+        if (lam[i] == 0.0)
+            free_[nf++] = i;
+    }
+    for (int j = 0; j < rows; j++)
+        if (lam[n + j] != 0.0) act[na++] = j;
+    int m = nf + na;
+    if (m == 0) return;
+    double *y = work + (size_t)m * m, *a = work, *fixed = y + m;
+    for (int i = 0; i < n; i++)
+        fixed[i] = lam[i] == 0.0 ? 0.0 : (fabs(x[i] - dlb[i]) < fabs(x[i] - dub[i]) ? dlb[i] : dub[i]);
+    memset(a, 0, (size_t)m * m * sizeof(double));
+    for (int r = 0; r < nf; r++) {
+        int i = free_[r];
+        double t = -f[i];
+        for (int k = 0; k < n; k++)
+            if (lam[k] != 0.0) t -= h[i * n + k] * fixed[k];
+        y[r] = t;
+        for (int c = 0; c < nf; c++) a[r * m + c] = h[i * n + free_[c]];
+        for (int c = 0; c < na; c++) a[r * m + nf + c] = g[(size_t)act[c] * n + i];
+    }
+    for (int r = 0; r < na; r++) {
+        const double *gr = g + (size_t)act[r] * n;
+        double t = hin[act[r]];
+        for (int k = 0; k < n; k++)
+            if (lam[k] != 0.0) t -= gr[k] * fixed[k];
+        y[nf + r] = t;
+        for (int c = 0; c < nf; c++) a[(nf + r) * m + c] = gr[free_[c]];
+    }
+    if (!solve_dense(m, a, y)) return;
+    double *trial = y + m + n; /* after fixed */
+    for (int i = 0; i < n; i++) trial[i] = fixed[i];
+    for (int r = 0; r < nf; r++) {
+        int i = free_[r];
+        if (!(y[r] >= dlb[i] && y[r] <= dub[i])) return;
+        trial[i] = y[r];
+    }
+    for (int j = 0; j < rows; j++) {
+        const double *gr = g + (size_t)j * n;
+        double v = 0.0, scale = fabs(hin[j]);
+        for (int k = 0; k < n; k++) v += gr[k] * trial[k], scale += fabs(gr[k] * trial[k]);
+        if (!(v <= hin[j] + 1e-12 * (scale > 1e-300 ? scale : 1.0))) return;
+    }
+    memcpy(x, trial, (size_t)n * sizeof(double));
+}
+
+/* min 1/2 x'(jtj + lam I)x + jtr'x  s.t.  dlb <= x <= dub, g x <= hin (rows x n), by DAQP (as
+ * QPBackend._solve_daqp: the rows' lower bounds -1e30); 0 when it gives no answer */
+static int row_qp(int n, int rows, const double *jtj, const double *jtr, double lam, const double *dlb,
+                  const double *dub, const double *g, const double *hin, double *x) {
+    size_t nn = (size_t)n * n, m = (size_t)n + rows, km = (size_t)n + 2 * rows; /* KKT at most n + rows */
+    size_t doubles = 2 * nn + 2 * (size_t)n + (size_t)rows * n + 3 * m + km * km + 3 * km + 2 * (size_t)n;
+    double *block = malloc(doubles * sizeof(double) + m * sizeof(int));
+    if (!block) return 0;
+    double *h = block, *hq = h + nn, *f = hq + nn, *fq = f + n, *a = fq + n, *up = a + (size_t)rows * n;
+    double *lo = up + m, *lam_out = lo + m, *work = lam_out + m;
+    int *sense = (int *)(block + doubles);
+    for (size_t i = 0; i < nn; i++) h[i] = hq[i] = jtj[i];
+    for (int i = 0; i < n; i++) {
+        h[i * n + i] += lam;
+        hq[i * n + i] = h[i * n + i];
+        f[i] = fq[i] = jtr[i];
+        up[i] = dub[i];
+        lo[i] = dlb[i];
+    }
+    memcpy(a, g, (size_t)rows * n * sizeof(double));
+    for (int j = 0; j < rows; j++) up[n + j] = hin[j], lo[n + j] = -1e30;
+    for (size_t i = 0; i < m; i++) sense[i] = 0;
+    DAQPProblem qp = {n, (int)m, n, hq, fq, a, up, lo, sense};
+    DAQPSettings settings;
+    daqp_default_settings(&settings);
+    settings.primal_tol = PRIMAL_TOL;
+    DAQPResult result;
+    memset(&result, 0, sizeof result);
+    result.x = x;
+    result.lam = lam_out;
+    daqp_quadprog(&result, &qp, &settings);
+    int ok = result.exitflag > 0;
+    if (ok) polish_rows(n, rows, h, f, dlb, dub, g, hin, lam_out, x, work);
+    free(block);
+    return ok;
+}
+
 typedef struct {
     double pos_tol, dir_tol, damping, max_step, max_damping, slow_damping;
     int max_iter;
 } Options;
 
-/* NodeSolver.converge with no rows, no posture and no tension: q is updated in place.
- * Returns 1 when converged; *iters, *pos_err, *dir_err as Python's. */
+/* NodeSolver.converge with no posture and no tension, and no rows but the scene's clearance (cl; NULL:
+ * none): q is updated in place.  Returns 1 when converged; *iters, *pos_err, *dir_err as Python's. */
 static int converge(Model *m, const Options *o, double *q, const double *lb, const double *ub, double *scratch,
-                    State *s, State *s_new, int *iters, double *pos_err, double *dir_err) {
+                    State *s, State *s_new, Clear *cl, int *iters, double *pos_err, double *dir_err) {
     int n = m->n;
     double *dlb = scratch, *dub = dlb + n, *dq = dub + n, *q_new = dq + n, *f = q_new + n;
     double *h = f + n;
@@ -200,19 +360,44 @@ static int converge(Model *m, const Options *o, double *q, const double *lb, con
             dlb[i] = fmax(lb[i] - q[i], -o->max_step);
             dub[i] = fmin(ub[i] - q[i], o->max_step);
         }
-        int have = 0;
-        if (slow) { /* near a singular answer: the exact unconstrained step, where it keeps the bounds */
+        int have = 0, rows = 0;
+        if (cl) { /* the clearance's damped rows at q: -g dq <= damper (c - margin) */
+            rows = clear_rows(cl, n, q);
+            for (int j = 0; j < rows; j++) {
+                const double *gj = cl->grads + (size_t)j * n;
+                for (int i = 0; i < n; i++) cl->g[(size_t)j * n + i] = -gj[i];
+                cl->h[j] = cl->damper * (cl->values[j] - cl->margin);
+            }
+        }
+        if (slow && rows == 0) { /* near a singular answer: the exact unconstrained step, where it keeps the bounds */
             have = exact_step(n, s->jtj, s->jtr, lam, h, dq);
             for (int i = 0; have && i < n; i++)
                 if (!(dq[i] >= dlb[i] && dq[i] <= dub[i])) have = 0;
         }
         while (!have && lam <= o->max_damping) {
             m->solves++;
-            have = box_qp(n, s->jtj, s->jtr, lam, dlb, dub, h, f, sense, dq);
+            have = rows ? row_qp(n, rows, s->jtj, s->jtr, lam, dlb, dub, cl->g, cl->h, dq)
+                        : box_qp(n, s->jtj, s->jtr, lam, dlb, dub, h, f, sense, dq);
             if (!have) lam *= 10;
         }
         if (!have) goto done;
         for (int i = 0; i < n; i++) q_new[i] = fmin(fmax(q[i] + dq[i], lb[i]), ub[i]);
+        if (cl && !clear_free(cl, n, q_new)) {
+            /* the rows are first order: shorten a step whose exact clearance falls below the margin */
+            int kept = 0;
+            for (int k = 0; k < HALVINGS && !kept; k++) {
+                for (int i = 0; i < n; i++) {
+                    dq[i] *= 0.5;
+                    q_new[i] = fmin(fmax(q[i] + dq[i], lb[i]), ub[i]);
+                }
+                kept = clear_free(cl, n, q_new);
+            }
+            if (!kept) {
+                lam = fmax(lam, floor_) * 10; /* refused: a smaller, better-damped step next */
+                if (lam > o->max_damping) goto done;
+                continue;
+            }
+        }
         evaluate(m, q_new, s_new);
 
         if (s_new->cost <= s->cost) {
@@ -316,7 +501,7 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
         }
         int it;
         double ep, ed;
-        int ok = converge(&m, &o, guess, lb, ub, scratch, &s, &s_new, &it, &ep, &ed);
+        int ok = converge(&m, &o, guess, lb, ub, scratch, &s, &s_new, NULL, &it, &ep, &ed);
         iters[k] = it; /* also for the node it stops at: what the direct iteration reached */
         errors[2 * k] = ep;
         errors[2 * k + 1] = ed;
@@ -338,20 +523,35 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
 }
 
 /* NodeSolver.converge of one node from q (updated in place), for the Python loop's direct try at a node
- * the loop handed over (and the search driven from Python, which the tests compare with eq_search).
- * Returns 1 when converged, 0 when not, -1 when memory runs out; iters, errors (pos_err, dir_err) and
- * the box QPs solved (added to *solves) as in the loop. */
+ * the loop handed over, the search driven from Python (which the tests compare with eq_search), and every
+ * converge of a plan in a scene (clearance_fn and the scene's arguments; NULL: no scene).
+ * Returns 1 when converged, 0 when not, -1 when memory runs out; iters, errors (pos_err, dir_err), the
+ * box QPs solved (added to *solves) and the clearances computed (added to *checks) as in Python. */
 int eq_converge(int n, double *q, const double *p_t, const double *a_t, const double *lb, const double *ub,
                 double pos_tol, double dir_tol, int max_iter, double damping, double max_step, double max_damping,
-                double slow_damping, int *iters, double *errors, int *solves) {
+                double slow_damping, int *iters, double *errors, int *solves, void *clearance_fn,
+                void *const *functions, const int *si, const double *sd, double margin, double within,
+                double damper, int most, int *checks) {
     Work wk;
     if (!allocate(n, &wk)) return -1;
+    SceneArgs sa = {clearance_fn, functions, si, sd, margin, within, damper, most};
+    Clear cl;
+    if (clearance_fn && !clear_open(&cl, &sa, n)) {
+        free(wk.mem);
+        return -1;
+    }
     wk.m.p_t = p_t;
     wk.m.a_t = a_t;
     Options o = {pos_tol, dir_tol, damping, max_step, max_damping, slow_damping, max_iter};
-    int ok = converge(&wk.m, &o, q, lb, ub, wk.scratch, &wk.s, &wk.s_new, iters, errors, errors + 1);
+    Clear *c = clearance_fn ? &cl : NULL;
+    int ok = converge(&wk.m, &o, q, lb, ub, wk.scratch, &wk.s, &wk.s_new, c, iters, errors, errors + 1);
     free(wk.mem);
     *solves += wk.m.solves;
+    if (c) {
+        *checks += cl.checks;
+        free(cl.last);
+        if (cl.failed) return -1;
+    }
     return ok;
 }
 
@@ -401,6 +601,7 @@ typedef struct {
     double best, best_ep, best_ed;
     double *best_q;
     const double *lb, *ub;
+    Clear *cl;
 } Search;
 
 /* one converge of the search (NodeSolver.search's run): from q0 (copied into q) towards (p_t, a_t), at
@@ -417,7 +618,8 @@ static int search_run(Search *sr, const double *q0, double *q, const double *p_t
     sr->wk->m.a_t = a_t;
     if (q != q0) memcpy(q, q0, n * sizeof(double));
     int it;
-    int ok = converge(&sr->wk->m, &o, q, sr->lb, sr->ub, sr->wk->scratch, &sr->wk->s, &sr->wk->s_new, &it, ep, ed);
+    int ok = converge(&sr->wk->m, &o, q, sr->lb, sr->ub, sr->wk->scratch, &sr->wk->s, &sr->wk->s_new, sr->cl, &it, ep,
+                      ed);
     sr->total += it;
     return ok;
 }
@@ -431,27 +633,36 @@ static void search_keep(Search *sr, const double *q, double ep, double ed, doubl
     }
 }
 
-/* NodeSolver.search with no rows: the direct iteration from q (unless `direct`: its result, in q_direct with
- * its errors), a homotopy from the tip pose at q, then restarts from the configurations `draws`
- * (restarts x n, inside the box), within `budget` Gauss-Newton steps.  The answer (or the best miss) goes
- * to out; *total gets the steps spent, errors its (pos_err, dir_err), *drawn the restarts begun (the
- * draws Python's loop would have taken), the box QPs are added to *solves.  Returns 1 when reached, 0 when not, -1 when memory runs out. */
+/* NodeSolver.search with no rows but the scene's clearance (as eq_converge; NULL: none): the direct
+ * iteration from q (unless `direct`: its result, in q_direct with its errors), a homotopy from the tip
+ * pose at q, then restarts from the configurations `draws` (inside the box), within `budget` Gauss-Newton
+ * steps.  Without a scene restart r starts from draws[r]; with one, each restart takes draws in turn until
+ * one keeps the margin, at most 1 + restart_draws of them (and is skipped when none does), as Python's
+ * restarts draw: draws holds restarts x (1 + restart_draws) configurations.  The answer (or the best miss)
+ * goes to out; *total gets the steps spent, errors its (pos_err, dir_err), *drawn the configurations
+ * taken from draws (those Python's loop would have drawn), the box QPs are added to *solves and the
+ * clearances computed to *checks.  Returns 1 when reached, 0 when not, -1 when memory runs out. */
 int eq_search(int n, const double *q, const double *p_t, const double *a_t, const double *lb, const double *ub,
               double pos_tol, double dir_tol, int max_iter, double damping, double max_step, double max_damping,
               double slow_damping, int budget, int restarts, const double *draws, double length, int direct,
               const double *q_direct, double direct_ep, double direct_ed, double *out, int *total, double *errors,
-              int *solves, int *drawn) {
+              int *solves, int *drawn, void *clearance_fn, void *const *functions, const int *si, const double *sd,
+              double margin, double within, double damper, int most, int *checks, int restart_draws) {
     Work wk;
     if (!allocate(n, &wk)) return -1;
     double *mem = malloc((size_t)4 * n * sizeof(double));
-    if (!mem) {
+    SceneArgs sa = {clearance_fn, functions, si, sd, margin, within, damper, most};
+    Clear cl;
+    if (!mem || (clearance_fn && !clear_open(&cl, &sa, n))) {
+        free(mem);
         free(wk.mem);
         return -1;
     }
+    Clear *c = clearance_fn ? &cl : NULL;
     double *q1 = mem, *qh = mem + n, *q2 = mem + 2 * n, *best_q = mem + 3 * n;
     *drawn = 0;
     Search sr = {&wk, {pos_tol, dir_tol, damping, max_step, max_damping, slow_damping, max_iter}, budget, 0,
-                 INFINITY, 0.0, 0.0, best_q, lb, ub};
+                 INFINITY, 0.0, 0.0, best_q, lb, ub, c};
     double ep, ed;
     int ok = 0;
     if (!direct) {
@@ -489,12 +700,25 @@ int eq_search(int n, const double *q, const double *p_t, const double *a_t, cons
         if (ok) goto found;
         search_keep(&sr, q1, ep, ed, length);
     }
-    /* seeded restarts */
-    *drawn = 0;
+    /* seeded restarts (with a scene, from configurations that keep the margin only) */
+    int used = 0;
     for (int r = 0; r < restarts; r++) {
         if (sr.total >= budget) break;
-        *drawn = r + 1;
-        ok = search_run(&sr, draws + (size_t)r * n, q1, p_t, a_t, 3 * max_iter, pos_tol, dir_tol, &ep, &ed);
+        const double *q0 = draws + (size_t)(used++) * n;
+        if (c) {
+            int found_free = 0;
+            for (int t = 0; t < restart_draws; t++) {
+                if (clear_free(c, n, q0)) {
+                    found_free = 1;
+                    break;
+                }
+                q0 = draws + (size_t)(used++) * n;
+            }
+            *drawn = used;
+            if (!found_free) continue;
+        }
+        *drawn = used;
+        ok = search_run(&sr, q0, q1, p_t, a_t, 3 * max_iter, pos_tol, dir_tol, &ep, &ed);
         if (ok) goto found;
         search_keep(&sr, q1, ep, ed, length);
     }
@@ -509,5 +733,10 @@ end:
     *solves += wk.m.solves;
     free(mem);
     free(wk.mem);
+    if (c) {
+        *checks += cl.checks;
+        free(cl.last);
+        if (cl.failed) return -1;
+    }
     return ok;
 }

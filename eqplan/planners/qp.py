@@ -589,6 +589,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             **({} if solver.tension is None else {"unholdable_nodes": unholdable}),
             "qp_solves": solver.qp_solves,
             "compiled_loop": fast is not None,
+            "compiled_scene": solver.scene_loop is not None,
             "compiled_nodes": compiled_nodes,
             "node_strategies": strategies,
             "refused_nodes": {str(k): v for k, v in sorted(refused.items())},
