@@ -261,6 +261,33 @@ print("certified", len(path))
     assert "leaked" not in run.stderr
 
 
+def test_an_approach_sampled_by_ompl_depends_on_its_problem_alone():
+    """OMPL's random stream is process-wide; each attempt re-seeds it, so the same attempt gives the same
+    path (to the bit) whatever the process sampled before it, here another attempt on another goal."""
+    from eqplan.planners.approach import _rrt_connect
+    from eqplan.planners.node_solver import Limits
+
+    t = openings._table([], None, None)
+    base = openings.problem(t)
+    goal = np.zeros(base.arm.dof)
+    goal[[5, 7, 9]] = 0.25
+    centre = joint_centres(base.arm, (0.5 * goal).reshape(-1, 2))[27]
+    t["scene"] = {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}
+    p = openings.problem(t)
+    clear = BodyClearance(p)
+    limits, start = Limits(p, QPOptions()), np.zeros(p.arm.dof)
+
+    def attempt(g):
+        return _rrt_connect(clear, clear.with_margin(0.013), start, g[None], limits, 0.01, False)[0]
+
+    first = attempt(goal)
+    assert first is not None and len(first) > 2  # sampled around the sphere, not the straight line
+    other = goal.copy()
+    other[[4, 6]] = -0.2
+    attempt(other)
+    np.testing.assert_array_equal(attempt(goal), first)
+
+
 def test_the_generator_builds_what_it_promises():
     """Each kind's instance: the known node keeps 2 cm from every obstacle and from itself, its tip is the
     target, and the straight line from the start to it is blocked (otherwise it is not a threading problem)."""

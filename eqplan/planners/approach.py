@@ -68,11 +68,11 @@ ATTEMPTS = (("cushioned", 0.01), ("cushioned", 0.0025), ("certified", 0.01))
 CUSHION = 0.003
 #: The planner's range [rad] with the certified motion validator (short motions are cheap to certify).
 CERTIFIED_RANGE = 0.1
-#: OMPL's global seed.  OMPL accepts a seed once per process, before its first sample: the
-#: first approach planned in a process is reproducible, later ones continue the same stream.
+#: OMPL's seed.  OMPL's random stream is process-wide (every planner and sampler seeds itself from
+#: it when made), so each attempt re-seeds it and holds :data:`_ompl_lock` while it plans: an attempt's
+#: result depends on its problem alone, not on what the process (or another thread) planned before.
 OMPL_SEED = 1
-_seeded = False
-_seed_lock = threading.Lock()
+_ompl_lock = threading.Lock()
 
 
 @dataclass
@@ -307,12 +307,14 @@ def _rrt_connect(clear, cushioned, start, goals, limits, resolution: float, cert
     from ompl import geometric as og
     from ompl import util as ou
 
-    global _seeded
     ou.noOutputHandler()  # OMPL's own messages stay off the terminal; what matters is logged here
-    with _seed_lock:
-        if not _seeded:  # OMPL takes its seed once per process, before its first sample
-            ou.RNG.setSeed(OMPL_SEED)
-            _seeded = True
+    with _ompl_lock:  # one attempt at a time, each from the same seed (OMPL's stream is process-wide)
+        ou.RNG.setSeed(OMPL_SEED)
+        return _rrt_connect_seeded(ob, og, clear, cushioned, start, goals, limits, resolution, certified)
+
+
+def _rrt_connect_seeded(ob, og, clear, cushioned, start, goals, limits, resolution: float, certified: bool):
+    """:func:`_rrt_connect` once OMPL is seeded."""
     goals = np.asarray(goals, dtype=float).reshape(-1, len(start))
     dof = len(start)
     lb, ub = limits.lb, limits.ub
