@@ -140,40 +140,54 @@ static void polish(int n, const double *h, const double *f, const double *dlb, c
     for (int r = 0; r < m; r++) x[free_[r]] = y[r];
 }
 
-/* min 1/2 x'(jtj + lam I)x + jtr'x  s.t.  dlb <= x <= dub, by DAQP; 0 when it gives no answer */
 /* DAQP's tolerance on a bound's violation.  Its default, 1e-6 rad, lets the unconstrained step through
  * a bound it crosses by less than that, and the clip that follows makes the Gauss-Newton step inexact:
  * convergence turned linear, 1e-6 m short after 4 steps where the exact step needs 2 (measured). */
 #define PRIMAL_TOL 1e-12
 
-static int box_qp(int n, const double *jtj, const double *jtr, double lam, const double *dlb, const double *dub,
-                  double *h, double *f, int *sense, double *x) {
-    /* DAQP scales its problem in place (H, f and the bounds): it gets copies, the polish the originals.
-     * On the heap: an arm of 200 segments would put megabytes on a thread's stack. */
+/* h = hq = jtj + lam I and f = fq = jtr, the QP's data twice: DAQP scales its copies (hq, fq) in place, the
+ * polish reads the originals */
+static void damped(int n, const double *jtj, const double *jtr, double lam, double *h, double *hq, double *f,
+                   double *fq) {
     size_t nn = (size_t)n * n;
-    double *block = malloc((2 * nn + 5 * (size_t)n + 1) * sizeof(double));
-    if (!block) return 0;
-    double *hq = block, *fq = hq + nn, *up = fq + n, *lo = up + n, *lam_out = lo + n, *work = lam_out + n;
     for (size_t i = 0; i < nn; i++) h[i] = hq[i] = jtj[i];
     for (int i = 0; i < n; i++) {
         h[i * n + i] += lam;
         hq[i * n + i] = h[i * n + i];
         f[i] = fq[i] = jtr[i];
-        up[i] = dub[i];
-        lo[i] = dlb[i];
-        sense[i] = 0;
     }
-    double no_rows[1] = {0.0}; /* the box only: A has no rows */
-    DAQPProblem qp = {n, n, n, hq, fq, no_rows, up, lo, sense};
+}
+
+/* DAQP on qp with the tolerances of the loop: the answer in x, the multipliers in lam; 1 when it has one */
+static int loop_daqp(DAQPProblem *qp, double *x, double *lam) {
     DAQPSettings settings;
     daqp_default_settings(&settings);
     settings.primal_tol = PRIMAL_TOL;
     DAQPResult result;
     memset(&result, 0, sizeof result);
     result.x = x;
-    result.lam = lam_out;
-    daqp_quadprog(&result, &qp, &settings);
-    int ok = result.exitflag > 0;
+    result.lam = lam;
+    daqp_quadprog(&result, qp, &settings);
+    return result.exitflag > 0;
+}
+
+/* min 1/2 x'(jtj + lam I)x + jtr'x  s.t.  dlb <= x <= dub, by DAQP; 0 when it gives no answer */
+static int box_qp(int n, const double *jtj, const double *jtr, double lam, const double *dlb, const double *dub,
+                  double *h, double *f, int *sense, double *x) {
+    /* On the heap: an arm of 200 segments would put megabytes on a thread's stack. */
+    size_t nn = (size_t)n * n;
+    double *block = malloc((2 * nn + 5 * (size_t)n + 1) * sizeof(double));
+    if (!block) return 0;
+    double *hq = block, *fq = hq + nn, *up = fq + n, *lo = up + n, *lam_out = lo + n, *work = lam_out + n;
+    damped(n, jtj, jtr, lam, h, hq, f, fq);
+    for (int i = 0; i < n; i++) {
+        up[i] = dub[i];
+        lo[i] = dlb[i];
+        sense[i] = 0;
+    }
+    double no_rows[1] = {0.0}; /* the box only: A has no rows */
+    DAQPProblem qp = {n, n, n, hq, fq, no_rows, up, lo, sense};
+    int ok = loop_daqp(&qp, x, lam_out);
     if (ok) polish(n, h, f, dlb, dub, lam_out, x, work);
     free(block);
     return ok;
@@ -308,27 +322,13 @@ static int row_qp(int n, int rows, const double *jtj, const double *jtr, double 
     double *h = block, *hq = h + nn, *f = hq + nn, *fq = f + n, *a = fq + n, *up = a + (size_t)rows * n;
     double *lo = up + m, *lam_out = lo + m, *work = lam_out + m;
     int *sense = (int *)(block + doubles);
-    for (size_t i = 0; i < nn; i++) h[i] = hq[i] = jtj[i];
-    for (int i = 0; i < n; i++) {
-        h[i * n + i] += lam;
-        hq[i * n + i] = h[i * n + i];
-        f[i] = fq[i] = jtr[i];
-        up[i] = dub[i];
-        lo[i] = dlb[i];
-    }
+    damped(n, jtj, jtr, lam, h, hq, f, fq);
+    for (int i = 0; i < n; i++) up[i] = dub[i], lo[i] = dlb[i];
     memcpy(a, g, (size_t)rows * n * sizeof(double));
     for (int j = 0; j < rows; j++) up[n + j] = hin[j], lo[n + j] = -1e30;
     for (size_t i = 0; i < m; i++) sense[i] = 0;
     DAQPProblem qp = {n, (int)m, n, hq, fq, a, up, lo, sense};
-    DAQPSettings settings;
-    daqp_default_settings(&settings);
-    settings.primal_tol = PRIMAL_TOL;
-    DAQPResult result;
-    memset(&result, 0, sizeof result);
-    result.x = x;
-    result.lam = lam_out;
-    daqp_quadprog(&result, &qp, &settings);
-    int ok = result.exitflag > 0;
+    int ok = loop_daqp(&qp, x, lam_out);
     if (ok) polish_rows(n, rows, h, f, dlb, dub, g, hin, lam_out, x, work);
     free(block);
     return ok;
