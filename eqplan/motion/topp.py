@@ -29,8 +29,6 @@ log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("topp.c")
 FLAGS = ["-O2"]
-#: The Seidel wrapper's bounds on ``u`` and ``x`` where no constraint gives one.
-_VAR = 1e8
 #: eq_topp's return codes -> toppra's.
 _CODES = {
     1: algo.ParameterizationReturnCode.FailUncontrollable,
@@ -112,7 +110,7 @@ def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True) -> n
 
 
 def largest_rates(times, duration: float, ts, grid, sd, us, curve, compiled: bool = True):
-    """``(max |q'|, max |q''|)`` over the coordinates of ``curve`` and the sorted ``times`` (clipped to
+    """``(max |q'|, max |q''|)`` over the coordinates of ``curve`` and the ``times`` (clipped to
     ``[0, duration]``) of the motion along it with TOPP-RA's constant-acceleration profile: grid interval
     ``i`` begins at time ``ts[i]`` at path position ``grid[i]`` with path velocity ``sd[i]`` and path
     acceleration ``us[i]``.  One C call, no array of the samples; None without the compiled code (or with
