@@ -120,3 +120,16 @@ def test_without_the_compiled_clearance_the_python_loop_plans_in_the_scene(windo
     solver.clear.body.compiled = None
     assert solver._scene_loop(window, QPOptions()) is None
     assert NodeSolver(window, QPOptions(compiled_loop=False)).scene_loop is None
+
+
+def test_the_c_loops_constants_are_the_python_loops():
+    """nodeloop.c spells two of the Python loop's constants itself: the halvings of a step whose end breaks
+    the margin, and eq_clearance's ROWS mode.  They must agree (a drift would only show as other plans)."""
+    import re
+
+    from eqplan.constraints import compiled_clearance
+    from eqplan.planners import compiled_loop, node_solver
+
+    source = compiled_loop.SOURCE.read_text()
+    assert int(re.search(r"#define HALVINGS (\d+)", source).group(1)) == node_solver.HALVINGS
+    assert int(re.search(r"#define CLEARANCE_ROWS (\d+)", source).group(1)) == compiled_clearance.ROWS
