@@ -127,6 +127,34 @@ def test_fastest_is_time_optimal_and_within_the_limits(tmp_path, cables):
     assert task.motion.duration > m.duration
 
 
+def test_the_fastest_grid_is_the_coarsest_that_keeps_the_promise(monkeypatch):
+    """On the paper's arc the first (coarser) grid already has some limit within 1 % at every row, so it is
+    kept, and it is as fast as the full grid: its motion takes at most 0.1 % longer (toppra's profile
+    converges from above as the grid is refined, by about the grid spacing)."""
+    from eqplan.motion import timing
+
+    plan = eqplan.solve(eqplan.load_problem(), "qp", motion=False)
+    grids = []  # toppra's grid sizes, in the order timed
+    original = timing._on_grid
+
+    def on_grid(path, constraints, per_piece, *rest):
+        grids.append(per_piece * (len(path.curve.x) - 1))
+        return original(path, constraints, per_piece, *rest)
+
+    monkeypatch.setattr(timing, "_on_grid", on_grid)
+    coarse = eqplan.retime(plan, timing="fastest").motion
+    assert len(grids) == 1 and grids[0] < timing._MIN_GRID, grids  # the approach is a line: no toppra
+    s = coarse.settings
+    activity = np.maximum(
+        np.abs(coarse.rates).reshape(len(coarse.t), -1).max(axis=1) / s.max_velocity,
+        np.abs(coarse.accelerations).reshape(len(coarse.t), -1).max(axis=1) / s.max_acceleration,
+    )
+    assert activity.min() >= timing.ACTIVE
+    monkeypatch.setattr(timing, "_REFINE", 0)  # the full grid from the start
+    full = eqplan.retime(plan, timing="fastest").motion
+    assert full.duration <= coarse.duration <= full.duration * 1.001
+
+
 @pytest.mark.parametrize(("length", "duration"), [(1.0, 2.0), (2.5, 3.5), (0.25, 1.0), (1e-6, 2e-3)])
 def test_a_straight_line_is_timed_by_its_exact_profile(length, duration):
     """Known answers with v = 1 rad/s and a = 1 rad/s^2: a line of L >= v^2 / a = 1 rad takes L / v + v / a

@@ -82,7 +82,7 @@ def test_a_failed_build_leaves_toppra_timing(monkeypatch, caplog):
     try:
         with caplog.at_level(logging.WARNING, logger="eqplan.motion.topp"):
             np.testing.assert_array_equal(topp.parametrise(constraints, path, grid), expected)
-        assert "planted" in caplog.text and topp.largest_rates([0.0], 1.0, [0, 1], [0, 1], [0, 0], [0], None) is None
+        assert "planted" in caplog.text and topp.sample_rates([0.0], 1.0, [0, 1], [0, 1], [0, 0], [0], None) is None
         topp._library.cache_clear()
         monkeypatch.setenv("EQPLAN_NO_JIT", "1")
         assert topp._library() is None
@@ -91,9 +91,10 @@ def test_a_failed_build_leaves_toppra_timing(monkeypatch, caplog):
 
 
 @pytest.mark.parametrize("smooth", [False, True])
-def test_the_largest_rates_are_those_of_the_sampled_motion(smooth):
-    """eq_rates against the same profile sampled in numpy (the curve's own evaluation): the two evaluate
-    the cubic in different but exact forms, so they agree to round-off, 1e-12 of the largest value."""
+def test_the_compiled_samples_are_those_of_the_numpy_motion(smooth):
+    """eq_rates (the rates per sample, and the samples q, q', q'') against the same profile sampled in
+    numpy (the curve's own evaluation): the two evaluate the cubic in different but exact forms, so they
+    agree to round-off, 1e-12 of the largest value."""
     rng = np.random.default_rng(8)
     constraints, path, grid = _case(rng, 6, 5, smooth, True)
     sd = topp.parametrise(constraints, path, grid)
@@ -107,9 +108,16 @@ def test_the_largest_rates_are_those_of_the_sampled_motion(smooth):
     s = np.minimum(grid[i] + sd[i] * tau + 0.5 * us[i] * tau**2, grid[-1])
     v = (sd[i] + us[i] * tau)[:, None]
     d1, d2 = path.curve(s, 1), path.curve(s, 2)
-    top_v, top_a = np.abs(d1 * v).max(), np.abs(d2 * v**2 + d1 * us[i][:, None]).max()
-    got = topp.largest_rates(t, ts[-1], ts, grid, sd, us, path.curve)
-    assert got == pytest.approx((top_v, top_a), rel=1e-12)
+    dq, ddq = d1 * v, d2 * v**2 + d1 * us[i][:, None]
+    expected = np.column_stack([np.abs(dq).max(axis=1), np.abs(ddq).max(axis=1)])
+    got = topp.sample_rates(t, ts[-1], ts, grid, sd, us, path.curve)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * expected.max())
+    samples = topp.sample_profile(t, ts[-1], ts, grid, sd, us, path.curve)
+    for value, ref in zip(samples, (path.curve(s), dq, ddq), strict=True):
+        np.testing.assert_allclose(value, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    # the times in any order (the interval search only starts from the last sample's interval)
+    order = rng.permutation(len(t))
+    np.testing.assert_array_equal(topp.sample_rates(t[order], ts[-1], ts, grid, sd, us, path.curve), got[order])
 
 
 def test_the_hermite_curve_as_a_piecewise_polynomial():

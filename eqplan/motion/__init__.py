@@ -134,7 +134,9 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
 def _build_motion(problem, arm, cables, nodes, way, settings, approach) -> Motion:
     period = settings.control_period
     # --- timing: the approach (as fast as the limits allow), then the task
-    app = time_optimal(way, settings, cables, arm.joint_limit, stops=approach is not None)
+    # with "fastest" the approach's samples are the motion's first (see time_optimal's sampled_from)
+    sampled = 0.0 if settings.timing == "fastest" else None
+    app = time_optimal(way, settings, cables, arm.joint_limit, stops=approach is not None, sampled_from=sampled)
     t_app, stretch = app.duration, 1.0
     if settings.timing == "task" and app.duration > 0:
         # onto the sample grid, so that with a node time that is a multiple of the period every
@@ -144,7 +146,7 @@ def _build_motion(problem, arm, cables, nodes, way, settings, approach) -> Motio
     if settings.timing == "task":
         task = time_task(nodes, problem.node_time, settings, cables)
     else:
-        task = time_optimal(nodes, settings, cables, arm.joint_limit)
+        task = time_optimal(nodes, settings, cables, arm.joint_limit, sampled_from=t_app)
     total = t_app + task.duration
 
     # --- samples

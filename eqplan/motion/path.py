@@ -113,36 +113,65 @@ class HermiteCurve:
 
 
 class SplineCurve:
-    """The C2 cubic spline (not-a-knot) through ``y`` at knots ``x``, with the interface of :class:`HermiteCurve`."""
+    """The C2 cubic spline (not-a-knot) through ``y`` at knots ``x``, with the interface of :class:`HermiteCurve`.
 
-    def __init__(self, x: np.ndarray, y: np.ndarray):
-        from scipy.interpolate import CubicSpline
+    Built and evaluated by the compiled :mod:`.topp` library where it is available (and ``compiled``), else
+    by scipy's ``CubicSpline``: the same spline to round-off (tested)."""
 
-        self.x = np.asarray(x, dtype=float)
-        self.y = np.asarray(y, dtype=float)
-        self._spline = CubicSpline(self.x, self.y)
-        self.d = self._spline(self.x, 1)
+    def __init__(self, x: np.ndarray, y: np.ndarray, compiled: bool = True):
+        from . import topp
+
+        self.x = np.ascontiguousarray(x, dtype=float)
+        self.y = np.ascontiguousarray(y, dtype=float)
+        if len(self.x) < 2 or np.any(np.diff(self.x) <= 0):
+            raise InputError("knots must increase")
+        self._lib = topp.library() if compiled else None
+        if self._lib is not None:
+            self._c = topp.spline_coefficients(self._lib, self.x, self.y)
+        else:
+            from scipy.interpolate import CubicSpline
+
+            self._spline = CubicSpline(self.x, self.y)
+            self._c = np.ascontiguousarray(self._spline.c)
+
+    @property
+    def d(self) -> np.ndarray:
+        """The slopes at the knots (M+1, d)."""
+        return self(self.x, 1)
 
     def __call__(self, x, order: int = 0) -> np.ndarray:
-        return self._spline(np.atleast_1d(np.asarray(x, dtype=float)), order)
+        from . import topp
+
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        if self._lib is None:
+            return self._spline(x, order)
+        if order not in (0, 1, 2, 3):
+            raise InputError(f"order must be 0, 1, 2 or 3, got {order}")
+        return topp.spline_at(self._lib, self.x, self._c, x, order)
 
     def ppoly(self) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`HermiteCurve.ppoly` (the spline's own coefficients)."""
-        return self._spline.x, self._spline.c
+        return self.x, self._c
 
     def largest_magnitude(self) -> float:
         """The exact largest ``|y|`` over the whole curve and every coordinate: on each piece at its ends
-        or where its derivative, a quadratic, vanishes inside it."""
-        c3, c2, c1, c0 = self._spline.c
+        or where its derivative, a quadratic, vanishes inside it (its roots in the form without
+        cancellation: a parabola's round-off cubic term is tiny)."""
+        from . import topp
+
+        if self._lib is not None:
+            return topp.spline_largest(self._lib, self.x, self._c)
+        c3, c2, c1, c0 = self._c
         h = np.diff(self.x)[:, None]
         cand = [np.abs(c0), np.abs(((c3 * h + c2) * h + c1) * h + c0)]
         # 3 c3 t^2 + 2 c2 t + c1 = 0 for 0 < t < h (the linear case where c3 = 0)
         qa, qb, qc = 3 * c3, 2 * c2, c1
         disc = qb * qb - 4 * qa * qc
-        with np.errstate(divide="ignore", invalid="ignore"):
-            root = np.sqrt(np.maximum(disc, 0.0))
-            roots = [(-qb + root) / (2 * qa), (-qb - root) / (2 * qa), -qc / qb]
-        valid = [(qa != 0) & (disc >= 0), (qa != 0) & (disc >= 0), (qa == 0) & (qb != 0)]
+        with np.errstate(divide="ignore", invalid="ignore"):  # the roots without cancellation
+            w = -0.5 * (qb + np.copysign(np.sqrt(np.maximum(disc, 0.0)), qb))
+            roots = [w / qa, qc / w, -qc / qb]
+        real = (qa != 0) & (disc >= 0)
+        valid = [real, real & (w != 0), (qa == 0) & (qb != 0)]
         for t, ok in zip(roots, valid, strict=True):
             inside = ok & (t > 0) & (t < h)
             t = np.where(inside, t, 0.0)

@@ -40,10 +40,15 @@ _NO_LIMIT = 1e9
 #: Path samples per toppra grid interval for the check of the returned motion.
 _CHECK_PER_INTERVAL = 4
 #: toppra grid intervals per waypoint interval (at least :data:`_MIN_GRID` in all); the
-#: check and correction below bound what happens between them.
+#: check and correction below bound what happens between them.  A sampled motion's grid starts
+#: :data:`_REFINE` doublings coarser and is refined while a sample has no limit within :data:`ACTIVE`.
 _GRID_PER_PIECE = 16
 _MIN_GRID = 2000
 _LINE_GRID = 256
+_REFINE = 1
+#: The fastest timing's promise: at every sample some limit is within 1 % (the motion is as fast as
+#: the limits allow, up to toppra's grid).
+ACTIVE = 0.99
 #: TOPP-RA's passes in compiled code (:mod:`.topp`; toppra's own loops when False or without a compiler).
 COMPILED_TOPP = True
 
@@ -114,7 +119,14 @@ def rate_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings,
     return rv, ra, rc
 
 
-def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None = None, stops: bool = False) -> Timed:
+def time_optimal(
+    waypoints: np.ndarray,
+    settings,
+    cables=None,
+    box: float | None = None,
+    stops: bool = False,
+    sampled_from: float | None = None,
+) -> Timed:
     """The fastest rest-to-rest motion through ``waypoints`` (M+1, 2N) along their path.
 
     The path is the C2 spline through the waypoints where it stays within
@@ -123,13 +135,20 @@ def time_optimal(waypoints: np.ndarray, settings, cables=None, box: float | None
     waypoint, the path stops there: the parts on either side are timed apart,
     each from rest to rest.  ``stops``: stop at every waypoint (the path is
     then the straight lines between them, exactly).
+
+    ``sampled_from``: the motion's start [s] in a motion sampled every ``settings.control_period``
+    from 0; toppra's grid is then the coarsest (of a few) on which some limit is within
+    :data:`ACTIVE` at every sample and at every waypoint (see :func:`_time_optimal_part`).
     """
     w = np.asarray(waypoints, dtype=float)
     keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
     w = w[keep]  # a repeated waypoint adds nothing to the path
     if len(w) < 2:
         return Timed(0.0, np.zeros(len(keep)), lambda t: _rest(w[0], len(t)))
-    parts = [_time_optimal_part(w[a : b + 1], settings, cables, spline) for a, b, spline in _parts(w, box, stops)]
+    parts = []
+    for a, b, spline in _parts(w, box, stops):
+        at = None if sampled_from is None else sampled_from + sum(p.duration for p in parts)
+        parts.append(_time_optimal_part(w[a : b + 1], settings, cables, spline, at))
     starts = np.concatenate([[0.0], np.cumsum([p.duration for p in parts])])
     passes = np.concatenate([[0.0]] + [st + p.passes[1:] for st, p in zip(starts, parts, strict=False)])
     # waypoints that were repeated pass at the time of their twin
@@ -160,8 +179,10 @@ def _parts(w: np.ndarray, box: float | None, stops: bool) -> list[tuple[int, int
     if stops or len(w) == 2:
         rests = list(range(len(w)))
     else:
-        slopes = HermitePath(w).curve.d
-        rests = [0, *(np.flatnonzero(~slopes[1:-1].any(axis=1)) + 1).tolist(), len(w) - 1]
+        # the shape-preserving slopes vanish where the secants on either side differ in sign (or one is 0)
+        sign = np.sign(np.diff(w, axis=0))
+        turns = ~(sign[:-1] * sign[1:] > 0).any(axis=1)
+        rests = [0, *(np.flatnonzero(turns) + 1).tolist(), len(w) - 1]
     out = []
     for a, b in zip(rests[:-1], rests[1:], strict=True):
         spline = HermitePath(w[a : b + 1], smooth=True).curve if b - a > 1 else None
@@ -266,25 +287,53 @@ def time_line(a: np.ndarray, b: np.ndarray, max_velocity: float, max_acceleratio
     return Timed(duration, np.array([0.0, duration]), evaluate)
 
 
-def _time_optimal_part(w: np.ndarray, settings, cables, spline) -> Timed:
+def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: float | None = None) -> Timed:
     """toppra on the path through ``w`` (no interior stop; ``spline``: its C2 spline, or None: the
     shape-preserving curve), checked and corrected; a straight line without a cable speed limit by its
-    exact profile (:func:`time_line`)."""
+    exact profile (:func:`time_line`).
+
+    The grid: :data:`_GRID_PER_PIECE` intervals per waypoint interval, at least :data:`_MIN_GRID` in all.
+    With ``sampled_from`` (the part's start in the motion sampled every control period from 0) it starts
+    :data:`_REFINE` doublings coarser and is doubled while a sample of the corrected motion (or a
+    waypoint) has no limit within :data:`ACTIVE`: between grid points TOPP-RA's constant path
+    acceleration drifts off the limits by about the grid spacing, most where the acceleration switches
+    sign.  When no grid keeps that, the fastest of them is taken (what is left is mostly the
+    correction's slow-down, which a finer grid reduces but does not remove)."""
     pieces = len(w) - 1
     if pieces == 1 and (cables is None or cables.cables.max_speed is None):
         return time_line(w[0], w[1], settings.max_velocity, settings.max_acceleration)
     path = HermitePath(w, cables, curve=spline)
+    constraints = _constraints(w.shape[1], settings, cables)
     # a straight line with a cable speed limit: that limit varies slowly along the line
-    if pieces == 1:
-        per_piece = _LINE_GRID
-    else:
-        per_piece = max(_GRID_PER_PIECE, math.ceil(_MIN_GRID / pieces))
+    per_piece = _LINE_GRID if pieces == 1 else max(_GRID_PER_PIECE, math.ceil(_MIN_GRID / pieces))
+    if sampled_from is None:
+        return _on_grid(path, constraints, per_piece, settings, cables)[0]
+    per_piece = math.ceil(per_piece / 2**_REFINE)
+    tried = []
+    for _ in range(_REFINE + 1):
+        timed, activity_at = _on_grid(path, constraints, per_piece, settings, cables)
+        period = settings.control_period
+        first, last = math.ceil(sampled_from / period - 1e-9), math.floor((sampled_from + timed.duration) / period)
+        activity = activity_at(np.concatenate([np.arange(first, last + 1) * period - sampled_from, timed.passes]))
+        if activity >= ACTIVE:
+            return timed
+        tried.append(timed)
+        log.debug("%d grid intervals leave a sample %.4g of a limit: doubled", pieces * per_piece, activity)
+        per_piece *= 2
+    return min(tried, key=lambda timed: timed.duration)
+
+
+def _on_grid(path, constraints, per_piece: int, settings, cables):
+    """The motion of :func:`_time_optimal_part` on the grid of ``per_piece`` intervals per waypoint
+    interval, checked and corrected, and ``activity(t)``: the least over the times ``t`` [s] of the
+    motion of the largest ratio rate / limit at each."""
     knots = path.curve.x
+    pieces = len(knots) - 1
     grid = np.interp(np.arange(pieces * per_piece + 1) / per_piece, np.arange(pieces + 1), knots)
     grid[::per_piece] = knots  # every waypoint's s exactly
     at_knots = np.searchsorted(grid, knots)
     try:
-        sd = topp.parametrise(_constraints(w.shape[1], settings, cables), path, grid, compiled=COMPILED_TOPP)
+        sd = topp.parametrise(constraints, path, grid, compiled=COMPILED_TOPP)
     except topp.ToppError as exc:
         raise MotionError(
             f"the motion cannot be timed under these [motion] and [cables] limits: toppra found no "
@@ -299,8 +348,12 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline) -> Timed:
     duration = float(ts[-1])
     passes = ts[at_knots].copy()
     curve = path.curve
+    profile = (duration, ts, grid, sd, us, curve)
 
     def raw(t):
+        compiled = topp.sample_profile(t, *profile, compiled=COMPILED_TOPP)
+        if compiled is not None:
+            return compiled
         t = np.clip(np.asarray(t, dtype=float), 0.0, duration)
         i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ds) - 1)
         tau = t - ts[i]
@@ -309,12 +362,14 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline) -> Timed:
         d1, d2 = curve(s, 1), curve(s, 2)
         return curve(s, 0), d1 * v, d2 * v**2 + d1 * us[i][:, None]
 
-    # check and correct: the exact rates on a dense sampling, and the smallest slow-down; the sampling
-    # is at least as fine as the motion's own, once slowed (so a second pass when the first slows it)
+    # check and correct: the exact rates on a dense sampling and at the grid points, and the smallest
+    # slow-down; the sampling is at least as fine as the motion's own, once slowed (so a second pass
+    # when the first slows it)
     slow = 1.0
     for _ in range(2):
         count = max(len(grid) * _CHECK_PER_INTERVAL, _check_count(duration * slow, settings))
-        rv, ra, rc = _check(np.linspace(0, duration, count), raw, (duration, ts, grid, sd, us, curve), settings, cables)
+        times = np.concatenate([np.linspace(0, duration, count), ts])
+        rv, ra, rc = _ratios(times, raw, profile, settings, cables).max(axis=0)
         before, slow = slow, max(slow, max(1.0, rv, math.sqrt(ra), rc) * (1 + 1e-9))
         if slow < before * 1.01:  # the sampling was already fine enough for this slow-down
             break
@@ -325,24 +380,31 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline) -> Timed:
         q, dq, ddq = raw(np.asarray(t, dtype=float) / slow)
         return q, dq / slow, ddq / slow**2
 
-    return Timed(duration * slow, passes * slow, evaluate, slow)
+    def activity(t):
+        # slowing by f divides the rates by f and the accelerations by f^2
+        ratios = _ratios(np.asarray(t, dtype=float) / slow, raw, profile, settings, cables)
+        return float((ratios / np.array([slow, slow * slow, slow])).max(axis=1).min())
+
+    return Timed(duration * slow, passes * slow, evaluate, slow), activity
 
 
-def _check(even, raw, profile, settings, cables) -> tuple[float, float, float]:
-    """:func:`rate_ratios` of the motion ``raw`` at the times ``even`` and at the grid points' times
-    ``profile[1]``: in one C call each without a cable speed limit (:func:`.topp.largest_rates` of
-    ``profile``), else from the samples."""
-    ts = profile[1]
+def _ratios(times, raw, profile, settings, cables) -> np.ndarray:
+    """The ratios rate / limit of the motion ``raw`` at ``times``, each sample's largest over the
+    coordinates: (samples, 3) for the angles' velocity, their acceleration and the cables' speed (0
+    without a cable speed limit).  Without a cable speed limit in one C call (:func:`.topp.sample_rates`
+    of ``profile``), else from the samples."""
     if cables is None or cables.cables.max_speed is None:
-        top = topp.largest_rates(even, *profile, compiled=COMPILED_TOPP)
-        if top is not None:
-            at_grid = topp.largest_rates(ts, *profile, compiled=COMPILED_TOPP)
-            return (
-                max(top[0], at_grid[0]) / settings.max_velocity,
-                max(top[1], at_grid[1]) / settings.max_acceleration,
-                0.0,
-            )
-    return rate_ratios(*raw(np.unique(np.concatenate([even, ts]))), settings, cables)
+        per = topp.sample_rates(times, *profile, compiled=COMPILED_TOPP)
+        if per is not None:
+            return np.column_stack([per / [settings.max_velocity, settings.max_acceleration], np.zeros(len(per))])
+    q, dq, ddq = raw(times)
+    out = np.zeros((len(times), 3))
+    out[:, 0] = np.abs(dq).max(axis=1) / settings.max_velocity
+    out[:, 1] = np.abs(ddq).max(axis=1) / settings.max_acceleration
+    if cables is not None and cables.cables.max_speed is not None:
+        _, rate, _ = cables.along(q, dq, np.zeros_like(dq))
+        out[:, 2] = np.abs(rate).max(axis=1) / cables.cables.max_speed
+    return out
 
 
 #: Dense check samples per control period of the motion (the limits hold at the motion's own samples,

@@ -323,48 +323,47 @@ int eq_topp(int n, int dof, const double *d1, const double *d2, const double *vl
     return 0;
 }
 
-/* The index i of the interval [v[i], v[i+1]) of the increasing v (len) that holds t, clipped to 0..len-2
- * (numpy's clip(searchsorted(v, t, "right") - 1, 0, len - 2)). */
-static int interval(const double *v, int len, double t) {
-    int lo = 0, hi = len; /* the first index with v[index] > t lies in [lo, hi] */
-    while (lo < hi) {
-        int mid = (lo + hi) / 2;
-        if (v[mid] > t)
-            hi = mid;
-        else
-            lo = mid + 1;
-    }
-    int i = lo - 1;
-    return i < 0 ? 0 : (i > len - 2 ? len - 2 : i);
-}
+/* spline.c: the interval of an increasing array that holds t */
+int eq_interval(const double *v, int len, double t, int guess);
 
 /* The largest |q'| and |q''| over the coordinates and the times t (count) of the motion that TOPP-RA's
  * profile gives: on grid interval i (times ts, n + 1 of them), s = grid_i + sd_i tau + us_i tau^2 / 2
  * (at most the path's end), s' = sd_i + us_i tau, and q' = c'(s) s', q'' = c''(s) s'^2 + c'(s) us_i, for the
  * piecewise cubic c (m pieces at knots x (m + 1); coef (4, m, dof), the highest power first, in
- * ds = s - x_j: scipy's PPoly layout).  out: (max |q'|, max |q''|). */
+ * ds = s - x_j: scipy's PPoly layout).  out: (max |q'|, max |q''|); per (count, 2) or NULL: the same
+ * maxima at each time; q, dq, ddq (count, dof) or NULL: the samples themselves (q = c(s)). */
 void eq_rates(int count, const double *t, double duration, int n, const double *ts, const double *grid,
               const double *sd, const double *us, int m, int dof, const double *x, const double *coef,
-              double *out) {
+              double *out, double *per, double *q_out, double *dq_out, double *ddq_out) {
     double top_v = 0.0, top_a = 0.0, end = grid[n];
     long stride = (long)m * dof;
+    int i = 0, j = 0;
     for (int k = 0; k < count; k++) {
         double tk = t[k] < 0.0 ? 0.0 : (t[k] > duration ? duration : t[k]);
-        int i = interval(ts, n + 1, tk);
+        i = eq_interval(ts, n + 1, tk, i);
         double tau = tk - ts[i];
         double s = grid[i] + sd[i] * tau + 0.5 * us[i] * tau * tau;
         s = s < end ? s : end;
         double v = sd[i] + us[i] * tau, u = us[i];
-        int j = interval(x, m + 1, s);
+        j = eq_interval(x, m + 1, s, j);
         double ds = s - x[j];
-        const double *c3 = coef + (long)j * dof, *c2 = c3 + stride, *c1 = c2 + stride;
+        const double *c3 = coef + (long)j * dof, *c2 = c3 + stride, *c1 = c2 + stride, *c0 = c1 + stride;
+        double here_v = 0.0, here_a = 0.0;
         for (int q = 0; q < dof; q++) {
             double d1 = (3.0 * c3[q] * ds + 2.0 * c2[q]) * ds + c1[q];
             double d2 = 6.0 * c3[q] * ds + 2.0 * c2[q];
-            double dq = fabs(d1 * v), ddq = fabs(d2 * v * v + d1 * u);
-            if (dq > top_v) top_v = dq;
-            if (ddq > top_a) top_a = ddq;
+            double dq = d1 * v, ddq = d2 * v * v + d1 * u;
+            if (fabs(dq) > here_v) here_v = fabs(dq);
+            if (fabs(ddq) > here_a) here_a = fabs(ddq);
+            if (q_out) {
+                long at = (long)k * dof + q;
+                q_out[at] = ((c3[q] * ds + c2[q]) * ds + c1[q]) * ds + c0[q];
+                dq_out[at] = dq, ddq_out[at] = ddq;
+            }
         }
+        if (here_v > top_v) top_v = here_v;
+        if (here_a > top_a) top_a = here_a;
+        if (per) per[2 * k] = here_v, per[2 * k + 1] = here_a;
     }
     out[0] = top_v, out[1] = top_a;
 }

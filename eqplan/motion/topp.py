@@ -8,7 +8,12 @@ safeguards), with the stage rows of toppra's joint velocity and acceleration con
 the path's derivatives at the grid points as toppra builds them.  The profile is toppra's to the bit (the
 tests compare the two on random paths and limits).  The call releases the GIL.
 
-Without a compiler, with ``EQPLAN_NO_JIT`` set, or when the build fails (logged once), toppra itself runs.
+The same library holds the C2 spline of the fastest timing (:file:`spline.c`: scipy's not-a-knot
+``CubicSpline``, its evaluation and its exact largest magnitude, without scipy's per-call Python):
+:func:`spline_coefficients`, :func:`spline_at`, :func:`spline_largest`.
+
+Without a compiler, with ``EQPLAN_NO_JIT`` set, or when the build fails (logged once), toppra itself runs
+(and scipy's spline).
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from ..kinematics.evaluate import checked_address, compile_library, work_folder
 
 log = logging.getLogger(__name__)
 
-SOURCE = Path(__file__).with_name("topp.c")
+SOURCES = [Path(__file__).with_name("topp.c"), Path(__file__).with_name("spline.c")]
 FLAGS = ["-O2"]
 #: eq_topp's return codes -> toppra's.
 _CODES = {
@@ -52,14 +57,61 @@ def _library():
     if os.environ.get("EQPLAN_NO_JIT"):
         return None
     try:
-        lib = compile_library("topp", [str(SOURCE)], FLAGS, ["-lm"], ctypes.CDLL, work_folder())
+        lib = compile_library("topp", [str(s) for s in SOURCES], FLAGS, ["-lm"], ctypes.CDLL, work_folder())
     except (RuntimeError, OSError) as exc:
         log.warning("the compiled TOPP-RA passes cannot be built, toppra's own loops time the motion: %s", exc)
         return None
     i, d = ctypes.c_int, ctypes.c_double
     lib.eq_topp.restype, lib.eq_topp.argtypes = i, [i, i, _P, _P, _P, _P, _P, d, d, _P, _P, _P, _P, _P]
-    lib.eq_rates.restype, lib.eq_rates.argtypes = None, [i, _P, d, i, _P, _P, _P, _P, i, i, _P, _P, _P]
+    lib.eq_rates.restype, lib.eq_rates.argtypes = None, [i, _P, d, i, _P, _P, _P, _P, i, i, _P, _P, _P, _P, _P, _P, _P]
+    lib.eq_spline.restype, lib.eq_spline.argtypes = None, [i, i, _P, _P, _P, _P]
+    lib.eq_spline_at.restype, lib.eq_spline_at.argtypes = None, [i, _P, i, i, _P, _P, i, _P]
+    lib.eq_spline_largest.restype, lib.eq_spline_largest.argtypes = d, [i, i, _P, _P]
     return lib
+
+
+def library():
+    """The compiled library for :func:`spline_coefficients` and the others (they take it as ``lib``), or
+    None without a compiler (logged)."""
+    return _library()
+
+
+def spline_coefficients(lib, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The coefficients (4, n - 1, d) of the not-a-knot cubic spline through ``y`` (n, d) at the increasing
+    knots ``x`` (n,), n >= 2, the highest power first (scipy's ``CubicSpline(x, y).c``, to round-off)."""
+    x, y = np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(y, dtype=float)
+    n, dof = y.shape
+    coef, work = np.empty((4, n - 1, dof)), np.empty((3 + dof) * n)
+    lib.eq_spline(n, dof, *(checked_address(a, np.float64) for a in (x, y, coef, work)))
+    return coef
+
+
+def spline_at(lib, x: np.ndarray, coef: np.ndarray, points: np.ndarray, order: int) -> np.ndarray:
+    """The piecewise cubic (knots ``x``, coefficients ``coef`` (4, m, d)) or its derivative of ``order``
+    (0 to 3) at ``points`` (k,): (k, d); the end pieces extend beyond the knots."""
+    points = np.ascontiguousarray(points, dtype=float)
+    m, dof = coef.shape[1], coef.shape[2]
+    out = np.empty((len(points), dof))
+    lib.eq_spline_at(
+        len(points),
+        checked_address(points, np.float64),
+        m,
+        dof,
+        checked_address(x, np.float64),
+        checked_address(coef, np.float64),
+        order,
+        checked_address(out, np.float64),
+    )
+    return out
+
+
+def spline_largest(lib, x: np.ndarray, coef: np.ndarray) -> float:
+    """The exact largest absolute value of the piecewise cubic over its knots and coordinates."""
+    return float(
+        lib.eq_spline_largest(
+            coef.shape[1], coef.shape[2], checked_address(x, np.float64), checked_address(coef, np.float64)
+        )
+    )
 
 
 def _limits(constraints):
@@ -109,32 +161,45 @@ def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True) -> n
     return np.sqrt(xs)
 
 
-def largest_rates(times, duration: float, ts, grid, sd, us, curve, compiled: bool = True):
-    """``(max |q'|, max |q''|)`` over the coordinates of ``curve`` and the ``times`` (clipped to
-    ``[0, duration]``) of the motion along it with TOPP-RA's constant-acceleration profile: grid interval
-    ``i`` begins at time ``ts[i]`` at path position ``grid[i]`` with path velocity ``sd[i]`` and path
-    acceleration ``us[i]``.  One C call, no array of the samples; None without the compiled code (or with
+def sample_rates(times, duration: float, ts, grid, sd, us, curve, compiled: bool = True) -> np.ndarray | None:
+    """The largest ``|q'|`` and ``|q''|`` over the coordinates of ``curve`` at each of the ``times``
+    (clipped to ``[0, duration]``, in any order: increasing ones cost least), (len(times), 2), of the
+    motion along it with TOPP-RA's constant-acceleration profile: grid interval ``i`` begins at time
+    ``ts[i]`` at path position ``grid[i]`` with path velocity ``sd[i]`` and path acceleration ``us[i]``.
+    One C call, no array of the samples' coordinates; None without the compiled code (or with
     ``compiled=False``): the caller samples the motion itself."""
+    return _rates(times, duration, ts, grid, sd, us, curve, compiled, "per")
+
+
+def sample_profile(times, duration: float, ts, grid, sd, us, curve, compiled: bool = True):
+    """The samples ``(q, q', q'')``, each (len(times), d), of the motion of :func:`sample_rates` at
+    ``times``, in one C call; None without the compiled code (or with ``compiled=False``)."""
+    return _rates(times, duration, ts, grid, sd, us, curve, compiled, "samples")
+
+
+def _rates(times, duration, ts, grid, sd, us, curve, compiled, what):
+    """eq_rates: ``what`` = "per" (the rates per sample) or "samples" (q, q', q'')."""
     lib = _library() if compiled else None
     if lib is None:
         return None
     x, coef = (np.ascontiguousarray(a, dtype=float) for a in curve.ppoly())
     arrays = [np.ascontiguousarray(a, dtype=float) for a in (times, ts, grid, sd, us)]
-    out = np.zeros(2)
-    t, ts_, grid_, sd_, us_ = (checked_address(a, np.float64) for a in arrays)
+    top = np.zeros(2)
+    count, dof = len(arrays[0]), coef.shape[2]
+    per = np.empty((count, 2)) if what == "per" else None
+    q = [np.empty((count, dof)) for _ in range(3)] if what == "samples" else None
     lib.eq_rates(
-        len(arrays[0]),
-        t,
+        count,
+        *(checked_address(a, np.float64) for a in arrays[:1]),
         float(duration),
         len(arrays[1]) - 1,
-        ts_,
-        grid_,
-        sd_,
-        us_,
+        *(checked_address(a, np.float64) for a in arrays[1:]),
         coef.shape[1],
-        coef.shape[2],
+        dof,
         checked_address(x, np.float64),
         checked_address(coef, np.float64),
-        checked_address(out, np.float64),
+        checked_address(top, np.float64),
+        None if per is None else checked_address(per, np.float64),
+        *((None, None, None) if q is None else (checked_address(a, np.float64) for a in q)),
     )
-    return float(out[0]), float(out[1])
+    return per if what == "per" else q
