@@ -110,13 +110,23 @@ def _constraints(dof: int, settings, cables) -> list:
 
 def rate_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings, cables) -> tuple[float, float, float]:
     """Largest ``|q'| / v_max``, ``|q''| / a_max`` and cable speed / its limit over samples (n, 2N)."""
-    rv = float(np.abs(dq).max() / settings.max_velocity) if len(dq) else 0.0
-    ra = float(np.abs(ddq).max() / settings.max_acceleration) if ddq is not None and len(ddq) else 0.0
-    rc = 0.0
-    if cables is not None and cables.cables.max_speed is not None and len(q):
+    per = sample_ratios(q, dq, ddq, settings, cables)
+    return tuple(float(x) for x in per.max(axis=0)) if len(per) else (0.0, 0.0, 0.0)
+
+
+def sample_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings, cables) -> np.ndarray:
+    """The ratios of :func:`rate_ratios` at each sample, each the largest over its coordinates: (n, 3)
+    (0 where there is no ``ddq`` or no cable speed limit)."""
+    out = np.zeros((len(dq), 3))
+    if not len(dq):
+        return out
+    out[:, 0] = np.abs(dq).max(axis=1) / settings.max_velocity
+    if ddq is not None:
+        out[:, 1] = np.abs(ddq).max(axis=1) / settings.max_acceleration
+    if cables is not None and cables.cables.max_speed is not None:
         _, rate, _ = cables.along(q, dq, np.zeros_like(dq))
-        rc = float(np.abs(rate).max() / cables.cables.max_speed)
-    return rv, ra, rc
+        out[:, 2] = np.abs(rate).max(axis=1) / cables.cables.max_speed
+    return out
 
 
 def time_optimal(
@@ -137,8 +147,8 @@ def time_optimal(
     then the straight lines between them, exactly).
 
     ``sampled_from``: the motion's start [s] in a motion sampled every ``settings.control_period``
-    from 0; toppra's grid is then the coarsest (of a few) on which some limit is within
-    :data:`ACTIVE` at every sample and at every waypoint (see :func:`_time_optimal_part`).
+    from 0; toppra's grid is then a coarser one wherever that keeps some limit within :data:`ACTIVE` at
+    every sample and at every waypoint (see :func:`_time_optimal_part`).
     """
     w = np.asarray(waypoints, dtype=float)
     keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
@@ -309,10 +319,9 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
     if sampled_from is None:
         return _on_grid(path, constraints, per_piece, settings, cables)[0]
     per_piece = math.ceil(per_piece / 2**_REFINE)
-    tried = []
+    tried, period = [], settings.control_period
     for _ in range(_REFINE + 1):
         timed, activity_at = _on_grid(path, constraints, per_piece, settings, cables)
-        period = settings.control_period
         first, last = math.ceil(sampled_from / period - 1e-9), math.floor((sampled_from + timed.duration) / period)
         activity = activity_at(np.concatenate([np.arange(first, last + 1) * period - sampled_from, timed.passes]))
         if activity >= ACTIVE:
@@ -397,14 +406,7 @@ def _ratios(times, raw, profile, settings, cables) -> np.ndarray:
         per = topp.sample_rates(times, *profile, compiled=COMPILED_TOPP)
         if per is not None:
             return np.column_stack([per / [settings.max_velocity, settings.max_acceleration], np.zeros(len(per))])
-    q, dq, ddq = raw(times)
-    out = np.zeros((len(times), 3))
-    out[:, 0] = np.abs(dq).max(axis=1) / settings.max_velocity
-    out[:, 1] = np.abs(ddq).max(axis=1) / settings.max_acceleration
-    if cables is not None and cables.cables.max_speed is not None:
-        _, rate, _ = cables.along(q, dq, np.zeros_like(dq))
-        out[:, 2] = np.abs(rate).max(axis=1) / cables.cables.max_speed
-    return out
+    return sample_ratios(*raw(times), settings, cables)
 
 
 #: Dense check samples per control period of the motion (the limits hold at the motion's own samples,
