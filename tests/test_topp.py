@@ -136,14 +136,37 @@ def test_the_hermite_curve_as_a_piecewise_polynomial():
         np.testing.assert_allclose(poly(s, order), ref, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
+@pytest.mark.parametrize("knots", [2, 3, 4, 5, 10, 101])
+def test_the_compiled_spline_is_scipys(knots):
+    """spline.c's not-a-knot spline against scipy's CubicSpline on random knots and values: values and
+    the first three derivatives, inside the knots and extrapolated 0.1 beyond, agree to 1e-11 of their
+    scale (two eliminations of the same tridiagonal system, round-off only; extrapolating a 3-point
+    parabola amplifies it most); the numpy fallback is scipy itself."""
+    from scipy.interpolate import CubicSpline
+
+    rng = np.random.default_rng(knots)
+    for _ in range(10):
+        x = np.cumsum(rng.uniform(0.01, 1.0, knots))
+        y = rng.normal(size=(knots, 4))
+        ours, ref = SplineCurve(x, y), CubicSpline(x, y)
+        assert ours._lib is not None  # the compiled spline is what is tested
+        s = np.linspace(x[0] - 0.1, x[-1] + 0.1, 777)
+        for order in range(4):
+            expected = ref(s, order)
+            np.testing.assert_allclose(ours(s, order), expected, rtol=0, atol=1e-11 * max(1.0, np.abs(expected).max()))
+        np.testing.assert_array_equal(SplineCurve(x, y, compiled=False)(s), ref(s))
+
+
 def test_the_splines_largest_magnitude_is_exact():
     """The exact largest |y| of a spline is at least every sample's, and exceeds the densest sampling by
     no more than Taylor's bound max|y''| dt^2 / 8 (the sampled point nearest the maximum is dt / 2 from
     it, where y' = 0), plus round-off."""
     rng = np.random.default_rng(6)
-    for _ in range(5):
-        x = np.cumsum(rng.uniform(0.1, 1.0, 12)) - 0.1
-        spline = SplineCurve(x, rng.normal(size=(12, 3)))
+    # 3 knots: a parabola, whose round-off cubic term made the textbook root formula cancel (it missed
+    # the extreme by up to 30 %); both the compiled and the numpy box check
+    for knots, compiled in [(12, True), (12, False), (3, True), (3, False)] * 5:
+        x = np.cumsum(rng.uniform(0.1, 1.0, knots)) - 0.1
+        spline = SplineCurve(x, rng.normal(size=(knots, 3)), compiled=compiled)
         s = np.linspace(x[0], x[-1], 400_001)
         sampled = np.abs(spline(s)).max()
         bound = np.abs(spline(s, 2)).max() * (s[1] - s[0]) ** 2 / 8
