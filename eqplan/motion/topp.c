@@ -326,16 +326,16 @@ int eq_topp(int n, int dof, const double *d1, const double *d2, const double *vl
 /* spline.c: the interval of an increasing array that holds t */
 int eq_interval(const double *v, int len, double t, int guess);
 
-/* The largest |q'| and |q''| over the coordinates and the times t (count) of the motion that TOPP-RA's
+/* The largest |q'| and |q''| over the coordinates at each of the times t (count) of the motion that TOPP-RA's
  * profile gives: on grid interval i (times ts, n + 1 of them), s = grid_i + sd_i tau + us_i tau^2 / 2
  * (at most the path's end), s' = sd_i + us_i tau, and q' = c'(s) s', q'' = c''(s) s'^2 + c'(s) us_i, for the
  * piecewise cubic c (m pieces at knots x (m + 1); coef (4, m, dof), the highest power first, in
- * ds = s - x_j: scipy's PPoly layout).  out: (max |q'|, max |q''|); per (count, 2) or NULL: the same
- * maxima at each time; q, dq, ddq (count, dof) or NULL: the samples themselves (q = c(s)). */
+ * ds = s - x_j: scipy's PPoly layout).  per (count, 2) or NULL: those maxima at each time; q, dq, ddq
+ * (count, dof) or NULL: the samples themselves (q = c(s)). */
 void eq_rates(int count, const double *t, double duration, int n, const double *ts, const double *grid,
               const double *sd, const double *us, int m, int dof, const double *x, const double *coef,
-              double *out, double *per, double *q_out, double *dq_out, double *ddq_out) {
-    double top_v = 0.0, top_a = 0.0, end = grid[n];
+              double *per, double *q_out, double *dq_out, double *ddq_out) {
+    double end = grid[n];
     long stride = (long)m * dof;
     int i = 0, j = 0;
     for (int k = 0; k < count; k++) {
@@ -361,9 +361,6 @@ void eq_rates(int count, const double *t, double duration, int n, const double *
                 dq_out[at] = dq, ddq_out[at] = ddq;
             }
         }
-        if (here_v > top_v) top_v = here_v;
-        if (here_a > top_a) top_a = here_a;
         if (per) per[2 * k] = here_v, per[2 * k + 1] = here_a;
     }
-    out[0] = top_v, out[1] = top_a;
 }

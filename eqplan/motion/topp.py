@@ -63,7 +63,7 @@ def _library():
         return None
     i, d = ctypes.c_int, ctypes.c_double
     lib.eq_topp.restype, lib.eq_topp.argtypes = i, [i, i, _P, _P, _P, _P, _P, d, d, _P, _P, _P, _P, _P]
-    lib.eq_rates.restype, lib.eq_rates.argtypes = None, [i, _P, d, i, _P, _P, _P, _P, i, i, _P, _P, _P, _P, _P, _P, _P]
+    lib.eq_rates.restype, lib.eq_rates.argtypes = None, [i, _P, d, i, _P, _P, _P, _P, i, i, _P, _P, _P, _P, _P, _P]
     lib.eq_spline.restype, lib.eq_spline.argtypes = None, [i, i, _P, _P, _P, _P]
     lib.eq_spline_at.restype, lib.eq_spline_at.argtypes = None, [i, _P, i, i, _P, _P, i, _P]
     lib.eq_spline_largest.restype, lib.eq_spline_largest.argtypes = d, [i, i, _P, _P]
@@ -184,7 +184,6 @@ def _rates(times, duration, ts, grid, sd, us, curve, compiled, what):
         return None
     x, coef = (np.ascontiguousarray(a, dtype=float) for a in curve.ppoly())
     arrays = [np.ascontiguousarray(a, dtype=float) for a in (times, ts, grid, sd, us)]
-    top = np.zeros(2)
     count, dof = len(arrays[0]), coef.shape[2]
     per = np.empty((count, 2)) if what == "per" else None
     q = [np.empty((count, dof)) for _ in range(3)] if what == "samples" else None
@@ -198,7 +197,6 @@ def _rates(times, duration, ts, grid, sd, us, curve, compiled, what):
         dof,
         checked_address(x, np.float64),
         checked_address(coef, np.float64),
-        checked_address(top, np.float64),
         None if per is None else checked_address(per, np.float64),
         *((None, None, None) if q is None else (checked_address(a, np.float64) for a in q)),
     )
