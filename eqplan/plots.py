@@ -274,7 +274,7 @@ def animation_gif(
     (default: real time); on_frame(k, total): called after each rendered
     frame (progress).
     """
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.animation import PillowWriter
 
     arm, tg = problem.arm, problem.targets
     pts = np.array([_chain_points(arm, a) for a in active])
@@ -307,11 +307,14 @@ def animation_gif(
         rate = fps if fps is not None else 1.0 / problem.node_time
     else:
         rate = fps if fps is not None else 1.0 / max(float(np.median(np.diff(times))), 1e-3)
-    anim = FuncAnimation(fig, draw, frames=len(active), blit=False)
-    anim.save(
-        str(path),
-        writer=PillowWriter(fps=rate),
-        dpi=dpi,
-        progress_callback=(lambda i, n: on_frame(i + 1, n)) if on_frame else None,
-    )
-    plt.close(fig)
+    # the writer driven directly: FuncAnimation.save draws each frame twice (its draw_idle, then the grab)
+    writer = PillowWriter(fps=rate)
+    try:
+        with writer.saving(fig, str(path), dpi):
+            for k in range(len(active)):
+                draw(k)
+                writer.grab_frame()
+                if on_frame:
+                    on_frame(k + 1, len(active))
+    finally:
+        plt.close(fig)
