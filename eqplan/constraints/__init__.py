@@ -188,9 +188,12 @@ def node_constraints(problem, opts) -> list[Constraint]:
     return [c for c in (of(problem, opts) for of in BUILDERS) if c is not None]
 
 
+_KINDS = tuple(Kind)  # iterating the Enum itself costs a few microseconds a plan
+
+
 def by_kind(constraints: list[Constraint]) -> dict[Kind, list[Constraint]]:
     """The constraints grouped by their kind (every kind a key, in the order given)."""
-    out: dict[Kind, list[Constraint]] = {k: [] for k in Kind}
+    out: dict[Kind, list[Constraint]] = {k: [] for k in _KINDS}
     for c in constraints:
         out[c.kind].append(c)
     return out
@@ -199,6 +202,9 @@ def by_kind(constraints: list[Constraint]) -> dict[Kind, list[Constraint]]:
 def intersect_bounds(bounds: list[Constraint], dof: int, q_prev=None) -> tuple[np.ndarray, np.ndarray]:
     """The intersection of the bounds of ``bounds`` on one node's ``dof`` angles (coupled ones shifted by
     the previous node ``q_prev``)."""
+    if len(bounds) == 1 and not bounds[0].kind.coupled:  # the box alone: its own bounds, copied
+        lo, hi = bounds[0].bounds()
+        return lo.copy(), hi.copy()
     lb, ub = np.full(dof, -np.inf), np.full(dof, np.inf)
     for c in bounds:
         lo, hi = c.bounds(q_prev)

@@ -7,15 +7,24 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
+from ..kinematics.arm import shared
 from . import Constraint, Kind, builder
 
 
 def box(arm, limits: str = "box") -> Constraint:
-    """The box of ``limits``: ``box`` (the hardware box) or ``relaxed`` (the box around eq. 29's set)."""
+    """The box of ``limits``: ``box`` (the hardware box) or ``relaxed`` (the box around eq. 29's set).
+
+    Built once per arm and process (its bounds read-only): every plan's solver starts from it."""
     if limits not in ("box", "relaxed"):
         raise InputError(f"limits: expected 'box' or 'relaxed', found {limits!r}")
+    return shared(arm, f"{limits} constraint", lambda arm: _box(arm, limits))
+
+
+def _box(arm, limits: str) -> Constraint:
     limit = arm.box if limits == "box" else arm.relaxed
     lb, ub = limit.bounds(arm.segments)
+    lb.setflags(write=False)
+    ub.setflags(write=False)
 
     def measure(active, _start):
         flat = np.abs(active.reshape(len(active), -1))

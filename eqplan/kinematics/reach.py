@@ -53,7 +53,8 @@ class ReachBounds:
         excess [m] and the direction excess [rad], each (...,).
         """
         p, a = np.asarray(positions, dtype=float), np.asarray(directions, dtype=float)
-        centre = np.linalg.norm(p - self.last_link * a, axis=-1)
+        c = p - self.last_link * a
+        centre = np.sqrt((c * c).sum(axis=-1))  # |c|, without np.linalg.norm's dispatch (a plan's microseconds)
         reach = np.maximum(centre - (self.length - self.last_link), 0.0)
         tilt = np.arctan2(np.hypot(a[..., 0], a[..., 1]), a[..., 2])
         return reach, np.maximum(tilt - self.max_tilt, 0.0)
@@ -66,6 +67,8 @@ class ReachBounds:
         """
         reach, tilt = self.excess(positions, directions)
         out: dict[int, str] = {}
+        if reach.max(initial=0.0) <= pos_tol and tilt.max(initial=0.0) <= dir_tol:
+            return out  # the common case, without the searches for the refused nodes
         for k in np.flatnonzero(reach > pos_tol):
             out[int(k)] = (
                 f"{reach[k]:.3g} m beyond the arm's reach (last joint centre farther from the base "

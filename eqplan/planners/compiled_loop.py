@@ -259,7 +259,8 @@ class LoopState:
         self.directions[:] = directions
         self.q[:] = q
         self.refused = np.zeros(n, dtype=np.uint8)
-        self.refused[list(refused)] = 1
+        if refused:
+            self.refused[list(refused)] = 1
         self.out = out
         self.degree = degree
         self.solves = solves

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import logging
 import math
 import warnings
@@ -115,7 +116,7 @@ class Limits:
     def project(self, q: np.ndarray) -> np.ndarray:
         """Onto the bounds, then onto each row constraint by its projection (so that the iterate holds it
         to the last bit)."""
-        q = np.clip(q, self.lb, self.ub)
+        q = np.minimum(np.maximum(q, self.lb), self.ub)  # np.clip, without its dispatch (a few us)
         for project in self.projections:
             q = project(q)
         return q
@@ -214,7 +215,6 @@ class NodeSolver:
         self.qp = QPBackend(opts.solver, problem.arm.dof)
         self.box_only = self.limits.box_only
         self.dir_tol = math.radians(opts.dir_tol_deg)
-        self.eye = np.eye(problem.arm.dof)
         self.clear: ClearanceLimit | None = self.limits.named("clearance")
         """The clearance constraint, with a scene (the planners' algorithms read its pairs)."""
         self.tension: TensionLimit | None = tension
@@ -232,14 +232,17 @@ class NodeSolver:
         the clip the only projection (no tension, rate limit or relaxed limit), else None."""
         self._scene_rows = None
 
-    def _scene_loop(self, problem, opts):
-        from .compiled_loop import loop_of
+    @functools.cached_property
+    def eye(self) -> np.ndarray:
+        """The identity of the angles (the Python loop's steps; made on first use)."""
+        return np.eye(self.problem.arm.dof)
 
+    def _scene_loop(self, problem, opts):
         limits = self.limits
         plain = (
-            opts.compiled_loop
+            self.clear is not None
+            and opts.compiled_loop
             and opts.solver == "daqp"
-            and self.clear is not None
             and self.tension is None
             and not limits.couples
             and not limits.projections
@@ -247,7 +250,11 @@ class NodeSolver:
             and [c.name for c in limits.checked] == ["clearance"]
             and self.clear.body.compiled is not None
         )
-        return loop_of(problem.arm) if plain else None
+        if not plain:
+            return None
+        from .compiled_loop import loop_of
+
+        return loop_of(problem.arm)
 
     def _scene(self):
         """The :class:`.compiled_loop.SceneRows` of the solver's clearance (at its margin) for
