@@ -39,8 +39,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..motion.timing import ExecutedCurve
-
 log = logging.getLogger(__name__)
 
 #: Smallest check step [m] when the margin is 0 (or tiny).
@@ -428,6 +426,8 @@ def check_path(problem, clear, nodes: np.ndarray, unreachable, limits, solver=No
         if not app.ok:
             why = f"no collision-free approach from the start found ({app.method})"
     missed = set(unreachable)
+    from ..motion.timing import ExecutedCurve  # here: toppra loads with the first plan, not with the CLI
+
     executed = ExecutedCurve(nodes, problem.motion, problem.node_time, problem.arm.joint_limit)
     crossing = [k for k in failing_pieces(clear, executed) if k not in missed and k + 1 not in missed]
     info["node_lines_below_margin"] = crossing
