@@ -236,6 +236,7 @@ def solve_chunk(chunk: dict) -> dict[str, Any]:
         name="workspace",
     )
     solver = NodeSolver(problem, opts)
+    solver.compiled = solver.box_loop()  # each target's iteration and search in one C call (None: in Python)
     lb, ub = solver.limits.lb, solver.limits.ub
     q0 = start.reshape(-1)
     refused = ReachBounds.of(arm).refusals(pts, dirs, opts.pos_tol, solver.dir_tol)

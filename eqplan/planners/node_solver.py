@@ -237,6 +237,26 @@ class NodeSolver:
         """The identity of the angles (the Python loop's steps; made on first use)."""
         return np.eye(self.problem.arm.dof)
 
+    def box_loop(self):
+        """The compiled node loop (:mod:`.compiled_loop`) when a node has no rows besides its bounds (no scene,
+        tension limit, rate limit or posture pull; DAQP), else None: what a caller that plans node by node
+        sets :attr:`compiled` to, so that :meth:`converge` and :meth:`search` run in C."""
+        opts, limits = self.opts, self.limits
+        plain = (
+            opts.compiled_loop
+            and opts.solver == "daqp"
+            and self.box_only
+            and self.clear is None
+            and self.tension is None
+            and not limits.couples
+            and opts.posture_weight == 0
+        )
+        if not plain:
+            return None
+        from .compiled_loop import loop_of
+
+        return loop_of(self.problem.arm)
+
     def _scene_loop(self, problem, opts):
         limits = self.limits
         plain = (

@@ -385,20 +385,6 @@ class _LazyGenerator:
         return getattr(self._rng, name)
 
 
-def _compiled_loop(problem: Problem, opts: QPOptions, solver: NodeSolver):
-    """The compiled node loop when every node of this plan has no rows besides the box, else None."""
-    plain = (
-        opts.compiled_loop
-        and opts.solver == "daqp"
-        and solver.box_only
-        and solver.clear is None
-        and solver.tension is None
-        and not solver.limits.couples
-        and opts.posture_weight == 0
-    )
-    return loop_of(problem.arm) if plain else None
-
-
 def _extrapolate(history: list, k: int, degree: int):
     """The polynomial extrapolation to node ``k`` of the last consecutive nodes reached, or None.
 
@@ -449,7 +435,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     unreachable, unholdable, strategies = [], [], {"direct": 0, "search": 0, "refused": 0}
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
-    fast = solver.compiled = _compiled_loop(problem, opts, solver)
+    fast = solver.compiled = solver.box_loop()
     # one count of the compiled QPs, the loop's and converge's
     state = (
         None
