@@ -294,6 +294,27 @@ def test_compiled_node_loop_equals_the_python_loop_on_the_paper_arc(paper):
     assert compiled.plan.info["node_strategies"] == python.plan.info["node_strategies"]
 
 
+@pytest.mark.parametrize("cross", [1e-9, 1e-7, 5e-7])
+def test_the_box_step_stops_at_a_bound_it_crosses_by_less_than_daqps_default_tolerance(cross):
+    """The Python loop's box QP, ``min 1/2 x'Hx + g'x`` on a box whose upper bound on x_0 the unconstrained
+    answer crosses by ``cross`` (below DAQP's default bound tolerance, 1e-6): the answer is the bound
+    itself to 1e-12 (the known answer: x_0 at the bound, the other variables minimising with x_0 fixed).
+    With DAQP's default it came back beyond the bound, and the clip after it made the step inexact."""
+    from eqplan.planners.node_solver import QPBackend
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(6, 4))
+    h = a.T @ a + 1e-9 * np.eye(4)  # as a Gauss-Newton step's J'J + damping
+    free = rng.normal(size=4)  # the unconstrained answer
+    g = -h @ free
+    lb, ub = np.full(4, -10.0), np.full(4, 10.0)
+    ub[0] = free[0] - cross
+    x = QPBackend("daqp", 4)(h, g, lb, ub)
+    rest = free[1:] - np.linalg.solve(h[1:, 1:], h[1:, 0] * (ub[0] - free[0]))  # x_0 held at its bound
+    assert x[0] <= ub[0] and abs(x[0] - ub[0]) <= 1e-12
+    np.testing.assert_allclose(x[1:], rest, atol=1e-9, rtol=0)  # h's conditioning (1e9) on a 1e-12 bound
+
+
 @pytest.mark.parametrize("seed", [5, 6, 7, 8])
 def test_the_search_in_c_is_the_search_driven_from_python(paper, seed):
     """One C call for the whole search of a node (direct try, homotopy, restarts) against the same search
