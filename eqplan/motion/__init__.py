@@ -24,7 +24,7 @@ node rows); :func:`eqplan.retime` times a planned trajectory again.
 
 from __future__ import annotations
 
-import importlib
+from ..lazy import lazy_exports
 
 # imported on first use (PEP 562): a problem file's settings (.settings) load without toppra and
 # its plotting imports (about 1 s), so that a bad file is refused at once
@@ -39,13 +39,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
