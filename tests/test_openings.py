@@ -172,6 +172,33 @@ def test_the_certificate_fails_a_line_through_an_obstacle_and_passes_one_beside_
     assert failing_lines(clear, np.stack([q0, -bend])) == []
 
 
+def test_the_quick_look_rejects_a_line_as_the_dense_certificate_does(monkeypatch):
+    """The sphere above on a path of four lines (through it, back through it, the mirror swing, half of it
+    back): the pieces that fail are the same with the quick look of 33 samples a piece and without it
+    (PROBE = 0: a look at each piece's start only), since a sample below the margin fails any certificate;
+    and a line through the sphere is rejected after the 33 samples of its quick look, no dense ones."""
+    from eqplan.planners import approach
+
+    base = openings.problem(openings._table([], None, None))
+    bend = np.zeros(base.arm.dof)
+    bend[[5, 7, 9]] = 0.25
+    centre = joint_centres(base.arm, (0.5 * bend).reshape(-1, 2))[27]
+    scene = {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}
+    clear = BodyClearance(openings.problem({**openings._table([], None, None), "scene": scene}))
+    q0 = np.zeros(base.arm.dof)
+    path = np.stack([q0, bend, q0, -bend, -0.5 * bend])
+    assert approach.PROBE == 32
+    with_look = failing_lines(clear, path)
+    counted = []
+    along = clear.along
+    monkeypatch.setattr(clear, "along", lambda c, within: counted.append(len(c)) or along(c, within))
+    assert failing_lines(clear, path[:2]) == [0] and counted == [approach.PROBE + 1]
+    monkeypatch.setattr(approach, "PROBE", 0)
+    counted.clear()
+    assert failing_lines(clear, path) == with_look == [0, 1]
+    assert sum(counted) > 10 * 33 * 4  # without it: the dense samples of every piece, far more than 33 each
+
+
 def test_a_line_that_runs_along_the_margin_is_refused_without_endless_halving():
     """The straight arm touches a halfspace at exactly the margin at its base (which never moves); a yaw
     of segment 1 swings the arm away from it, so the clearance is exactly the margin all along (measured:

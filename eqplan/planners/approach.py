@@ -50,6 +50,8 @@ MAX_SAMPLES = 200_000
 MAX_STEP = 0.01
 #: Bound on a joint centre's path length between two close samples over their distance.
 ARC = 1.05
+#: Samples per piece of the quick look before the dense ones (:func:`failing_pieces`).
+PROBE = 32
 #: Halvings of an interval between two samples before its line is given up as not certified.
 MAX_HALVINGS = 40
 #: The retractions tried in turn: (cushion [m] or None for the default, pull towards the straight arm).
@@ -118,17 +120,26 @@ def failing_pieces(clear, curve) -> list[int]:
     curve: ``pieces`` and ``at(piece, frac) -> (S, 2N)`` configurations for
     fractions in [0, 1] of each piece (:class:`Lines`, or the executed task
     curve :class:`eqplan.motion.timing.ExecutedCurve`).  All pieces are
-    sampled and checked together: per piece, the samples are refined until no
-    joint centre moves more than :func:`check_step` between consecutive ones
-    (measured), then every sample's clearance is checked and the intervals
-    between samples are certified (:func:`_certify`).
+    sampled and checked together: a piece with one of :data:`PROBE` + 1 evenly
+    spaced samples below the margin fails at once; for the others the samples
+    are refined until no joint centre moves more than :func:`check_step`
+    between consecutive ones (measured), then every sample's clearance is
+    checked and the intervals between samples are certified (:func:`_certify`).
     """
     count = curve.pieces
     if count < 1:
         return []
     step = check_step(clear.margin)
     centres = clear.body.centres
-    need = np.full(count, 4)
+    # a quick look first: a piece with a sample below the margin fails whatever its dense samples would
+    # show (the certificate is sound), so it gets none (most of the lines a retraction tries to the start)
+    line = np.repeat(np.arange(count), PROBE + 1)
+    frac = np.tile(np.linspace(0.0, 1.0, PROBE + 1), count)
+    hit = np.zeros(count, dtype=bool)
+    hit[line[clear.along(centres(curve.at(line, frac)), clear.margin) < clear.margin]] = True
+    if hit.all():
+        return list(range(count))
+    need = np.where(hit, 1, 4)
     beyond = np.zeros(count, dtype=bool)  # pieces that would need more than MAX_SAMPLES checks: not certified
     while True:
         line = np.repeat(np.arange(count), need + 1)
@@ -139,7 +150,7 @@ def failing_pieces(clear, curve) -> list[int]:
         moved[np.cumsum(need + 1)[:-1] - 1] = 0.0  # from the end of one piece to the start of the next
         worst = np.zeros(count)
         np.maximum.at(worst, line[1:], moved)
-        over = (worst > step) & ~beyond
+        over = (worst > step) & ~beyond & ~hit
         beyond |= over & (need >= MAX_SAMPLES)
         over &= ~beyond
         if not over.any():
@@ -147,18 +158,18 @@ def failing_pieces(clear, curve) -> list[int]:
         need[over] = np.minimum(MAX_SAMPLES, np.ceil(need[over] * worst[over] / step * 1.05).astype(int) + 1)
     if beyond.any():
         log.debug("%d piece(s) would need more than %d checks: not certified", int(beyond.sum()), MAX_SAMPLES)
-        if beyond.all():
+        if (beyond | hit).all():
             return list(range(count))
         need[beyond] = 1  # they fail whatever their samples show: no work on them
         line, frac = np.repeat(np.arange(count), need + 1), np.concatenate([np.linspace(0, 1, n + 1) for n in need])
         c = centres(curve.at(line, frac))
         moved = np.linalg.norm(np.diff(c, axis=0), axis=2).max(axis=1)
         moved[np.cumsum(need + 1)[:-1] - 1] = 0.0
-    failed = _certify(clear, curve, frac, c, line, moved, step)
-    return sorted(set(failed) | {int(i) for i in np.flatnonzero(beyond)})
+    failed = _certify(clear, curve, frac, c, line, moved, step, beyond | hit)
+    return sorted(set(failed) | {int(i) for i in np.flatnonzero(beyond | hit)})
 
 
-def _certify(clear, curve, frac, c, line, moved, step) -> list[int]:
+def _certify(clear, curve, frac, c, line, moved, step, skip) -> list[int]:
     """The pieces whose clearance is not certified at least the margin between their samples.
 
     Between two samples whose joint centres move at most ``d`` (the chord,
@@ -172,7 +183,7 @@ def _certify(clear, curve, frac, c, line, moved, step) -> list[int]:
     margin, lip = clear.margin, clear.lipschitz
     cap = margin + lip * ARC * step  # clearances above this certify any interval of the grid
     val = np.minimum(clear.along(c, cap), cap)
-    failed = set(line[val < margin].tolist())
+    failed = set(line[val < margin].tolist()) | {int(i) for i in np.flatnonzero(skip)}
     j = np.flatnonzero((line[:-1] == line[1:]) & (np.maximum(val[:-1], val[1:]) - lip * ARC * moved < margin))
     j = j[~np.isin(line[j], list(failed))]
     fa, fb, ca, cb, va, vb, lines = frac[j], frac[j + 1], c[j], c[j + 1], val[j], val[j + 1], line[j]
