@@ -202,9 +202,6 @@ def by_kind(constraints: list[Constraint]) -> dict[Kind, list[Constraint]]:
 def intersect_bounds(bounds: list[Constraint], dof: int, q_prev=None) -> tuple[np.ndarray, np.ndarray]:
     """The intersection of the bounds of ``bounds`` on one node's ``dof`` angles (coupled ones shifted by
     the previous node ``q_prev``)."""
-    if len(bounds) == 1 and not bounds[0].kind.coupled:  # the box alone: its own bounds, copied
-        lo, hi = bounds[0].bounds()
-        return lo.copy(), hi.copy()
     lb, ub = np.full(dof, -np.inf), np.full(dof, np.inf)
     for c in bounds:
         lo, hi = c.bounds(q_prev)
