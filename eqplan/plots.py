@@ -301,7 +301,6 @@ def animation_gif(
             title.set_text(f"{problem.name}: node {k} / {len(active) - 1}, t = {tg.times[k]:.2f} s")
         else:
             title.set_text(f"{problem.name}: {phases[k]}, t = {times[k]:.2f} s")
-        return arm_line, seg_pts, tip_line, title
 
     if times is None:
         rate = fps if fps is not None else 1.0 / problem.node_time

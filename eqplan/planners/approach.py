@@ -165,12 +165,12 @@ def failing_pieces(clear, curve) -> list[int]:
         c = centres(curve.at(line, frac))
         moved = np.linalg.norm(np.diff(c, axis=0), axis=2).max(axis=1)
         moved[np.cumsum(need + 1)[:-1] - 1] = 0.0
-    failed = _certify(clear, curve, frac, c, line, moved, step, beyond | hit)
-    return sorted(set(failed) | {int(i) for i in np.flatnonzero(beyond | hit)})
+    return _certify(clear, curve, frac, c, line, moved, step, beyond | hit)
 
 
 def _certify(clear, curve, frac, c, line, moved, step, skip) -> list[int]:
-    """The pieces whose clearance is not certified at least the margin between their samples.
+    """The pieces whose clearance is not certified at least the margin between their samples, and the
+    pieces ``skip`` (bool per piece: failed already, not worked on).
 
     Between two samples whose joint centres move at most ``d`` (the chord,
     times :data:`ARC` for the arc), no point of the body is farther than ``d``
