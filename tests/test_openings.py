@@ -360,8 +360,11 @@ def test_a_jump_between_nodes_is_planned_away_backwards():
     bounds = (solver.limits.lb, solver.limits.ub)
     jumpy = nodes.copy()
     for j in range(20):
-        seed = np.clip(nodes[j] + rng.uniform(-0.1, 0.1, nodes.shape[1]), *bounds)
-        q, ok = solver.converge(seed, tg.positions[j], tg.directions[j], bounds, posture=False, max_iter=50, **tol)[:2]
+        for _ in range(10):  # an offset from which Gauss-Newton converges
+            seed = np.clip(nodes[j] + rng.uniform(-0.15, 0.15, nodes.shape[1]), *bounds)
+            q, ok = solver.converge(seed, tg.positions[j], tg.directions[j], bounds, posture=False, max_iter=50, **tol)[:2]
+            if ok:
+                break
         assert ok
         jumpy[j] = q
     steps = np.abs(np.diff(jumpy, axis=0)).max(axis=1)

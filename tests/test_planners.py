@@ -346,10 +346,10 @@ def test_the_search_in_c_is_the_search_driven_from_python(paper, seed):
 
 
 def test_compiled_node_loop_hands_over_searched_and_refused_nodes(paper):
-    """With 4 Gauss-Newton steps per node, the first node (from the straight arm) and three more need the
+    """With 2 Gauss-Newton steps per node, the first node (from the straight arm) and one more need the
     search (one C call of its own): the compiled loop stops at each and takes up again after it.  A node 5 m
     away is refused the same way.  Both loops plan the same nodes the same way."""
-    compiled, python = _both_loops(paper, max_iter=4)
+    compiled, python = _both_loops(paper, max_iter=2)
     for traj in (compiled, python):
         assert traj.status is eqplan.Status.OK, traj.plan.message
         assert_within(traj)
@@ -370,3 +370,53 @@ def test_compiled_node_loop_hands_over_searched_and_refused_nodes(paper):
     assert compiled.plan.info["compiled_nodes"] == 2  # the nodes on either side of the refused one
     # (no comparison of the angles here: node 2 is a jump from node 0, which amplifies the 1e-6 rad by
     # which the first node from the straight arm differs to 2e-5 rad, both within the tolerances above)
+
+
+def test_the_predictor_keeps_only_the_task_space_part_of_its_step():
+    """``in_task_space`` on a seeded Jacobian whose direction rows have rank 2 (as the tip direction's do:
+    ``a . da = 0``): the kept step is in the row space of J (its null-space part below 1e-12 of the step),
+    J times it is J times the predicted step to 1e-7 relative (the damping of 1e-9 against squared singular
+    values of order 1), and it is never longer than the predicted step."""
+    from eqplan.planners.qp import in_task_space
+
+    rng = np.random.default_rng(5)
+    a = np.array([0.0, 0.0, 1.0])
+    for _ in range(20):
+        jac = rng.normal(size=(6, 10))
+        jac[3:] -= np.outer(a, a @ jac[3:])  # the direction rows perpendicular to a: rank 5 in all
+        q, guess = rng.normal(size=10), rng.normal(size=10)
+        step = in_task_space(jac, q, guess) - q
+        null = np.eye(10) - np.linalg.pinv(jac, rcond=1e-10) @ jac
+        assert np.linalg.norm(null @ step) <= 1e-12 * np.linalg.norm(guess - q)
+        np.testing.assert_allclose(
+            jac @ step, jac @ (guess - q), rtol=1e-7, atol=1e-7 * np.linalg.norm(jac @ (guess - q))
+        )
+        assert np.linalg.norm(step) <= np.linalg.norm(guess - q) * (1 + 1e-12)
+
+
+def test_qp_tracks_a_gentle_waypoint_path_gently():
+    """Targets from a joint path that moves at most 0.9 deg a node (a straight line in the box on the paper
+    arm, eased in and out; seeded): the plan, in both loops, moves at most 1.5x that between nodes and its
+    task timing needs no slowing.  (The cubic predictor extrapolating the null space too moved up to
+    30 deg a node here: its null-space motion grew from node to node.)"""
+    rng = np.random.default_rng(7)
+    arm = eqplan.load_problem().arm
+    lim = arm.joint_limit
+    qa, qb = rng.uniform(-lim, lim, (2, arm.dof))
+    u = np.linspace(0, 1, 41)
+    ref = qa + (3 * u**2 - 2 * u**3)[:, None] * (qb - qa)
+    frames = arm.fk_chain(ref.reshape(41, -1, 2))
+    task = {
+        "kind": "waypoints",
+        "points": frames[:, :3, 3].tolist(),
+        "directions": frames[:, :3, 2].tolist(),
+        "node_time": 0.1,
+    }
+    problem = make_problem(5, 6, task=task)
+    reference = np.abs(np.diff(ref, axis=0)).max()
+    for traj in _both_loops(problem):
+        assert traj.status is eqplan.Status.OK, traj.plan.message
+        assert_within(traj)
+        moves = np.abs(np.diff(traj.active.reshape(41, -1), axis=0)).max()
+        assert moves <= 1.5 * reference, (np.degrees(moves), np.degrees(reference))
+        assert eqplan.retime(traj).motion.slowdown == 1.0

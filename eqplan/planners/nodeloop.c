@@ -473,6 +473,32 @@ static int extrapolate(int n, const int *hist_k, const double *hist_q, int hist_
     return 1;
 }
 
+/* qp.PREDICTOR_DAMPING */
+#define PREDICTOR_DAMPING 1e-9
+
+/* qp.in_task_space: guess = q + J' (J J' + eps I)^-1 J (guess - q), J the (6 x n) tip Jacobian at q
+ * (column-major: J[i, j] = jac[6 j + i]); guess unchanged when the 6 x 6 solve fails */
+static void in_task_space(int n, const double *jac, const double *q, double *guess) {
+    double m[36], y[6];
+    for (int i = 0; i < 6; i++) {
+        double v = 0.0;
+        for (int j = 0; j < n; j++) v += jac[6 * j + i] * (guess[j] - q[j]);
+        y[i] = v;
+        for (int k = 0; k < 6; k++) {
+            double w = 0.0;
+            for (int j = 0; j < n; j++) w += jac[6 * j + i] * jac[6 * j + k];
+            m[6 * i + k] = w;
+        }
+        m[7 * i] += PREDICTOR_DAMPING;
+    }
+    if (!solve_dense(6, m, y)) return;
+    for (int j = 0; j < n; j++) {
+        double v = 0.0;
+        for (int i = 0; i < 6; i++) v += jac[6 * j + i] * y[i];
+        guess[j] = q[j] + v;
+    }
+}
+
 /* Plan nodes k0 .. nodes-1 from q (the last node reached, updated), stopping at the first one that is
  * refused or that the direct iteration cannot reach.  The history (node index and angles of the last
  * degree + 1 nodes reached, oldest first) is read and updated.  Fills out (nodes x n), iters and
@@ -489,12 +515,14 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
     double *scratch = wk.scratch, *guess = wk.guess;
     Options o = {pos_tol, dir_tol, damping, max_step, max_damping, slow_damping, max_iter};
     int keep = degree + 1;
-    int k = k0;
+    int k = k0, at_q = 0; /* at_q: s holds the model at q (the node just reached) */
     for (; k < nodes; k++) {
         if (refused[k]) break;
         m.p_t = positions + 3 * k;
         m.a_t = directions + 3 * k;
         if (extrapolate(n, hist_k, hist_q, *hist_len, k, degree, guess)) {
+            if (!at_q) evaluate(&m, q, &s); /* the Jacobian does not depend on the target */
+            in_task_space(n, s.v + 12, q, guess);
             for (int i = 0; i < n; i++) guess[i] = fmin(fmax(guess[i], lb[i]), ub[i]);
         } else {
             memcpy(guess, q, n * sizeof(double));
@@ -508,6 +536,7 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
         if (!ok) break;
         memcpy(out + (size_t)k * n, guess, n * sizeof(double));
         memcpy(q, guess, n * sizeof(double));
+        at_q = 1; /* converge ends with s at its answer */
         if (*hist_len == keep) { /* drop the oldest */
             memmove(hist_k, hist_k + 1, (keep - 1) * sizeof(int));
             memmove(hist_q, hist_q + n, (size_t)(keep - 1) * n * sizeof(double));

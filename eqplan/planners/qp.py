@@ -31,8 +31,7 @@ equality-constrained QP
 which moves the arm, within the task's null space, a fraction ``w`` of the
 way towards the straight configuration (the centre of the box): it bends the
 arm least, at the price of more joint motion.  Later steps of the node are
-pure Gauss-Newton, so the task converges quadratically either way.  Each
-node starts from a second-order prediction along the trajectory.
+pure Gauss-Newton, so the task converges quadratically either way.
 
 The approach to a node that plain iteration cannot reach (the first node,
 far from the straight start: a plain box-bounded Gauss-Newton from the
@@ -48,7 +47,10 @@ unreachable one starts from the last node reached.
 
 Each node starts from a polynomial extrapolation of the last nodes reached
 (``predictor``: cubic by default, from four nodes; ``linear`` is the
-second-order prediction of earlier versions).  The QPs go straight to DAQP
+second-order prediction of earlier versions), kept in the task space
+(:func:`in_task_space`): the extrapolated null-space motion is dropped, so
+the prediction saves Gauss-Newton steps without changing which answer the
+least joint motion reaches.  The QPs go straight to DAQP
 when it is the back-end (its own call, without qpsolvers' conversions);
 every other back-end is called through qpsolvers.
 
@@ -385,6 +387,31 @@ class _LazyGenerator:
         return getattr(self._rng, name)
 
 
+#: Damping of :func:`in_task_space`'s normal equations (``J J^T`` is singular along the tip direction's
+#: own row, and at singular poses): it shrinks the kept step by ``s^2 / (s^2 + eps)`` along a singular
+#: value ``s`` of ``J``, so the step never grows; against ``s^2`` of order 1e-2 to 10 on a metre-scale arm
+#: it changes nothing else to 1e-7.
+PREDICTOR_DAMPING = 1e-9
+
+
+def in_task_space(jac: np.ndarray, q: np.ndarray, guess: np.ndarray) -> np.ndarray:
+    """The predictor's step from ``q`` to ``guess`` with its null-space part removed:
+    ``q + J^T (J J^T + eps I)^-1 J (guess - q)``, ``J`` the (6, 2N) tip Jacobian at ``q``.
+
+    The polynomial predictor extrapolates every angle, the task's null space too, and Gauss-Newton from
+    its guess corrects only the task: the null-space part of each node's move would then carry over to
+    the next one and grow (a cubic predictor of the last four nodes does so like a fourth difference),
+    measured up to 30 deg a node on waypoint paths whose own motion is 1 deg a node.  The kept step is
+    the task-space part of the prediction, so every node moves, to first order, as little as the task
+    allows from the node before it (least joint motion, as without a predictor), and the prediction
+    still saves the Gauss-Newton steps of the task's motion.  nodeloop.c computes the same.
+    """
+    u = jac @ (guess - q)
+    m = jac @ jac.T
+    m[np.diag_indices(6)] += PREDICTOR_DAMPING
+    return q + jac.T @ np.linalg.solve(m, u)
+
+
 def _extrapolate(history: list, k: int, degree: int):
     """The polynomial extrapolation to node ``k`` of the last consecutive nodes reached, or None.
 
@@ -472,6 +499,8 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             lb, ub = solver.limits.node_bounds(q)
         p_t, a_t = tg.positions[k], tg.directions[k]
         guess = _extrapolate(history, k, degree)
+        if guess is not None:
+            guess = in_task_space(solver.model(q, p_t, a_t).jac, q, guess)
         if guess is None:
             guess = q
         elif solver.box_only:
