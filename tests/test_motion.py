@@ -127,23 +127,31 @@ def test_fastest_is_time_optimal_and_within_the_limits(tmp_path, cables):
     assert task.motion.duration > m.duration
 
 
-def test_the_fastest_grid_is_the_coarsest_that_keeps_the_promise(monkeypatch):
-    """On the paper's arc the first (coarser) grid already has some limit within 1 % at every row, so it is
-    kept, and it is as fast as the full grid: its motion takes at most 0.1 % longer (toppra's profile
-    converges from above as the grid is refined, by about the grid spacing)."""
-    from eqplan.motion import timing
+def test_the_fastest_grid_is_refined_only_where_the_promise_needs_it(monkeypatch):
+    """On the paper's arc the first grid is 4 times coarser than the full one; TOPP-RA is then solved again
+    only on short windows around the rows with no limit within 1 % (each window from the path velocity
+    of the answer before it at its first point to that at its last), so that the stages solved in all
+    are fewer than one full grid's.  The motion keeps the promise at every row, and it is as fast as the
+    full grid's: at most 0.1 % longer (toppra's profile converges from above as the grid is refined, by
+    about the grid spacing)."""
+    from eqplan.motion import timing, topp
 
     plan = eqplan.solve(eqplan.load_problem(), "qp", motion=False)
-    grids = []  # toppra's grid sizes, in the order timed
-    original = timing._on_grid
+    solved = []  # toppra's grids: (points, path velocities at both ends), in the order solved
+    original = topp.parametrise
 
-    def on_grid(path, constraints, per_piece, *rest):
-        grids.append(per_piece * (len(path.curve.x) - 1))
-        return original(path, constraints, per_piece, *rest)
+    def parametrise(constraints, path, grid, compiled=True, ends=(0.0, 0.0)):
+        out = original(constraints, path, grid, compiled, ends)
+        solved.append((len(grid), ends, out[[0, -1]]))
+        return out
 
-    monkeypatch.setattr(timing, "_on_grid", on_grid)
+    monkeypatch.setattr(topp, "parametrise", parametrise)
     coarse = eqplan.retime(plan, timing="fastest").motion
-    assert len(grids) == 1 and grids[0] < timing._MIN_GRID, grids  # the approach is a line: no toppra
+    # the approach is a line (no toppra); the task part's first grid, from rest to rest
+    assert solved[0][0] - 1 < timing._MIN_GRID / 2 and solved[0][1] == (0.0, 0.0), solved
+    assert len(solved) > 1 and sum(points - 1 for points, _, _ in solved) < timing._MIN_GRID, solved
+    for _, ends, got in solved[1:]:  # each window meets the answer around it (to rounding)
+        np.testing.assert_allclose(got, ends, rtol=1e-9, atol=0)
     s = coarse.settings
     activity = np.maximum(
         np.abs(coarse.rates).reshape(len(coarse.t), -1).max(axis=1) / s.max_velocity,

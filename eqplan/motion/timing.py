@@ -41,11 +41,18 @@ _NO_LIMIT = 1e9
 _CHECK_PER_INTERVAL = 4
 #: toppra grid intervals per waypoint interval (at least :data:`_MIN_GRID` in all); the
 #: check and correction below bound what happens between them.  A sampled motion's grid starts
-#: :data:`_REFINE` doublings coarser and is refined while a sample has no limit within :data:`ACTIVE`.
+#: :data:`_REFINE` doublings coarser and is refined (:func:`_refined`) while a sample has no limit within
+#: :data:`ACTIVE`.
 _GRID_PER_PIECE = 16
 _MIN_GRID = 2000
 _LINE_GRID = 256
-_REFINE = 1
+_REFINE = 2
+#: Refinements at most of a sampled motion's grid (:func:`_refined`), each around the samples that have no
+#: limit within :data:`ACTIVE`; the grid intervals on either side of such a sample's that are halved with
+#: it, and those on either side over which TOPP-RA is solved again.
+_REFINEMENTS = 3
+_REFINE_SPREAD = 2
+_WINDOW = 8
 #: The fastest timing's promise: at every sample some limit is within 1 % (the motion is as fast as
 #: the limits allow, up to toppra's grid).
 ACTIVE = 0.99
@@ -304,11 +311,10 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
 
     The grid: :data:`_GRID_PER_PIECE` intervals per waypoint interval, at least :data:`_MIN_GRID` in all.
     With ``sampled_from`` (the part's start in the motion sampled every control period from 0) it starts
-    :data:`_REFINE` doublings coarser and is doubled while a sample of the corrected motion (or a
-    waypoint) has no limit within :data:`ACTIVE`: between grid points TOPP-RA's constant path
-    acceleration drifts off the limits by about the grid spacing, most where the acceleration switches
-    sign.  When no grid keeps that, the fastest of them is taken (what is left is mostly the
-    correction's slow-down, which a finer grid reduces but does not remove)."""
+    :data:`_REFINE` doublings coarser and is refined around the samples of the corrected motion (and
+    the waypoints) that have no limit within :data:`ACTIVE` (:func:`_refined`), up to
+    :data:`_REFINEMENTS` times.  When no grid keeps that, the fastest of them is taken (what is left is
+    mostly the correction's slow-down, which a finer grid reduces but does not remove)."""
     pieces = len(w) - 1
     if pieces == 1 and (cables is None or cables.cables.max_speed is None):
         return time_line(w[0], w[1], settings.max_velocity, settings.max_acceleration)
@@ -316,39 +322,87 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
     constraints = _constraints(w.shape[1], settings, cables)
     # a straight line with a cable speed limit: that limit varies slowly along the line
     per_piece = _LINE_GRID if pieces == 1 else max(_GRID_PER_PIECE, math.ceil(_MIN_GRID / pieces))
+    knots = path.curve.x
     if sampled_from is None:
-        return _on_grid(path, constraints, per_piece, settings, cables)[0]
-    per_piece = math.ceil(per_piece / 2**_REFINE)
+        return _on_grid(path, constraints, _uniform_grid(knots, per_piece), settings, cables)[0]
+    grid, sd = _uniform_grid(knots, math.ceil(per_piece / 2**_REFINE)), None
     tried, period = [], settings.control_period
-    for _ in range(_REFINE + 1):
-        timed, activity_at = _on_grid(path, constraints, per_piece, settings, cables)
+    for _ in range(_REFINEMENTS + 1):
+        timed, activity_at, sd = _on_grid(path, constraints, grid, settings, cables, sd)
         first, last = math.ceil(sampled_from / period - 1e-9), math.floor((sampled_from + timed.duration) / period)
-        activity = activity_at(np.concatenate([np.arange(first, last + 1) * period - sampled_from, timed.passes]))
-        if activity >= ACTIVE:
+        times = np.concatenate([np.arange(first, last + 1) * period - sampled_from, timed.passes])
+        activity, interval = activity_at(times)
+        if activity.min() >= ACTIVE:
             return timed
         tried.append(timed)
-        log.debug("%d grid intervals leave a sample %.4g of a limit: doubled", pieces * per_piece, activity)
-        per_piece *= 2
+        log.debug("%d grid intervals leave a sample %.4g of a limit: refined there", len(grid) - 1, activity.min())
+        grid, sd = _refined(path, constraints, grid, sd, np.unique(interval[activity < ACTIVE]))
     return min(tried, key=lambda timed: timed.duration)
 
 
-def _on_grid(path, constraints, per_piece: int, settings, cables):
-    """The motion of :func:`_time_optimal_part` on the grid of ``per_piece`` intervals per waypoint
-    interval, checked and corrected, and ``activity(t)``: the least over the times ``t`` [s] of the
-    motion of the largest ratio rate / limit at each."""
-    knots = path.curve.x
+def _uniform_grid(knots: np.ndarray, per_piece: int) -> np.ndarray:
+    """``per_piece`` equal intervals of the path parameter in every waypoint interval (each waypoint's ``s``
+    exactly a grid point)."""
     pieces = len(knots) - 1
     grid = np.interp(np.arange(pieces * per_piece + 1) / per_piece, np.arange(pieces + 1), knots)
-    grid[::per_piece] = knots  # every waypoint's s exactly
-    at_knots = np.searchsorted(grid, knots)
-    try:
-        sd = topp.parametrise(constraints, path, grid, compiled=COMPILED_TOPP)
-    except topp.ToppError as exc:
-        raise MotionError(
-            f"the motion cannot be timed under these [motion] and [cables] limits: toppra found no "
-            f"parametrisation ({exc.code.value})"
-        ) from None
-    sd = np.maximum(sd, 0.0)
+    grid[::per_piece] = knots
+    return grid
+
+
+def _refined(path, constraints, grid: np.ndarray, sd: np.ndarray, intervals: np.ndarray):
+    """``(grid, sd)`` refined around the grid ``intervals`` where a sample has no limit within
+    :data:`ACTIVE`: between grid points TOPP-RA's constant path acceleration drifts off the limits by
+    about the grid spacing, most where the acceleration switches sign inside one interval.
+
+    Every interval within :data:`_REFINE_SPREAD` of one of them is halved, and TOPP-RA is solved again
+    only on a window of :data:`_WINDOW` intervals on either side, from the path velocity of the old answer
+    at the window's first point to the old one at its last: the new points cost a few stages, not a
+    second pass over the whole path.  The answer is spliced in (its velocity is continuous at both ends);
+    where a window has no answer, or the spliced one does not meet the old at the window's end, the whole
+    refined grid is solved again (``sd`` None for :func:`_on_grid`).  Returns ``(grid, sd)``."""
+    last = len(grid) - 2
+    halve = np.unique(np.clip((intervals[:, None] + np.arange(-_REFINE_SPREAD, _REFINE_SPREAD + 1)).ravel(), 0, last))
+    refined = np.sort(np.concatenate([grid, 0.5 * (grid[halve] + grid[halve + 1])]))
+    # the windows [a, b] (old grid indices), merged where they overlap
+    windows: list[list[int]] = []
+    for i in intervals:
+        a, b = max(int(i) - _WINDOW, 0), min(int(i) + _WINDOW + 1, len(grid) - 1)
+        if windows and a <= windows[-1][1]:
+            windows[-1][1] = b
+        else:
+            windows.append([a, b])
+    grids, sds, done = [], [], 0
+    for a, b in windows:
+        sub = refined[np.searchsorted(refined, grid[a]) : np.searchsorted(refined, grid[b]) + 1]
+        try:
+            local = topp.parametrise(constraints, path, sub, compiled=COMPILED_TOPP, ends=(sd[a], sd[b]))
+        except topp.ToppError:
+            return refined, None
+        if abs(local[-1] - sd[b]) > 1e-9 * max(sd[b], 1.0) or abs(local[0] - sd[a]) > 1e-9 * max(sd[a], 1.0):
+            return refined, None
+        grids += [grid[done:a], sub]
+        sds += [sd[done:a], np.concatenate([[sd[a]], local[1:-1], [sd[b]]])]
+        done = b + 1
+    grids.append(grid[done:])
+    sds.append(sd[done:])
+    return np.concatenate(grids), np.concatenate(sds)
+
+
+def _on_grid(path, constraints, grid: np.ndarray, settings, cables, sd: np.ndarray | None = None):
+    """The motion of :func:`_time_optimal_part` on the toppra grid ``grid`` (values of the path parameter,
+    every waypoint's among them; ``sd``: its path velocities when already known, else TOPP-RA's), checked
+    and corrected.  Returns ``(timed, activity, sd)``: ``activity(t) -> (ratios, intervals)`` gives at each
+    of the times ``t`` [s] of the motion its largest ratio rate / limit, and the grid interval it falls in."""
+    at_knots = np.searchsorted(grid, path.curve.x)
+    if sd is None:
+        try:
+            sd = topp.parametrise(constraints, path, grid, compiled=COMPILED_TOPP)
+        except topp.ToppError as exc:
+            raise MotionError(
+                f"the motion cannot be timed under these [motion] and [cables] limits: toppra found no "
+                f"parametrisation ({exc.code.value})"
+            ) from None
+        sd = np.maximum(sd, 0.0)
     # toppra's own constant-acceleration parametrisation, evaluated vectorised:
     # s(t) = s_i + v_i tau + u_i tau^2 / 2 on each grid interval
     ds = np.diff(grid)
@@ -391,10 +445,12 @@ def _on_grid(path, constraints, per_piece: int, settings, cables):
 
     def activity(t):
         # slowing by f divides the rates by f and the accelerations by f^2
-        ratios = _ratios(np.asarray(t, dtype=float) / slow, raw, profile, settings, cables)
-        return float((ratios / np.array([slow, slow * slow, slow])).max(axis=1).min())
+        t = np.asarray(t, dtype=float) / slow
+        ratios = _ratios(t, raw, profile, settings, cables)
+        interval = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ds) - 1)
+        return (ratios / np.array([slow, slow * slow, slow])).max(axis=1), interval
 
-    return Timed(duration * slow, passes * slow, evaluate, slow), activity
+    return Timed(duration * slow, passes * slow, evaluate, slow), activity, sd
 
 
 def _ratios(times, raw, profile, settings, cables) -> np.ndarray:

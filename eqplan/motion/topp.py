@@ -126,9 +126,10 @@ def _limits(constraints):
     return np.ascontiguousarray(vel[0].vlim, dtype=float), np.ascontiguousarray(acc[0].alim, dtype=float)
 
 
-def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True) -> np.ndarray:
-    """The path velocities ``sd`` (N+1,) of TOPP-RA from rest to rest on ``grid`` under ``constraints``
-    (toppra's ``problem_data.sd_vec``); raises :class:`ToppError` when there is none.
+def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True, ends=(0.0, 0.0)) -> np.ndarray:
+    """The path velocities ``sd`` (N+1,) of TOPP-RA on ``grid`` under ``constraints``, from the path
+    velocity ``ends[0]`` at the grid's first point to ``ends[1]`` at its last (from rest to rest by
+    default; toppra's ``problem_data.sd_vec``); raises :class:`ToppError` when there is none.
 
     ``constraints``: toppra's ``[JointVelocityConstraint, JointAccelerationConstraint]``, which the C
     passes evaluate as toppra does; any other list, ``compiled=False``, or no compiled passes: toppra's own
@@ -138,7 +139,7 @@ def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True) -> n
     limits = _limits(constraints) if lib is not None else None
     if limits is None:
         solver = algo.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
-        solver.compute_parameterization(0.0, 0.0)
+        solver.compute_parameterization(float(ends[0]), float(ends[1]))
         data = solver.problem_data
         if data.return_code != algo.ParameterizationReturnCode.Ok or data.sd_vec is None:
             raise ToppError(data.return_code)
@@ -155,7 +156,7 @@ def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True) -> n
     work, iwork = np.zeros(6 * nc + 8 + 2 * (n + 1)), np.zeros(nc, dtype=np.intc)
     inputs = [checked_address(x, np.float64) for x in (d1, d2, vlim, alim, deltas)]
     out = [checked_address(x, np.float64) for x in (K, xs, us, work)] + [checked_address(iwork, np.intc)]
-    code = lib.eq_topp(n, dof, *inputs, 0.0, 0.0, *out)
+    code = lib.eq_topp(n, dof, *inputs, float(ends[0]) ** 2, float(ends[1]), *out)
     if code:
         raise ToppError(_CODES[code])
     return np.sqrt(xs)
