@@ -2,7 +2,7 @@
 """Cluttered paths and arcs of other arms, with a dense motion: does every row keep the margin, and
 how much must the task's timing be slowed?
 
-Two families of problems per arm (segments x joints), seeded:
+Three families of problems per arm (segments x joints), seeded:
 
 * ``path``: a reference joint path (a straight line in the box between two random configurations,
   eased in and out in time, so that its timing needs no slowing: at most 0.75 of the 30 deg/s default
@@ -12,12 +12,15 @@ Two families of problems per arm (segments x joints), seeded:
 * ``arc``: built as ``problems/clutter_arc.toml`` is (:func:`make_arc`): an arc at a constant tip
   direction, and three 7 cm spheres centred on the scene-blind plan's body.  Not feasible by
   construction: ``nlp`` needing no slowing there is the reference.
+* ``detour``: a random arc, feasible by construction (:func:`make_detour`): spheres 2 cm into the body
+  of the scene-blind plan from the straight start, where a second blind plan (from a random start)
+  stays 2 cm clear of them over its whole task motion and needs no slowing.
 
 ``qp`` and ``nlp`` then solve each with ``control_period = 0.002`` (every row of ``motion.csv``
 measured on the chain).  Reports per problem and planner: the status, the slowdown factor of the
 task timing, the least clearance over the nodes and over every motion row, and the nodes whose
 executed curve is not certified.  Writes ``results/bench_dense_motion.json`` and prints a table.
-Usage: ``python scripts/bench_dense_motion.py [--per-arm 2] [--seed 7] [--family path|arc|both]``.
+Usage: ``python scripts/bench_dense_motion.py [--per-arm 2] [--seed 7] [--family path|arc|detour|all]``.
 """
 
 from __future__ import annotations
@@ -96,25 +99,8 @@ def make_arc(rng, segments: int, joints: int):
     through them; spheres within 5 cm of a tip target (a target inside one is not reachable) or that
     leave the start in collision are drawn again."""
     arm_t = _arm(segments, joints)
-    length = segments * joints * 0.1
     for _ in range(20):
-        normal = rng.normal(size=3)
-        normal /= np.linalg.norm(normal)
-        radius_vector = np.cross(normal, rng.normal(size=3))
-        radius_vector *= rng.uniform(0.1, 0.3) * length / 3 / np.linalg.norm(radius_vector)
-        direction = rng.normal(size=3)
-        direction /= np.linalg.norm(direction)
-        centre = np.array([0, 0, 0.55 * length]) + rng.uniform(-0.25, 0.25, 3) * length
-        task = {
-            "kind": "arc",
-            "center": centre.tolist(),
-            "radius_vector": radius_vector.tolist(),
-            "normal": normal.tolist(),
-            "angle_deg": [0.0, float(rng.uniform(60, 120))],
-            "nodes": 101,
-            "node_time": 0.1,
-            "direction": direction.tolist(),
-        }
+        task = _arc_task(rng, segments * joints * 0.1)
         try:
             bare = problem_from_dict({"arm": arm_t, "task": task})
         except eqplan.ProblemError:
@@ -144,7 +130,83 @@ def make_arc(rng, segments: int, joints: int):
     return None
 
 
-FAMILIES = {"path": make, "arc": make_arc}
+def _arc_task(rng, length: float) -> dict:
+    """A random arc of the tip at a constant direction near the arm (101 nodes 0.1 s apart)."""
+    normal = rng.normal(size=3)
+    normal /= np.linalg.norm(normal)
+    radius_vector = np.cross(normal, rng.normal(size=3))
+    radius_vector *= rng.uniform(0.1, 0.3) * length / 3 / np.linalg.norm(radius_vector)
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    centre = np.array([0, 0, 0.55 * length]) + rng.uniform(-0.25, 0.25, 3) * length
+    return {
+        "kind": "arc",
+        "center": centre.tolist(),
+        "radius_vector": radius_vector.tolist(),
+        "normal": normal.tolist(),
+        "angle_deg": [0.0, float(rng.uniform(60, 120))],
+        "nodes": 101,
+        "node_time": 0.1,
+        "direction": direction.tolist(),
+    }
+
+
+def make_detour(rng, segments: int, joints: int):
+    """A cluttered arc feasible by construction, the arc analogue of ``path``: a random arc
+    (:func:`_arc_task`) is planned blind to the scene twice, from the straight start (``B``) and from
+    a random start in the box (``S``); both must need no slowing.  Spheres (4-7 cm) are placed 2 cm
+    into ``B``'s body at random nodes, kept only where every task sample of ``S``'s motion and the
+    straight joint line from the straight start to ``S``'s first node stay 2 cm clear.  The problem
+    starts straight: a plan that follows ``B`` runs into the spheres, and ``S`` (that line, then ``S``'s
+    nodes) is a clear motion that needs no slowing."""
+    arm_t = _arm(segments, joints)
+    lim = 15.0
+    for _ in range(20):
+        task = _arc_task(rng, segments * joints * 0.1)
+        start = rng.uniform(-lim, lim, (segments, 2)).tolist()
+        try:
+            bare = problem_from_dict({"arm": arm_t, "task": task})
+            other = problem_from_dict({"arm": arm_t, "task": task, "start": {"active_deg": start}})
+        except eqplan.ProblemError:
+            continue
+        blind, known = eqplan.solve(bare, "qp"), eqplan.solve(other, "qp")
+        if blind.summary["status"] != "ok" or known.summary["status"] != "ok":
+            continue
+        arm = bare.arm
+        line = np.linspace(0.0, 1.0, 101)[:, None] * known.active[0].reshape(-1)
+        task_rows = known.motion.active[known.motion.phase == "task"]
+        known_bodies = [joint_centres(arm, q.reshape(-1, 2)) for q in (*task_rows, *line)]
+        obstacles = []
+        for k in rng.permutation(np.arange(10, 95)):
+            if len(obstacles) == 3:
+                break
+            body = joint_centres(arm, blind.active[k])
+            j = int(rng.integers(len(body) // 3, len(body)))
+            u = rng.normal(size=3)
+            u /= np.linalg.norm(u)
+            radius = float(rng.uniform(0.04, 0.07))
+            ob = {"kind": "sphere", "center": (body[j] + (radius - 0.02) * u).tolist(), "radius": radius}
+            scene = Scene((obstacle(ob),), 0.0, False, 0.015)
+            if np.linalg.norm(bare.targets.positions - np.asarray(ob["center"]), axis=1).min() < radius + 0.05:
+                continue  # the tip itself would have to pass within 5 cm of the sphere's surface
+            if min(clearance(scene, b).clearance for b in known_bodies) >= 0.02:
+                obstacles.append(ob)
+        if not obstacles:
+            continue
+        data = {
+            "arm": arm_t,
+            "task": task,
+            "motion": {"control_period": 0.002},
+            "scene": {"margin": MARGIN, "obstacles": obstacles},
+        }
+        try:
+            return problem_from_dict(data, name=f"{segments}x{joints} detour")
+        except eqplan.ProblemError:
+            continue
+    return None
+
+
+FAMILIES = {"path": make, "arc": make_arc, "detour": make_detour}
 
 
 def summary(records: list[dict]) -> dict:
@@ -177,9 +239,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--per-arm", type=int, default=2)
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--family", choices=[*FAMILIES, "both"], default="both")
+    ap.add_argument("--family", choices=[*FAMILIES, "all"], default="all")
     args = ap.parse_args()
-    families = list(FAMILIES) if args.family == "both" else [args.family]
+    families = list(FAMILIES) if args.family == "all" else [args.family]
     rng = np.random.default_rng(args.seed)
     rows, out = [], {"machine": machine(), "problems": []}
     for (segments, joints), family in ((arm, f) for f in families for arm in ARMS):
