@@ -362,7 +362,8 @@ def test_a_jump_between_nodes_is_planned_away_backwards():
     for j in range(20):
         for _ in range(10):  # an offset from which Gauss-Newton converges
             seed = np.clip(nodes[j] + rng.uniform(-0.15, 0.15, nodes.shape[1]), *bounds)
-            q, ok = solver.converge(seed, tg.positions[j], tg.directions[j], bounds, posture=False, max_iter=50, **tol)[:2]
+            target = (tg.positions[j], tg.directions[j])
+            q, ok = solver.converge(seed, *target, bounds, posture=False, max_iter=50, **tol)[:2]
             if ok:
                 break
         assert ok

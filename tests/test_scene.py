@@ -348,7 +348,8 @@ def test_qp_keeps_the_margin_on_the_clutter_arc():
     assert traj.measured.clearance_m.min() >= problem.scene.margin
     assert traj.motion.clearance_m.min() >= problem.scene.margin
     assert s["status"] != "collision"
-    assert traj.motion.slowdown == 1.0  # the task's own timing: the dodges are not abrupt
+    # the nodes as first reached need the task slowed; smoothed over the whole path they need not
+    assert traj.plan.info["smoothing"]["slowdown_before"] > 1.2 and traj.motion.slowdown == 1.0
     blind = eqplan.solve(problem, "qp", scene=False, motion=False)
     assert blind.measured.clearance_m.min() < 0
 
