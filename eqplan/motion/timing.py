@@ -311,10 +311,10 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
 
     The grid: :data:`_GRID_PER_PIECE` intervals per waypoint interval, at least :data:`_MIN_GRID` in all.
     With ``sampled_from`` (the part's start in the motion sampled every control period from 0) it starts
-    :data:`_REFINE` doublings coarser and is refined around the samples of the corrected motion (and
-    the waypoints) that have no limit within :data:`ACTIVE` (:func:`_refined`), up to
-    :data:`_REFINEMENTS` times.  When no grid keeps that, the fastest of them is taken (what is left is
-    mostly the correction's slow-down, which a finer grid reduces but does not remove)."""
+    :data:`_REFINE` doublings coarser and is refined around the samples of TOPP-RA's profile (and the
+    waypoints) that have no limit within :data:`ACTIVE` (:func:`_refined`), up to :data:`_REFINEMENTS`
+    times; the last grid's motion is then checked and corrected.  Where that leaves a sample off every
+    limit, it is mostly the correction's slow-down, which a finer grid reduces but does not remove."""
     pieces = len(w) - 1
     if pieces == 1 and (cables is None or cables.cables.max_speed is None):
         return time_line(w[0], w[1], settings.max_velocity, settings.max_acceleration)
@@ -326,18 +326,24 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
     if sampled_from is None:
         return _on_grid(path, constraints, _uniform_grid(knots, per_piece), settings, cables)[0]
     grid, sd = _uniform_grid(knots, math.ceil(per_piece / 2**_REFINE)), None
-    tried, period = [], settings.control_period
-    for _ in range(_REFINEMENTS + 1):
-        timed, activity_at, sd = _on_grid(path, constraints, grid, settings, cables, sd)
+    period = settings.control_period
+
+    def activity(timed, activity_at):
         first, last = math.ceil(sampled_from / period - 1e-9), math.floor((sampled_from + timed.duration) / period)
-        times = np.concatenate([np.arange(first, last + 1) * period - sampled_from, timed.passes])
-        activity, interval = activity_at(times)
-        if activity.min() >= ACTIVE:
-            return timed
-        tried.append(timed)
-        log.debug("%d grid intervals leave a sample %.4g of a limit: refined there", len(grid) - 1, activity.min())
-        grid, sd = _refined(path, constraints, grid, sd, np.unique(interval[activity < ACTIVE]))
-    return min(tried, key=lambda timed: timed.duration)
+        return activity_at(np.concatenate([np.arange(first, last + 1) * period - sampled_from, timed.passes]))
+
+    # the refinements judged on TOPP-RA's own profile, the check and correction once, on the last grid
+    for refinement in range(_REFINEMENTS + 1):
+        timed, activity_at, sd = _on_grid(path, constraints, grid, settings, cables, sd, check=False)
+        ratios, interval = activity(timed, activity_at)
+        if ratios.min() >= ACTIVE or refinement == _REFINEMENTS:
+            break
+        log.debug("%d grid intervals leave a sample %.4g of a limit: refined there", len(grid) - 1, ratios.min())
+        grid, sd = _refined(path, constraints, grid, sd, np.unique(interval[ratios < ACTIVE]))
+    timed, activity_at, _ = _on_grid(path, constraints, grid, settings, cables, sd)
+    if activity(timed, activity_at)[0].min() < ACTIVE:
+        log.debug("%d grid intervals, checked and corrected, leave a sample off every limit", len(grid) - 1)
+    return timed
 
 
 def _uniform_grid(knots: np.ndarray, per_piece: int) -> np.ndarray:
@@ -388,10 +394,11 @@ def _refined(path, constraints, grid: np.ndarray, sd: np.ndarray, intervals: np.
     return np.concatenate(grids), np.concatenate(sds)
 
 
-def _on_grid(path, constraints, grid: np.ndarray, settings, cables, sd: np.ndarray | None = None):
+def _on_grid(path, constraints, grid: np.ndarray, settings, cables, sd: np.ndarray | None = None, check: bool = True):
     """The motion of :func:`_time_optimal_part` on the toppra grid ``grid`` (values of the path parameter,
     every waypoint's among them; ``sd``: its path velocities when already known, else TOPP-RA's), checked
-    and corrected.  Returns ``(timed, activity, sd)``: ``activity(t) -> (ratios, intervals)`` gives at each
+    and corrected (``check``; else TOPP-RA's profile as it is, which may exceed a limit between grid
+    points).  Returns ``(timed, activity, sd)``: ``activity(t) -> (ratios, intervals)`` gives at each
     of the times ``t`` [s] of the motion its largest ratio rate / limit, and the grid interval it falls in."""
     at_knots = np.searchsorted(grid, path.curve.x)
     if sd is None:
@@ -429,7 +436,7 @@ def _on_grid(path, constraints, grid: np.ndarray, settings, cables, sd: np.ndarr
     # slow-down; the sampling is at least as fine as the motion's own, once slowed (so a second pass
     # when the first slows it)
     slow = 1.0
-    for _ in range(2):
+    for _ in range(2 if check else 0):
         count = max(len(grid) * _CHECK_PER_INTERVAL, _check_count(duration * slow, settings))
         times = np.concatenate([np.linspace(0, duration, count), ts])
         rv, ra, rc = _ratios(times, raw, profile, settings, cables).max(axis=0)
