@@ -47,8 +47,8 @@ unreachable one starts from the last node reached.
 
 Each node starts from a polynomial extrapolation of the last nodes reached
 (``predictor``: cubic by default, from four nodes; ``linear`` is the
-second-order prediction of earlier versions), without a scene kept in the
-task space (:func:`in_task_space`): the extrapolated null-space motion is dropped, so
+second-order prediction of earlier versions), without obstacles kept in
+the task space (:func:`in_task_space`): the extrapolated null-space motion is dropped, so
 the prediction saves Gauss-Newton steps without changing which answer the
 least joint motion reaches.  The QPs go straight to DAQP
 when it is the back-end (its own call, without qpsolvers' conversions);
@@ -406,9 +406,10 @@ def in_task_space(jac: np.ndarray, q: np.ndarray, guess: np.ndarray) -> np.ndarr
     allows from the node before it (least joint motion, as without a predictor), and the prediction
     still saves the Gauss-Newton steps of the task's motion.  nodeloop.c computes the same.
 
-    Only without a scene: there the clearance rows bend the node sequence, the jump check of the node
-    loop and the smoothing shape the path, and this projection was measured to make the clutter arc
-    slower to plan (qp 0.48 s against 0.28 s; nlp, from that seed, 3.1 s against 0.55 s).
+    Only without obstacles (the self-clearance of an arm with a link radius alone keeps it): among
+    obstacles the clearance rows bend the node sequence, the jump check of the node loop and the
+    smoothing shape the path, and this projection was measured to make the clutter arc slower to plan
+    (qp 0.48 s against 0.28 s; nlp, from that seed, 3.1 s against 0.55 s).
     """
     u = jac @ (guess - q)
     m = jac @ jac.T
@@ -466,6 +467,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     unreachable, unholdable, strategies = [], [], {"direct": 0, "search": 0, "refused": 0}
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
+    in_task = problem.scene is None or not problem.scene.obstacles  # see in_task_space
     fast = solver.compiled = solver.box_loop()
     # one count of the compiled QPs, the loop's and converge's
     state = (
@@ -503,7 +505,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             lb, ub = solver.limits.node_bounds(q)
         p_t, a_t = tg.positions[k], tg.directions[k]
         guess = _extrapolate(history, k, degree)
-        if guess is not None and solver.clear is None:
+        if guess is not None and in_task:
             guess = in_task_space(solver.model(q, p_t, a_t).jac, q, guess)
         if guess is None:
             guess = q
