@@ -49,6 +49,22 @@ def _arm(segments: int, joints: int) -> dict:
     }
 
 
+def _sphere_into(rng, body: np.ndarray) -> dict:
+    """A sphere of 4-7 cm whose surface is 2 cm into one of the joint centres ``body`` (drawn from its last
+    two thirds), in a random direction from it."""
+    j = int(rng.integers(len(body) // 3, len(body)))
+    u = rng.normal(size=3)
+    u /= np.linalg.norm(u)
+    radius = float(rng.uniform(0.04, 0.07))
+    return {"kind": "sphere", "center": (body[j] + (radius - 0.02) * u).tolist(), "radius": radius}
+
+
+def _clear_of(ob: dict, bodies) -> bool:
+    """Whether the sphere ``ob`` stays 2 cm clear of every body in ``bodies`` (links of 1.5 cm radius)."""
+    scene = Scene((obstacle(ob),), 0.0, False, 0.015)
+    return min(clearance(scene, b).clearance for b in bodies) >= 0.02
+
+
 def make(rng, segments: int, joints: int):
     arm_t = _arm(segments, joints)
     lim = np.radians(15.0)
@@ -67,15 +83,8 @@ def make(rng, segments: int, joints: int):
     for _ in range(12):
         if len(obstacles) == 3:
             break
-        k = int(rng.integers(5, 36))
-        body = joint_centres(arm, blind.active[k])
-        j = int(rng.integers(len(body) // 3, len(body)))
-        u = rng.normal(size=3)
-        u /= np.linalg.norm(u)
-        radius = float(rng.uniform(0.04, 0.07))
-        ob = {"kind": "sphere", "center": (body[j] + (radius - 0.02) * u).tolist(), "radius": radius}
-        scene = Scene((obstacle(ob),), 0.0, False, 0.015)
-        if min(clearance(scene, b).clearance for b in ref_bodies) >= 0.02:
+        ob = _sphere_into(rng, joint_centres(arm, blind.active[int(rng.integers(5, 36))]))
+        if _clear_of(ob, ref_bodies):
             obstacles.append(ob)
     if not obstacles:
         return None
@@ -180,16 +189,10 @@ def make_detour(rng, segments: int, joints: int):
         for k in rng.permutation(np.arange(10, 95)):
             if len(obstacles) == 3:
                 break
-            body = joint_centres(arm, blind.active[k])
-            j = int(rng.integers(len(body) // 3, len(body)))
-            u = rng.normal(size=3)
-            u /= np.linalg.norm(u)
-            radius = float(rng.uniform(0.04, 0.07))
-            ob = {"kind": "sphere", "center": (body[j] + (radius - 0.02) * u).tolist(), "radius": radius}
-            scene = Scene((obstacle(ob),), 0.0, False, 0.015)
-            if np.linalg.norm(bare.targets.positions - np.asarray(ob["center"]), axis=1).min() < radius + 0.05:
+            ob = _sphere_into(rng, joint_centres(arm, blind.active[k]))
+            if np.linalg.norm(bare.targets.positions - np.asarray(ob["center"]), axis=1).min() < ob["radius"] + 0.05:
                 continue  # the tip itself would have to pass within 5 cm of the sphere's surface
-            if min(clearance(scene, b).clearance for b in known_bodies) >= 0.02:
+            if _clear_of(ob, known_bodies):
                 obstacles.append(ob)
         if not obstacles:
             continue
