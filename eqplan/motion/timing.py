@@ -341,7 +341,7 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
         log.debug("%d grid intervals leave a sample %.4g of a limit: refined there", len(grid) - 1, ratios.min())
         grid, sd = _refined(path, constraints, grid, sd, np.unique(interval[ratios < ACTIVE]))
     timed, activity_at, _ = _on_grid(path, constraints, grid, settings, cables, sd)
-    if activity(timed, activity_at)[0].min() < ACTIVE:
+    if log.isEnabledFor(logging.DEBUG) and activity(timed, activity_at)[0].min() < ACTIVE:
         log.debug("%d grid intervals, checked and corrected, leave a sample off every limit", len(grid) - 1)
     return timed
 

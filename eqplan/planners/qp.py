@@ -467,7 +467,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     unreachable, unholdable, strategies = [], [], {"direct": 0, "search": 0, "refused": 0}
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
-    in_task = problem.scene is None or not problem.scene.obstacles  # see in_task_space
+    in_task = solver.clear is None or not problem.scene.obstacles  # see in_task_space
     fast = solver.compiled = solver.box_loop()
     # one count of the compiled QPs, the loop's and converge's
     state = (
