@@ -65,6 +65,17 @@ def _clear_of(ob: dict, bodies) -> bool:
     return min(clearance(scene, b).clearance for b in bodies) >= 0.02
 
 
+def _cluttered(arm_t: dict, task: dict, obstacles: list, name: str, self_collision: bool = False):
+    """The problem of ``task`` among ``obstacles`` with a dense motion (``control_period = 0.002``), or None
+    when the problem file would be refused (a sphere over the straight start, say)."""
+    scene = {"margin": MARGIN, "obstacles": obstacles} | ({"self_collision": True} if self_collision else {})
+    data = {"arm": arm_t, "task": task, "motion": {"control_period": 0.002}, "scene": scene}
+    try:
+        return problem_from_dict(data, name=name)
+    except eqplan.ProblemError:
+        return None
+
+
 def make(rng, segments: int, joints: int):
     arm_t = _arm(segments, joints)
     lim = np.radians(15.0)
@@ -86,18 +97,7 @@ def make(rng, segments: int, joints: int):
         ob = _sphere_into(rng, joint_centres(arm, blind.active[int(rng.integers(5, 36))]))
         if _clear_of(ob, ref_bodies):
             obstacles.append(ob)
-    if not obstacles:
-        return None
-    data = {
-        "arm": arm_t,
-        "task": task,
-        "motion": {"control_period": 0.002},
-        "scene": {"margin": MARGIN, "obstacles": obstacles},
-    }
-    try:
-        return problem_from_dict(data, name=f"{segments}x{joints}")
-    except eqplan.ProblemError:
-        return None
+    return _cluttered(arm_t, task, obstacles, f"{segments}x{joints}") if obstacles else None
 
 
 def make_arc(rng, segments: int, joints: int):
@@ -126,16 +126,9 @@ def make_arc(rng, segments: int, joints: int):
             if np.linalg.norm(bare.targets.positions - body[j], axis=1).min() < 0.07 + 0.05:
                 continue
             obstacles.append({"kind": "sphere", "center": body[j].tolist(), "radius": 0.07})
-        data = {
-            "arm": arm_t,
-            "task": task,
-            "motion": {"control_period": 0.002},
-            "scene": {"margin": MARGIN, "self_collision": True, "obstacles": obstacles},
-        }
-        try:
-            return problem_from_dict(data, name=f"{segments}x{joints} arc")
-        except eqplan.ProblemError:
-            continue
+        problem = _cluttered(arm_t, task, obstacles, f"{segments}x{joints} arc", self_collision=True)
+        if problem is not None:
+            return problem
     return None
 
 
@@ -194,18 +187,9 @@ def make_detour(rng, segments: int, joints: int):
                 continue  # the tip itself would have to pass within 5 cm of the sphere's surface
             if _clear_of(ob, known_bodies):
                 obstacles.append(ob)
-        if not obstacles:
-            continue
-        data = {
-            "arm": arm_t,
-            "task": task,
-            "motion": {"control_period": 0.002},
-            "scene": {"margin": MARGIN, "obstacles": obstacles},
-        }
-        try:
-            return problem_from_dict(data, name=f"{segments}x{joints} detour")
-        except eqplan.ProblemError:
-            continue
+        problem = _cluttered(arm_t, task, obstacles, f"{segments}x{joints} detour") if obstacles else None
+        if problem is not None:
+            return problem
     return None
 
 
