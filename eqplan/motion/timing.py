@@ -53,6 +53,9 @@ _REFINE = 2
 _REFINEMENTS = 3
 _REFINE_SPREAD = 2
 _WINDOW = 8
+#: A correction of the refined grid's motion by more than this fraction (or a sample left off every
+#: limit) has the full grid timed too, and the faster motion kept: the refinement never costs more.
+_CORRECTED = 1e-3
 #: The fastest timing's promise: at every sample some limit is within 1 % (the motion is as fast as
 #: the limits allow, up to toppra's grid).
 ACTIVE = 0.99
@@ -313,8 +316,10 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
     With ``sampled_from`` (the part's start in the motion sampled every control period from 0) it starts
     :data:`_REFINE` doublings coarser and is refined around the samples of TOPP-RA's profile (and the
     waypoints) that have no limit within :data:`ACTIVE` (:func:`_refined`), up to :data:`_REFINEMENTS`
-    times; the last grid's motion is then checked and corrected.  Where that leaves a sample off every
-    limit, it is mostly the correction's slow-down, which a finer grid reduces but does not remove."""
+    times; the last grid's motion is then checked and corrected.  Where that correction slows it by more
+    than :data:`_CORRECTED` or leaves a sample off every limit, the full grid is timed too and the faster
+    motion kept (what is then left is mostly the correction's slow-down, which a finer grid reduces but
+    does not remove)."""
     pieces = len(w) - 1
     if pieces == 1 and (cables is None or cables.cables.max_speed is None):
         return time_line(w[0], w[1], settings.max_velocity, settings.max_acceleration)
@@ -341,9 +346,13 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
         log.debug("%d grid intervals leave a sample %.4g of a limit: refined there", len(grid) - 1, ratios.min())
         grid, sd = _refined(path, constraints, grid, sd, np.unique(interval[ratios < ACTIVE]))
     timed, activity_at, _ = _on_grid(path, constraints, grid, settings, cables, sd)
-    if log.isEnabledFor(logging.DEBUG) and activity(timed, activity_at)[0].min() < ACTIVE:
-        log.debug("%d grid intervals, checked and corrected, leave a sample off every limit", len(grid) - 1)
-    return timed
+    if timed.slowdown <= 1 + _CORRECTED and activity(timed, activity_at)[0].min() >= ACTIVE:
+        return timed
+    # the correction slows the whole part by its worst overshoot between grid points, which the rounds
+    # (on TOPP-RA's own profile) do not see: the full grid too, and the faster motion
+    log.debug("%d grid intervals, corrected by %.3g: the full grid too", len(grid) - 1, timed.slowdown)
+    full = _on_grid(path, constraints, _uniform_grid(knots, per_piece), settings, cables)[0]
+    return min((timed, full), key=lambda t: t.duration)
 
 
 def _uniform_grid(knots: np.ndarray, per_piece: int) -> np.ndarray:
