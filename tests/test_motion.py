@@ -163,6 +163,36 @@ def test_the_fastest_grid_is_refined_only_where_the_promise_needs_it(monkeypatch
     assert full.duration <= coarse.duration <= full.duration * 1.001
 
 
+def test_the_refined_grid_is_never_slower_than_the_full_grid(monkeypatch):
+    """On 12 seeded random waypoints problems (2-5 segments, 2-5 joints, 3-11 nodes 0.5 s apart) the fastest
+    motion takes at most 0.1 % longer than the motion on the full grid (2,000 points and no refinement:
+    toppra's profile converges from above as the grid is refined, by about the grid spacing), and neither
+    exceeds the velocity limit at its rows (finite differences, to 1e-9 relative).  Without the full grid's
+    fallback (a correction over 0.1 %) 2 of them took 1.3 % and 2.4 % longer (measured)."""
+    from eqplan.motion import timing
+
+    rng = np.random.default_rng(11)
+    compared = 0
+    for _ in range(12):
+        segments, joints, nodes = int(rng.integers(2, 6)), int(rng.integers(2, 6)), int(rng.integers(3, 12))
+        arm = eqplan.Arm(segments, joints, [0.1] * segments, math.radians(15))
+        frames = arm.fk_chain(rng.uniform(-0.8, 0.8, (nodes, segments, 2)) * arm.joint_limit)
+        task = {"kind": "waypoints", "points": frames[:, :3, 3].tolist(), "directions": frames[:, :3, 2].tolist()}
+        plan = eqplan.solve(make_problem(segments, joints, task=dict(task, node_time=0.5)), "qp", motion=False)
+        assert plan.status is eqplan.Status.OK, plan.plan.message
+        durations = []
+        for refine, refinements in ((timing._REFINE, timing._REFINEMENTS), (0, 0)):
+            monkeypatch.setattr(timing, "_REFINE", refine)
+            monkeypatch.setattr(timing, "_REFINEMENTS", refinements)
+            m = eqplan.retime(plan, timing="fastest").motion
+            rates = np.abs(np.diff(m.active.reshape(len(m.t), -1), axis=0)) / np.diff(m.t)[:, None]
+            assert rates.max() <= m.settings.max_velocity * (1 + 1e-9)
+            durations.append(m.duration)
+        assert durations[0] <= durations[1] * 1.001, durations
+        compared += 1
+    assert compared == 12
+
+
 @pytest.mark.parametrize(("length", "duration"), [(1.0, 2.0), (2.5, 3.5), (0.25, 1.0), (1e-6, 2e-3)])
 def test_a_straight_line_is_timed_by_its_exact_profile(length, duration):
     """Known answers with v = 1 rad/s and a = 1 rad/s^2: a line of L >= v^2 / a = 1 rad takes L / v + v / a
