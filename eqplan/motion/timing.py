@@ -346,8 +346,6 @@ def _time_optimal_part(w: np.ndarray, settings, cables, spline, sampled_from: fl
         log.debug("%d grid intervals leave a sample %.4g of a limit: refined there", len(grid) - 1, ratios.min())
         grid, sd = _refined(path, constraints, grid, sd, np.unique(interval[ratios < ACTIVE]))
     timed, activity_at, _ = _on_grid(path, constraints, grid, settings, cables, sd)
-    if timed.slowdown == 1.0 and ratios.min() >= ACTIVE:
-        return timed  # not corrected: the motion of the last round, whose rows were judged
     if timed.slowdown <= 1 + _CORRECTED and activity(timed, activity_at)[0].min() >= ACTIVE:
         return timed
     # the correction slows the whole part by its worst overshoot between grid points, which the rounds
