@@ -89,6 +89,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import qpsolvers
+from scipy.linalg.lapack import dgesv
 
 from ..constraints.tension import TensionLimit, plan_within_margins
 from ..kinematics.directions import slerp
@@ -411,10 +412,12 @@ def in_task_space(jac: np.ndarray, q: np.ndarray, guess: np.ndarray) -> np.ndarr
     smoothing shape the path, and this projection was measured to make the clutter arc slower to plan
     (qp 0.48 s against 0.28 s; nlp, from that seed, 3.1 s against 0.55 s).
     """
-    u = jac @ (guess - q)
     m = jac @ jac.T
-    m[np.diag_indices(6)] += PREDICTOR_DAMPING
-    return q + jac.T @ np.linalg.solve(m, u)
+    m.flat[::7] += PREDICTOR_DAMPING
+    # LAPACK's dgesv, as numpy.linalg.solve calls it (the same answer bit for bit) without numpy's checks
+    # (half the time); the guess unchanged when it fails, as in nodeloop.c
+    _, _, y, info = dgesv(m, jac @ (guess - q))
+    return guess if info else q + jac.T @ y
 
 
 def _extrapolate(history: list, k: int, degree: int):
