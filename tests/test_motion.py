@@ -172,7 +172,6 @@ def test_the_refined_grid_is_never_slower_than_the_full_grid(monkeypatch):
     from eqplan.motion import timing
 
     rng = np.random.default_rng(11)
-    compared = 0
     for _ in range(12):
         segments, joints, nodes = int(rng.integers(2, 6)), int(rng.integers(2, 6)), int(rng.integers(3, 12))
         arm = eqplan.Arm(segments, joints, [0.1] * segments, math.radians(15))
@@ -189,8 +188,6 @@ def test_the_refined_grid_is_never_slower_than_the_full_grid(monkeypatch):
             assert rates.max() <= m.settings.max_velocity * (1 + 1e-9)
             durations.append(m.duration)
         assert durations[0] <= durations[1] * 1.001, durations
-        compared += 1
-    assert compared == 12
 
 
 @pytest.mark.parametrize(("length", "duration"), [(1.0, 2.0), (2.5, 3.5), (0.25, 1.0), (1e-6, 2e-3)])

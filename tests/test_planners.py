@@ -395,10 +395,10 @@ def test_the_predictor_keeps_only_the_task_space_part_of_its_step():
 
 
 def test_qp_tracks_a_gentle_waypoint_path_gently():
-    """Targets from a joint path that moves at most 0.9 deg a node (a straight line in the box on the paper
+    """Targets from a joint path that moves at most 1.1 deg a node (a straight line in the box on the paper
     arm, eased in and out; seeded): the plan, in both loops, moves at most 1.5x that between nodes and its
     task timing needs no slowing.  (The cubic predictor extrapolating the null space too moved up to
-    30 deg a node here: its null-space motion grew from node to node.)"""
+    23 deg a node here, measured: its null-space motion grew from node to node.)"""
     rng = np.random.default_rng(7)
     arm = eqplan.load_problem().arm
     lim = arm.joint_limit
