@@ -502,8 +502,9 @@ static void in_task_space(int n, const double *jac, const double *q, double *gue
 /* Plan nodes k0 .. nodes-1 from q (the last node reached, updated), stopping at the first one that is
  * refused or that the direct iteration cannot reach.  The history (node index and angles of the last
  * degree + 1 nodes reached, oldest first) is read and updated.  Fills out (nodes x n), iters and
- * errors (nodes x 2) for the nodes planned, and adds the box QPs solved to *solves.  Returns the index of the node to go on with (nodes when
- * every node is done), or -1 when memory runs out. */
+ * errors (nodes x 2) for the nodes planned and for the node the direct iteration missed (what it
+ * reached), and adds the box QPs solved to *solves.  Returns the index of the node to go on with (nodes
+ * when every node is done), or -1 when memory runs out. */
 int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const double *directions, const char *refused,
                   const double *lb, const double *ub, double pos_tol, double dir_tol, int max_iter, double damping,
                   double max_step, double max_damping, double slow_damping, int degree, double *q, int *hist_k,
@@ -530,11 +531,13 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
         int it;
         double ep, ed;
         int ok = converge(&m, &o, guess, lb, ub, scratch, &s, &s_new, NULL, &it, &ep, &ed);
-        iters[k] = it; /* also for the node it stops at: what the direct iteration reached */
+        /* also for the node it stops at: what the direct iteration reached, which the Python loop's search
+         * starts from (it does not repeat the iteration) */
+        iters[k] = it;
         errors[2 * k] = ep;
         errors[2 * k + 1] = ed;
-        if (!ok) break;
         memcpy(out + (size_t)k * n, guess, n * sizeof(double));
+        if (!ok) break;
         memcpy(q, guess, n * sizeof(double));
         at_q = 1; /* converge ends with s at its answer */
         if (*hist_len == keep) { /* drop the oldest */

@@ -508,30 +508,37 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             lb, ub = solver.limits.node_bounds(q)
         p_t, a_t = tg.positions[k], tg.directions[k]
         guess = _extrapolate(history, k, degree)
-        if guess is not None and in_task:
-            guess = in_task_space(solver.model(q, p_t, a_t).jac, q, guess)
-        if guess is None:
-            guess = q
-        elif solver.box_only:
-            guess = np.clip(guess, lb, ub)
-        else:
-            guess = solver.limits.project(np.clip(guess, lb, ub))
-        if solver.clear is not None and guess is not q and not solver.clear.free(guess):
-            guess = q  # a predicted start in collision: from the last node reached, which is free
         posture = k > 0 and opts.posture_weight > 0
         node = dict(max_iter=opts.max_iter, prev=prev, **tol)
-        q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=posture, **node)
-        if ok and solver.clear is not None and guess is not q and _jumped(q1, q, history, k):
-            # in a scene the clearance rows bend the node sequence, and the polynomial predictor amplifies
-            # a bend into an oscillation: from the last node itself, and the answer nearer to it
-            q2, ok2, it2 = solver.converge(q, p_t, a_t, (lb, ub), posture=posture, **node)[:3]
-            it += it2
-            if ok2 and np.abs(q2 - q).max() < np.abs(q1 - q).max():
-                q1 = q2
+        if fast is not None and k == stopped:
+            # the compiled loop's direct iteration missed this node, from the guess below (the same C code
+            # as solver.converge, to round-off): the search goes on from what it reached
+            q1, ok, it = out[k].copy(), False, int(state.iters[k])
+            ep, ed = (float(e) for e in state.errors[k])
+            plain = guess is None  # the iteration from q itself
+        else:
+            if guess is not None and in_task:
+                guess = in_task_space(solver.model(q, p_t, a_t).jac, q, guess)
+            if guess is None:
+                guess = q
+            elif solver.box_only:
+                guess = np.clip(guess, lb, ub)
+            else:
+                guess = solver.limits.project(np.clip(guess, lb, ub))
+            if solver.clear is not None and guess is not q and not solver.clear.free(guess):
+                guess = q  # a predicted start in collision: from the last node reached, which is free
+            q1, ok, it, ep, ed = solver.converge(guess, p_t, a_t, (lb, ub), posture=posture, **node)
+            if ok and solver.clear is not None and guess is not q and _jumped(q1, q, history, k):
+                # in a scene the clearance rows bend the node sequence, and the polynomial predictor amplifies
+                # a bend into an oscillation: from the last node itself, and the answer nearer to it
+                q2, ok2, it2 = solver.converge(q, p_t, a_t, (lb, ub), posture=posture, **node)[:3]
+                it += it2
+                if ok2 and np.abs(q2 - q).max() < np.abs(q1 - q).max():
+                    q1 = q2
+            plain = guess is q and not posture  # that was already the plain iteration from q
         if ok:
             strategies["direct"] += 1
         else:
-            plain = guess is q and not posture  # that was already the plain iteration from q
             q1, ok, it2, ep, ed = solver.search(q, p_t, a_t, (lb, ub), rng, (q1, ep, ed) if plain else None, prev=prev)
             it += it2
             strategies["search"] += 1
