@@ -81,6 +81,30 @@ def test_reach_bounds_never_refuse_a_pose_the_arm_takes(segments, joints, limit)
     assert ReachBounds.of(arm).excess(frames[-1:, :3, 3] * (1 + 1e-9), frames[-1:, :3, 2])[0][0] > 0
 
 
+@pytest.mark.parametrize(("segments", "joints", "limit"), [(5, 6, 15.0), (3, 1, 20.0)])
+def test_refusals_are_the_targets_whose_excess_passes_the_tolerance(segments, joints, limit):
+    """``refusals`` (with its quick test of the common case, squared and without the arctangent) refuses
+    exactly the targets whose :meth:`excess` is above the tolerance, at the reach bound too: targets at
+    radii within +-3 tolerances of ``R + pos_tol`` around the bound, one at a time and in batches.  The
+    3 x 1 arm at 20 deg has a direction bound below 180 deg (84 deg), so its tilt is tested too."""
+    rng = np.random.default_rng(7 + segments)
+    arm = eqplan.Arm(segments, joints, rng.uniform(0.05, 0.2, segments).tolist(), math.radians(limit))
+    bounds = ReachBounds.of(arm)
+    pos_tol, dir_tol = 1e-6, 1e-6
+    a = rng.normal(size=(400, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    u = rng.normal(size=(400, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    radius = bounds.length - bounds.last_link + pos_tol + rng.uniform(-3, 3, 400) * pos_tol
+    p = radius[:, None] * u + bounds.last_link * a  # the last joint centre at ``radius``
+    reach, tilt = bounds.excess(p, a)
+    expected = set(np.flatnonzero((reach > pos_tol) | (tilt > dir_tol)).tolist())
+    assert 0 < len(expected) < 400  # both kinds among the targets
+    assert set(bounds.refusals(p, a, pos_tol, dir_tol)) == expected
+    for k in range(0, 400, 7):
+        assert bool(bounds.refusals(p[k : k + 1], a[k : k + 1], pos_tol, dir_tol)) == (k in expected)
+
+
 @pytest.mark.parametrize("planner", ["qp", "nlp", "rr"])
 def test_arc_far_out_of_reach_is_refused_at_once(planner):
     """The paper's arc moved 5 m away: every node unreachable, named, and no search run."""

@@ -72,6 +72,10 @@ class Kind(enum.Enum):
     COUPLED_BOUND = "coupled bound"
     COUPLED_ROW = "coupled row"
 
+    # members are singletons: identity's C-level hash (Enum's own hashes the name in Python, a microsecond
+    # a plan's every lookup by kind)
+    __hash__ = object.__hash__
+
     @property
     def coupled(self) -> bool:
         """The constraint holds between consecutive nodes (it reads ``q_prev``), from the second on."""
@@ -202,11 +206,19 @@ def by_kind(constraints: list[Constraint]) -> dict[Kind, list[Constraint]]:
 def intersect_bounds(bounds: list[Constraint], dof: int, q_prev=None) -> tuple[np.ndarray, np.ndarray]:
     """The intersection of the bounds of ``bounds`` on one node's ``dof`` angles (coupled ones shifted by
     the previous node ``q_prev``)."""
-    lb, ub = np.full(dof, -np.inf), np.full(dof, np.inf)
+    lb, ub = _NO_LOWER, _NO_UPPER
     for c in bounds:
         lo, hi = c.bounds(q_prev)
         lb, ub = np.maximum(lb, lo), np.minimum(ub, hi)
+    # new arrays (np.maximum's, never a constraint's own) of the node's shape
+    if lb.shape != (dof,):
+        lb = np.full(dof, lb)
+    if ub.shape != (dof,):
+        ub = np.full(dof, ub)
     return lb, ub
+
+
+_NO_LOWER, _NO_UPPER = np.float64(-np.inf), np.float64(np.inf)
 
 
 def cache_key(constraints: list[Constraint]) -> tuple:

@@ -65,10 +65,10 @@ class ReachBounds:
         pos_tol [m], dir_tol [rad]: a target within the tolerance of a bound
         can still be met to the tolerance, so it is not refused.
         """
-        reach, tilt = self.excess(positions, directions)
         out: dict[int, str] = {}
-        if reach.max(initial=0.0) <= pos_tol and tilt.max(initial=0.0) <= dir_tol:
+        if self._none_refused(positions, directions, pos_tol, dir_tol):
             return out  # the common case, without the searches for the refused nodes
+        reach, tilt = self.excess(positions, directions)
         for k in np.flatnonzero(reach > pos_tol):
             out[int(k)] = (
                 f"{reach[k]:.3g} m beyond the arm's reach (last joint centre farther from the base "
@@ -81,3 +81,15 @@ class ReachBounds:
                 f"the box allows at most {math.degrees(self.max_tilt):.4g} deg",
             )
         return out
+
+    def _none_refused(self, positions, directions, pos_tol: float, dir_tol: float) -> bool:
+        """Whether no target breaks a bound by more than the tolerances, for sure: ``|c| <= R + pos_tol``
+        tested squared with a relative slack of 1e-12 (far above the round-off of either form), and no
+        direction bound when ``max_tilt + dir_tol >= pi``; False sends the targets to :meth:`excess`.
+        A plan's few microseconds: no square root, no arctangent."""
+        if self.max_tilt + dir_tol < math.pi:
+            return False
+        p, a = np.asarray(positions, dtype=float), np.asarray(directions, dtype=float)
+        c = p - self.last_link * a
+        farthest = float((c * c).sum(axis=-1).max(initial=0.0))
+        return farthest <= (self.length - self.last_link + pos_tol) ** 2 * (1 - 1e-12)

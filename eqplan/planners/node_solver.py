@@ -42,6 +42,7 @@ from ..constraints import Constraint, Kind, by_kind, intersect_bounds, named, no
 from ..kinematics.directions import slerp, tangent_basis
 from ..problem import Problem
 from .base import tip_model
+from .compiled_loop import SceneRows, loop_of
 
 if TYPE_CHECKING:
     from ..constraints.clearance import ClearanceLimit
@@ -218,7 +219,6 @@ class NodeSolver:
         self.model = tip_model(problem.arm)
         constraints = [c for c in node_constraints(problem, opts) if c.name != "tension"]
         self.limits = Limits(problem, opts, constraints + ([] if tension is None else [tension]))
-        self.qp = QPBackend(opts.solver, problem.arm.dof)
         self.box_only = self.limits.box_only
         self.dir_tol = math.radians(opts.dir_tol_deg)
         self.clear: ClearanceLimit | None = self.limits.named("clearance")
@@ -237,6 +237,11 @@ class NodeSolver:
         rows and checks from the compiled clearance), when the clearance is the only row constraint and
         the clip the only projection (no tension, rate limit or relaxed limit), else None."""
         self._scene_rows = None
+
+    @functools.cached_property
+    def qp(self) -> QPBackend:
+        """The QP back-end of the steps taken in Python (made on first use: the compiled loop needs none)."""
+        return QPBackend(self.opts.solver, self.problem.arm.dof)
 
     @functools.cached_property
     def eye(self) -> np.ndarray:
@@ -259,8 +264,6 @@ class NodeSolver:
         )
         if not plain:
             return None
-        from .compiled_loop import loop_of
-
         return loop_of(self.problem.arm)
 
     def _scene_loop(self, problem, opts):
@@ -278,8 +281,6 @@ class NodeSolver:
         )
         if not plain:
             return None
-        from .compiled_loop import loop_of
-
         return loop_of(problem.arm)
 
     def _scene(self):
@@ -289,8 +290,6 @@ class NodeSolver:
             return None
         rows = self._scene_rows
         if rows is None or rows.clear is not self.clear:
-            from .compiled_loop import SceneRows
-
             rows = self._scene_rows = SceneRows(self.clear)
         return rows
 
@@ -308,7 +307,8 @@ class NodeSolver:
 
     @property
     def qp_solves(self) -> int:
-        return self.qp.solves + int(self.compiled_solves[0])
+        qp = self.__dict__.get("qp")  # not made by asking
+        return (0 if qp is None else qp.solves) + int(self.compiled_solves[0])
 
     def converge(self, q, p_t, a_t, bounds, *, pos_tol, dir_tol, posture, max_iter, hold=False, prev=None):
         """Iterate from ``q`` towards ``(p_t, a_t)``.
