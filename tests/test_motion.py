@@ -309,3 +309,16 @@ def test_bad_motion_table(tmp_path, table, message, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and __import__("re").search(message, err[0]), err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_row_and_column_maxima_are_numpys():
+    """timing's per-row and per-column maxima (one pass per column, for speed) equal numpy's reductions
+    exactly, NaN included, on shapes of one to twelve columns (the rates' 2 or 3, the angles' 2N)."""
+    from eqplan.motion.timing import _column_max, _row_max
+
+    rng = np.random.default_rng(12)
+    for cols in (1, 2, 3, 10, 12):
+        a = rng.normal(size=(257, cols))
+        a[rng.integers(0, 257, 3), rng.integers(0, cols, 3)] = np.nan
+        np.testing.assert_array_equal(_row_max(a), a.max(axis=1))
+        np.testing.assert_array_equal(_column_max(a), a.max(axis=0))

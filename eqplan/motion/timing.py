@@ -121,7 +121,23 @@ def _constraints(dof: int, settings, cables) -> list:
 def rate_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings, cables) -> tuple[float, float, float]:
     """Largest ``|q'| / v_max``, ``|q''| / a_max`` and cable speed / its limit over samples (n, 2N)."""
     per = sample_ratios(q, dq, ddq, settings, cables)
-    return tuple(float(x) for x in per.max(axis=0)) if len(per) else (0.0, 0.0, 0.0)
+    return tuple(_column_max(per)) if len(per) else (0.0, 0.0, 0.0)
+
+
+def _column_max(a: np.ndarray) -> list[float]:
+    """Each column's largest entry of a non-empty 2-D array, NaN where it has one.  numpy's reductions along
+    an axis of a few entries cost about 35 ns an entry here (2,650 x 3 samples: 88 us); one contiguous pass
+    per column is 10 times faster."""
+    return [float(a[:, j].max()) for j in range(a.shape[1])]
+
+
+def _row_max(a: np.ndarray) -> np.ndarray:
+    """Each row's largest entry of a 2-D array of at least one column (as :func:`_column_max`: one
+    ``np.maximum`` per column instead of numpy's reduction along the rows; NaN propagates alike)."""
+    out = a[:, 0].copy()
+    for j in range(1, a.shape[1]):
+        np.maximum(out, a[:, j], out=out)
+    return out
 
 
 def sample_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings, cables) -> np.ndarray:
@@ -130,12 +146,12 @@ def sample_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, setting
     out = np.zeros((len(dq), 3))
     if not len(dq):
         return out
-    out[:, 0] = np.abs(dq).max(axis=1) / settings.max_velocity
+    out[:, 0] = _row_max(np.abs(dq)) / settings.max_velocity
     if ddq is not None:
-        out[:, 1] = np.abs(ddq).max(axis=1) / settings.max_acceleration
+        out[:, 1] = _row_max(np.abs(ddq)) / settings.max_acceleration
     if cables is not None and cables.cables.max_speed is not None:
         _, rate, _ = cables.along(q, dq, np.zeros_like(dq))
-        out[:, 2] = np.abs(rate).max(axis=1) / cables.cables.max_speed
+        out[:, 2] = _row_max(np.abs(rate)) / cables.cables.max_speed
     return out
 
 
@@ -161,7 +177,7 @@ def time_optimal(
     every sample and at every waypoint (see :func:`_time_optimal_part`).
     """
     w = np.asarray(waypoints, dtype=float)
-    keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
+    keep = np.concatenate([[True], _row_max(np.abs(w[1:] - w[:-1])) > 0])
     w = w[keep]  # a repeated waypoint adds nothing to the path
     if len(w) < 2:
         return Timed(0.0, np.zeros(len(keep)), lambda t: _rest(w[0], len(t)))
@@ -179,7 +195,7 @@ def time_optimal(
 
     def evaluate(t):
         t = np.asarray(t, dtype=float)
-        idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(parts) - 1)
+        idx = np.minimum(np.maximum(np.searchsorted(starts, t, side="right") - 1, 0), len(parts) - 1)
         q, dq, ddq = (np.empty((len(t), w.shape[1])) for _ in range(3))
         for i, p in enumerate(parts):
             m = idx == i
@@ -376,7 +392,8 @@ def _refined(path, constraints, grid: np.ndarray, sd: np.ndarray, intervals: np.
     where a window has no answer, or the spliced one does not meet the old at the window's end, the whole
     refined grid is solved again (``sd`` None for :func:`_on_grid`).  Returns ``(grid, sd)``."""
     last = len(grid) - 2
-    halve = np.unique(np.clip((intervals[:, None] + np.arange(-_REFINE_SPREAD, _REFINE_SPREAD + 1)).ravel(), 0, last))
+    spread = (intervals[:, None] + np.arange(-_REFINE_SPREAD, _REFINE_SPREAD + 1)).ravel()
+    halve = np.unique(np.minimum(np.maximum(spread, 0), last))
     refined = np.sort(np.concatenate([grid, 0.5 * (grid[halve] + grid[halve + 1])]))
     # the windows [a, b] (old grid indices), merged where they overlap
     windows: list[list[int]] = []
@@ -421,7 +438,7 @@ def _on_grid(path, constraints, grid: np.ndarray, settings, cables, sd: np.ndarr
         sd = np.maximum(sd, 0.0)
     # toppra's own constant-acceleration parametrisation, evaluated vectorised:
     # s(t) = s_i + v_i tau + u_i tau^2 / 2 on each grid interval
-    ds = np.diff(grid)
+    ds = grid[1:] - grid[:-1]  # np.diff, without its few microseconds of set-up
     ts = np.concatenate([[0.0], np.cumsum(2 * ds / (sd[:-1] + sd[1:]))])
     us = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * ds)
     duration = float(ts[-1])
@@ -448,7 +465,7 @@ def _on_grid(path, constraints, grid: np.ndarray, settings, cables, sd: np.ndarr
     for _ in range(2 if check else 0):
         count = max(len(grid) * _CHECK_PER_INTERVAL, _check_count(duration * slow, settings))
         times = np.concatenate([np.linspace(0, duration, count), ts])
-        rv, ra, rc = _ratios(times, raw, profile, settings, cables).max(axis=0)
+        rv, ra, rc = _column_max(_ratios(times, raw, profile, settings, cables))
         before, slow = slow, max(slow, max(1.0, rv, math.sqrt(ra), rc) * (1 + 1e-9))
         if slow < before * 1.01:  # the sampling was already fine enough for this slow-down
             break
@@ -463,8 +480,8 @@ def _on_grid(path, constraints, grid: np.ndarray, settings, cables, sd: np.ndarr
         # slowing by f divides the rates by f and the accelerations by f^2
         t = np.asarray(t, dtype=float) / slow
         ratios = _ratios(t, raw, profile, settings, cables)
-        interval = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ds) - 1)
-        return (ratios / np.array([slow, slow * slow, slow])).max(axis=1), interval
+        interval = np.minimum(np.maximum(np.searchsorted(ts, t, side="right") - 1, 0), len(ds) - 1)
+        return _row_max(ratios / np.array([slow, slow * slow, slow])), interval
 
     return Timed(duration * slow, passes * slow, evaluate, slow), activity, sd
 

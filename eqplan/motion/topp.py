@@ -150,7 +150,7 @@ def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True, ends
         raise ValueError(f"constraints of {len(vlim)} and {len(alim)} coordinates on a path of {dof}")
     d1 = np.ascontiguousarray(path(grid, 1), dtype=float).reshape(n + 1, dof)
     d2 = np.ascontiguousarray(path(grid, 2), dtype=float).reshape(n + 1, dof)
-    deltas = np.ascontiguousarray(np.diff(grid))
+    deltas = grid[1:] - grid[:-1]  # a new contiguous array (np.diff's set-up costs more)
     nc = 2 + 4 * dof
     K, xs, us = np.zeros((n + 1, 2)), np.zeros(n + 1), np.zeros(max(n, 1))
     work, iwork = np.zeros(6 * nc + 8 + 2 * (n + 1)), np.zeros(nc, dtype=np.intc)
