@@ -176,7 +176,9 @@ def test_the_quick_look_rejects_a_line_as_the_dense_certificate_does(monkeypatch
     """The sphere above on a path of four lines (through it, back through it, the mirror swing, half of it
     back): the pieces that fail are the same with the quick look of 33 samples a piece and without it
     (PROBE = 0: a look at each piece's start only), since a sample below the margin fails any certificate;
-    and a line through the sphere is rejected after the 33 samples of its quick look, no dense ones."""
+    a line through the sphere is rejected after the 33 samples of its quick look, with no clearance of a
+    dense sample; and a short clear line, whose dense samples are fewer than the look's, gets no look: its
+    certificate alone, one batch of clearances (the old order computed 33 more first)."""
     from eqplan.planners import approach
 
     base = openings.problem(openings._table([], None, None))
@@ -193,6 +195,9 @@ def test_the_quick_look_rejects_a_line_as_the_dense_certificate_does(monkeypatch
     along = clear.along
     monkeypatch.setattr(clear, "along", lambda c, within: counted.append(len(c)) or along(c, within))
     assert failing_lines(clear, path[:2]) == [0] and counted == [approach.PROBE + 1]
+    counted.clear()
+    assert failing_lines(clear, np.stack([q0, -0.02 * bend])) == []
+    assert len(counted) == 1 and counted[0] <= approach.PROBE
     monkeypatch.setattr(approach, "PROBE", 0)
     counted.clear()
     assert failing_lines(clear, path) == with_look == [0, 1]

@@ -120,27 +120,22 @@ def failing_pieces(clear, curve) -> list[int]:
     curve: ``pieces`` and ``at(piece, frac) -> (S, 2N)`` configurations for
     fractions in [0, 1] of each piece (:class:`Lines`, or the executed task
     curve :class:`eqplan.motion.timing.ExecutedCurve`).  All pieces are
-    sampled and checked together: a piece with one of :data:`PROBE` + 1 evenly
-    spaced samples below the margin fails at once; for the others the samples
-    are refined until no joint centre moves more than :func:`check_step`
-    between consecutive ones (measured), then every sample's clearance is
-    checked and the intervals between samples are certified (:func:`_certify`).
+    sampled and checked together: the samples are refined until no joint centre
+    moves more than :func:`check_step` between consecutive ones (measured), then
+    every sample's clearance is checked and the intervals between samples are
+    certified (:func:`_certify`).  A piece that needs more than :data:`PROBE`
+    samples gets a quick look first: with one of :data:`PROBE` + 1 evenly spaced
+    samples below the margin it fails at once.
     """
     count = curve.pieces
     if count < 1:
         return []
     step = check_step(clear.margin)
     centres = clear.body.centres
-    # a quick look first: a piece with a sample below the margin fails whatever its dense samples would
-    # show (the certificate is sound), so it gets none (most of the lines a retraction tries to the start)
-    line = np.repeat(np.arange(count), PROBE + 1)
-    frac = np.tile(np.linspace(0.0, 1.0, PROBE + 1), count)
-    hit = np.zeros(count, dtype=bool)
-    hit[line[clear.along(centres(curve.at(line, frac)), clear.margin) < clear.margin]] = True
-    if hit.all():
-        return list(range(count))
-    need = np.where(hit, 1, 4)
+    need = np.full(count, 4)
+    hit = np.zeros(count, dtype=bool)  # pieces with a probe sample below the margin
     beyond = np.zeros(count, dtype=bool)  # pieces that would need more than MAX_SAMPLES checks: not certified
+    probed = False
     while True:
         line = np.repeat(np.arange(count), need + 1)
         frac = np.concatenate([np.linspace(0.0, 1.0, n + 1) for n in need])
@@ -151,11 +146,26 @@ def failing_pieces(clear, curve) -> list[int]:
         worst = np.zeros(count)
         np.maximum.at(worst, line[1:], moved)
         over = (worst > step) & ~beyond & ~hit
+        wanted = np.ceil(need * worst / step * 1.05).astype(int) + 1
+        if not probed and (over & (wanted > PROBE)).any():
+            # a quick look at the pieces that need more samples than it takes: one with a sample below the
+            # margin fails whatever its dense samples would show (the certificate is sound), so it gets
+            # none (most of the lines a retraction tries to the start); a shorter piece's dense samples
+            # cost no more than the look, and its certificate fails where the look would
+            probed = True
+            long = np.flatnonzero(over & (wanted > PROBE))
+            pl = np.repeat(long, PROBE + 1)
+            pf = np.tile(np.linspace(0.0, 1.0, PROBE + 1), len(long))
+            hit[pl[clear.along(centres(curve.at(pl, pf)), clear.margin) < clear.margin]] = True
+            if hit.all():
+                return list(range(count))
+            need[hit] = 1
+            over &= ~hit
         beyond |= over & (need >= MAX_SAMPLES)
         over &= ~beyond
         if not over.any():
             break
-        need[over] = np.minimum(MAX_SAMPLES, np.ceil(need[over] * worst[over] / step * 1.05).astype(int) + 1)
+        need[over] = np.minimum(MAX_SAMPLES, wanted[over])
     if beyond.any():
         log.debug("%d piece(s) would need more than %d checks: not certified", int(beyond.sum()), MAX_SAMPLES)
         if (beyond | hit).all():
@@ -183,29 +193,29 @@ def _certify(clear, curve, frac, c, line, moved, step, skip) -> list[int]:
     margin, lip = clear.margin, clear.lipschitz
     cap = margin + lip * ARC * step  # clearances above this certify any interval of the grid
     val = np.minimum(clear.along(c, cap), cap)
-    failed = set(line[val < margin].tolist()) | {int(i) for i in np.flatnonzero(skip)}
+    bad = skip.copy()  # the pieces failed so far, one flag per piece
+    bad[line[val < margin]] = True
     j = np.flatnonzero((line[:-1] == line[1:]) & (np.maximum(val[:-1], val[1:]) - lip * ARC * moved < margin))
-    j = j[~np.isin(line[j], list(failed))]
+    j = j[~bad[line[j]]]
     fa, fb, ca, cb, va, vb, lines = frac[j], frac[j + 1], c[j], c[j + 1], val[j], val[j + 1], line[j]
     for _ in range(MAX_HALVINGS):
         if not len(lines):
-            return sorted(int(i) for i in failed)
+            return np.flatnonzero(bad).tolist()
         if len(lines) > MAX_PENDING:  # a stretch that stays at the margin: not certifiable
-            failed |= set(lines.tolist())
             break
         fm = 0.5 * (fa + fb)
         cm = clear.body.centres(curve.at(lines, fm))
         vm = np.minimum(clear.along(cm, cap), cap)
-        failed |= set(lines[vm < margin].tolist())
+        bad[lines[vm < margin]] = True
         d1 = np.linalg.norm(cm - ca, axis=2).max(axis=1)
         d2 = np.linalg.norm(cb - cm, axis=2).max(axis=1)
         parts = []
         for a_, b_, c1, c2, v1, v2, d in ((fa, fm, ca, cm, va, vm, d1), (fm, fb, cm, cb, vm, vb, d2)):
-            keep = (np.maximum(v1, v2) - lip * ARC * d < margin) & ~np.isin(lines, list(failed))
+            keep = (np.maximum(v1, v2) - lip * ARC * d < margin) & ~bad[lines]
             parts.append((a_[keep], b_[keep], c1[keep], c2[keep], v1[keep], v2[keep], lines[keep]))
         fa, fb, ca, cb, va, vb, lines = (np.concatenate([p1, p2]) for p1, p2 in zip(*parts, strict=True))
-    failed |= set(lines.tolist())
-    return sorted(int(i) for i in failed)
+    bad[lines] = True
+    return np.flatnonzero(bad).tolist()
 
 
 def line_free(clear, qa, qb) -> bool:
