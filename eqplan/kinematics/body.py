@@ -43,7 +43,7 @@ class BodyModel:
         self._fast = FastFunction(compiled(self.function))
         self.centres_function = ca.Function("centres", [q], [flat])
         """``q -> `` the joint centres, flat ``(x0, y0, z0, x1, ...)``: for symbolic use."""
-        self._many = BatchFunction(self.centres_function, chunk=MANY_CHUNK, compile_one=True)
+        self._many = BatchFunction(self.centres_function, chunk=MANY_CHUNK)
 
     def centres(self, q) -> np.ndarray:
         """(S, K, 3) joint centres [m] of many flat configurations ``q`` (S, 2N): a compiled map."""
