@@ -511,8 +511,9 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         posture = k > 0 and opts.posture_weight > 0
         node = dict(max_iter=opts.max_iter, prev=prev, **tol)
         if fast is not None and k == stopped:
-            # the compiled loop's direct iteration missed this node, from the guess below (the same C code
-            # as solver.converge, to round-off): the search goes on from what it reached
+            # the compiled loop's direct iteration missed this node, from the guess the branch below would
+            # make (the extrapolation in the task space, clipped; C's, equal to round-off) and in the code
+            # solver.converge runs: the search goes on from what it reached
             q1, ok, it = out[k].copy(), False, int(state.iters[k])
             ep, ed = (float(e) for e in state.errors[k])
             plain = guess is None  # the iteration from q itself
