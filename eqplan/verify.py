@@ -20,7 +20,12 @@ from .problem import Targets
 def direction_angle(a, b) -> np.ndarray:
     """Angle in [rad] between unit vectors ``a`` and ``b`` (..., 3), accurate near 0 and pi."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    # |a x b| and a . b written out: np.cross's and the reductions' set-up cost more than the arithmetic on
+    # a plan's few nodes (the same operations in the same order: equal to the bit)
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
 
 
 @dataclass(frozen=True)

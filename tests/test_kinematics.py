@@ -120,3 +120,25 @@ def test_shape_errors():
         Arm(0, 2, (), 0.2)
     with pytest.raises(ValueError, match="link_lengths"):
         Arm(2, 2, (0.1, -0.1), 0.2)
+
+
+def test_direction_angle_is_the_rotation_angle_down_to_round_off():
+    """The verifier's direction error: unit vectors rotated by known angles about a perpendicular axis,
+    from 1e-12 rad to pi - 1e-9 rad, give those angles back to 4e-16 rad (2 ulp of 1: the rotated vectors
+    are themselves built to about that; measured 1.1e-16), since atan2 of |a x b| and a . b has no
+    cancellation at either end (arccos of the dot product is 2e-8 rad off near 0 here); and the same bits
+    as numpy's cross product and sums."""
+    from eqplan.verify import direction_angle
+
+    rng = np.random.default_rng(16)
+    a = rng.normal(size=(400, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    axis = np.cross(a, rng.normal(size=(400, 3)))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    angle = np.concatenate([np.geomspace(1e-12, 1.0, 200), np.pi - np.geomspace(1e-9, 1.0, 200)])
+    # Rodrigues with the axis perpendicular to a: b = a cos t + (k x a) sin t
+    b = a * np.cos(angle)[:, None] + np.cross(axis, a) * np.sin(angle)[:, None]
+    got = direction_angle(a, b)
+    assert np.abs(got - angle).max() <= 4e-16
+    reference = np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+    np.testing.assert_array_equal(got, reference)
