@@ -67,6 +67,12 @@ def planner_options(planner: str, **options):
     option, or a value of the wrong type or out of range.
     """
     spec = _spec(planner)
+    if not options and spec.options.__dataclass_params__.frozen:
+        # the defaults, checked once (a frozen value, shared: 14 us a solve of checking the same fields)
+        opts = _DEFAULTS.get(planner)
+        if type(opts) is not spec.options:
+            opts = _DEFAULTS[planner] = spec.options()
+        return opts
     fields = {f.name for f in dataclasses.fields(spec.options)}
     unknown = sorted(set(options) - fields)
     if unknown:
@@ -74,6 +80,10 @@ def planner_options(planner: str, **options):
         message = f"unknown option {unknown[0]!r} for planner {planner!r}; valid: {valid}"
         raise OptionsError(unknown[0], options[unknown[0]], valid, message)
     return spec.options(**options)
+
+
+#: Each planner's default options (see :func:`planner_options`).
+_DEFAULTS: dict[str, object] = {}
 
 
 def _spec(planner: str) -> PlannerSpec:
