@@ -205,18 +205,20 @@ class _Path:
         :func:`_stacked`, and their right-hand sides)."""
         solver, f, kk = self.solver, self.first, self.nodes
         hard, hard_h, soft, soft_h = [], [], [], []
+        hard_rows = soft_rows = 0  # the rows so far of each
         for i, (config, weights) in enumerate(zip(configs, weights_of, strict=True)):
             gc, hc = solver.clear.rows(config, damper=1.0)
             if i < kk - f:
                 gl, hl = solver.linear_rows(config)  # the clearance part from the same linearisation
                 if gl is not None:
-                    hard.append((sum(map(len, hard_h)), i, gl))
+                    hard.append((hard_rows, i, gl))
                     hard_h.append(hl)
+                    hard_rows += len(hl)
             if gc is None:
                 continue
-            r0 = sum(map(len, soft_h))
-            soft.extend((r0, j - f, w * gc) for j, w in weights if j >= f)
+            soft.extend((soft_rows, j - f, w * gc) for j, w in weights if j >= f)
             soft_h.append(hc - CUSHION)
+            soft_rows += len(hc)
         return hard, hard_h, soft, soft_h
 
     def step(self, q: np.ndarray, step: float, lb, ub):
@@ -265,15 +267,18 @@ def _operators(nodes: int, dof: int, from_start: bool, rates: tuple[float, float
     node's offset from the start too (the caller subtracts the start)."""
     w1, w2 = rates
     d1 = sp.eye(nodes - 1, nodes, k=1) - sp.eye(nodes - 1, nodes)
-    d2 = sp.lil_matrix((nodes, nodes))
-    for k in range(1, nodes - 1):
-        d2[k, k - 1], d2[k, k], d2[k, k + 1] = 1.0, -2.0, 1.0
-    # at rest at both ends: the Hermite curve out of rest at node 0 towards a node 1 passed at the
-    # chord's rate accelerates at 4 (q_1 - q_0) / T^2 (and so into the last node)
+    # the second differences of the interior nodes; at rest at both ends: the Hermite curve out of rest at
+    # node 0 towards a node 1 passed at the chord's rate accelerates at 4 (q_1 - q_0) / T^2 (and so into
+    # the last node); entries row by row, in increasing columns
+    inner = np.arange(1, nodes - 1)
+    rows, cols = np.repeat(inner, 3), (inner[:, None] + np.arange(-1, 2)).ravel()
+    vals = np.tile([1.0, -2.0, 1.0], len(inner))
     if nodes > 1:
-        d2[0, 0], d2[0, 1] = -REST, REST
-        d2[nodes - 1, nodes - 2], d2[nodes - 1, nodes - 1] = REST, -REST
-    parts = [w1 * d1, w2 * d2.tocsr()]
+        rows = np.concatenate([[0, 0], rows, [nodes - 1, nodes - 1]])
+        cols = np.concatenate([[0, 1], cols, [nodes - 2, nodes - 1]])
+        vals = np.concatenate([[-REST, REST], vals, [REST, -REST]])
+    d2 = sp.csr_matrix((vals, (rows, cols)), shape=(nodes, nodes))
+    parts = [w1 * d1, w2 * d2]
     if from_start:
         parts.insert(0, START * w1 * sp.eye(1, nodes))
     return sp.kron(sp.vstack(parts), sp.eye(dof), format="csr")
@@ -284,13 +289,14 @@ def _stacked(parts: list, height: int, n: int, width: int):
     (blocks on the same rows add up)."""
     if not parts:
         return sp.csr_matrix((height, width))
-    ii, jj, vv = [], [], []
-    for r0, k, block in parts:
-        r, c = np.indices(block.shape)
-        ii.append((r0 + r).ravel())
-        jj.append((k * n + c).ravel())
-        vv.append(block.ravel())
-    return sp.csr_matrix((np.concatenate(vv), (np.concatenate(ii), np.concatenate(jj))), shape=(height, width))
+    # every block's entries row by row, their rows and columns from one index over all of them
+    sizes = np.array([block.size for _, _, block in parts])
+    first = np.repeat(np.cumsum(sizes) - sizes, sizes)  # each entry's block's first entry
+    e = np.arange(int(sizes.sum())) - first  # each entry's index in its block
+    r0 = np.repeat([r0 for r0, _, _ in parts], sizes)
+    k0 = np.repeat([k * n for _, k, _ in parts], sizes)
+    values = np.concatenate([block.ravel() for _, _, block in parts])
+    return sp.csr_matrix((values, (r0 + e // n, k0 + e % n)), shape=(height, width))
 
 
 def _moved(solver, q, dq, first: int, targets, bounds, tol):
