@@ -92,3 +92,30 @@ def test_smoothing_a_jerky_path_keeps_every_promise(clutter_nodes, seed, removed
         s = solver.model(out[k], tg.positions[k], tg.directions[k])
         assert s.pos_err <= 1e-12 and np.degrees(s.dir_err) <= 1e-10
         assert solver.clear.nearest(out[k]).clearance >= problem.scene.margin
+
+
+def test_the_stacked_blocks_are_the_dense_sum_of_the_blocks():
+    """The smoothing QP's sparse rows: blocks ``(first row, node, (r, n) block)`` placed at columns
+    ``node * n`` and added where they share rows, against the same sum in a dense array: equal where an
+    entry has one block, and to 1e-13 where blocks share it (scipy adds duplicates in its own order:
+    at most 40 normal terms, a few ulp of their sum; measured 1.8e-15)."""
+    from eqplan.planners.smoothing import _stacked
+
+    rng = np.random.default_rng(21)
+    for _ in range(30):
+        n, nodes = int(rng.integers(2, 13)), int(rng.integers(1, 20))
+        parts, height = [], 0
+        for _ in range(int(rng.integers(1, 40))):
+            r, k = int(rng.integers(1, 6)), int(rng.integers(0, nodes))
+            r0 = int(rng.integers(0, height + 1))  # at the end or over rows already used
+            parts.append((r0, k, rng.normal(size=(r, n))))
+            height = max(height, r0 + r)
+        dense = np.zeros((height, nodes * n))
+        for r0, k, block in parts:
+            dense[r0 : r0 + len(block), k * n : (k + 1) * n] += block
+        np.testing.assert_allclose(_stacked(parts, height, n, nodes * n).toarray(), dense, rtol=0, atol=1e-13)
+        alone = np.zeros_like(dense)
+        for r0, k, block in parts:
+            alone[r0 : r0 + len(block), k * n : (k + 1) * n] += 1
+        single = alone == 1  # entries of one block: that block's value exactly
+        np.testing.assert_array_equal(_stacked(parts, height, n, nodes * n).toarray()[single], dense[single])
