@@ -385,3 +385,57 @@ def test_a_jump_between_nodes_is_planned_away_backwards():
     for j in range(20):
         e = solver.model(out[j], tg.positions[j], tg.directions[j])
         assert e.pos_err <= opts.pos_tol and e.dir_err <= solver.dir_tol
+
+
+def test_nlp_keeps_the_seeds_node_where_ipopts_answer_stays_below_the_margin(monkeypatch):
+    """IPOPT's answer on target but with a link inside an obstacle (here forced: every solve answers
+    ``q_bad``, a configuration on the target whose joint centre 17 is the centre of a 3 cm sphere), on
+    every guess and every round of more pairs: the plan takes the qp seed's node there, which keeps the
+    margin, and is ``ok``, verified on the chain (before, it was ``unreachable``)."""
+    import casadi as ca
+
+    import eqplan.planners.nlp as nlp
+
+    arm = eqplan.load_problem().arm
+    q_bad = np.random.default_rng(4).uniform(-arm.joint_limit, arm.joint_limit, arm.dof)
+    frame = arm.fk_chain(q_bad.reshape(1, -1, 2))[0]
+    centre = joint_centres(arm, q_bad.reshape(-1, 2))[17]
+    task = {"kind": "waypoints", "points": [frame[:3, 3].tolist()], "directions": [frame[:3, 2].tolist()]}
+    sphere = {"kind": "sphere", "center": centre.tolist(), "radius": 0.03}
+    data = {
+        "arm": {"segments": 5, "joints_per_segment": 6, "link_length": 0.1, "joint_limit_deg": 15.0}
+        | {"link_radius": 0.015},
+        "task": {**task, "node_time": 0.1},
+        "scene": {"margin": 0.01, "self_collision": False, "obstacles": [sphere]},
+    }
+    problem = eqplan.problem.problem_from_dict(data)
+    assert clearance(problem.scene, joint_centres(arm, q_bad.reshape(-1, 2))).clearance < 0  # q_bad collides
+
+    class Answers:  # the solver of the real program, its answer replaced by q_bad
+        def __init__(self, solver):
+            self.solver = solver
+
+        def __call__(self, **kw):
+            sol = self.solver(**kw)
+            x = np.array(sol["x"]).ravel()
+            x[: arm.dof] = q_bad
+            return {**sol, "x": ca.DM(x)}
+
+        def stats(self):
+            return self.solver.stats()
+
+    def answering(build):
+        def built(*a, **k):
+            solver, bounds, form = build(*a, **k)
+            return Answers(solver), bounds, form
+
+        return built
+
+    monkeypatch.setattr(nlp, "_make", answering(nlp._make))
+    monkeypatch.setattr(nlp, "_build", answering(nlp._build))
+    traj = eqplan.solve(problem, "nlp")
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert traj.plan.info["seed_nodes"] == [0]
+    assert [a["init"] for a in traj.plan.info["attempts"]] == ["qp", "qp-posture", "start"]  # each tried first
+    assert np.abs(traj.active[0].reshape(-1) - q_bad).max() > 1e-3
+    assert traj.summary["min_clearance_nodes_m"] >= problem.scene.margin

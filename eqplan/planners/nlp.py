@@ -372,6 +372,8 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
             full[keep] = plan.active
             plan.active = full
             plan.unreachable_nodes = [keep[k] for k in plan.unreachable_nodes]
+            if "seed_nodes" in plan.info:
+                plan.info["seed_nodes"] = [keep[k] for k in plan.info["seed_nodes"]]
     info.update(plan.info)
     plan.info = info
     if out_of_reach:
@@ -502,7 +504,7 @@ def _plan_nodes(
         "program_build_s": spent,
     }
     model = tip_model(arm)
-    total_iters, last = 0, None
+    total_iters, last, fallback = 0, None, None
     for guess in seeds:
         x0 = guesses.get(guess)
         if x0 is None:
@@ -562,9 +564,21 @@ def _plan_nodes(
             attempt["unholdable_nodes"] = unheld
             bad = np.union1d(bad, unheld).astype(int)
         info["attempts"].append(attempt)
-        last = (guess, x, bool(stats.get("success")), bad, status_text, iters, float(sol["f"]))
+        last = (guess, x, bool(stats.get("success")), bad, status_text, iters, float(sol["f"]), [])
         if last[2] and len(bad) == 0:
             break
+        if fallback is None and last[2] and below and guess != "start" and limit is None and opts.max_rate is None:
+            # IPOPT's answer is on target but leaves nodes below the margin (a step carried a link past an
+            # obstacle whose pair had no row): where its qp seed keeps the margin at each of them, that
+            # answer with the seed's nodes there, should no other guess give a clean one (the nodes are
+            # independent without a rate or tension coupling; the path stage after it smooths and
+            # certifies them as they are, and the verification measures them)
+            seed_errs = [model(x0[k], tg.positions[k], tg.directions[k]) for k in below]
+            kept = all(e.pos_err <= opts.pos_tol and e.dir_err <= math.radians(opts.dir_tol_deg) for e in seed_errs)
+            if set(bad.tolist()) <= set(below) and kept and all(body.free(x0[k]) for k in below):
+                mixed = x.copy()
+                mixed[below] = x0[below]
+                fallback = (guess, mixed, True, np.zeros(0, dtype=int), status_text, iters, float(sol["f"]), below)
         if unheld_seed and status_text == "Infeasible_Problem_Detected":
             break
     if last is None:
@@ -572,10 +586,16 @@ def _plan_nodes(
         return Plan(
             np.tile(problem.start, (nodes, 1, 1)), Status.FAILED, f"IPOPT failed on every guess ({why})", info=info
         )
-    guess, x, success, bad, status_text, iters, objective = last
+    if not (last[2] and len(last[3]) == 0) and fallback is not None:
+        last = fallback
+    guess, x, success, bad, status_text, iters, objective, seed_nodes = last
     info.update({"ipopt_status": status_text, "ipopt_iterations": total_iters, "objective": objective})
+    if seed_nodes:
+        info["seed_nodes"] = seed_nodes
     if success and len(bad) == 0:
         status, msg = Status.OK, f"IPOPT: {status_text} in {iters} iterations from the {guess!r} guess"
+        if seed_nodes:
+            msg += f"; {len(seed_nodes)} node(s) at the seed's, IPOPT's below the margin (info: seed_nodes)"
     elif success:
         status, msg = Status.UNREACHABLE, f"IPOPT: {status_text}, but {len(bad)} node(s) off target"
     elif status_text in ("Infeasible_Problem_Detected", "Restoration_Failed", "Local_Infeasibility"):
