@@ -549,10 +549,7 @@ def _plan_nodes(
             continue
         if least_squares:
             x = _polish(problem, opts, x, bounds)
-        errs = np.array(
-            [(e.pos_err, e.dir_err) for e in (model(x[k], tg.positions[k], tg.directions[k]) for k in range(nodes))]
-        )
-        bad = np.flatnonzero((errs[:, 0] > opts.pos_tol) | (errs[:, 1] > math.radians(opts.dir_tol_deg)))
+        bad = np.array(_off_target(model, x, tg, opts, range(nodes)), dtype=int)
         status_text, iters = stats.get("return_status", "unknown"), int(stats.get("iter_count", 0))
         total_iters += iters
         attempt = {"init": guess, "ipopt_status": status_text, "iterations": iters}
@@ -573,9 +570,8 @@ def _plan_nodes(
             # answer with the seed's nodes there, should no other guess give a clean one (the nodes are
             # independent without a rate or tension coupling; the path stage after it smooths and
             # certifies them as they are, and the verification measures them)
-            seed_errs = [model(x0[k], tg.positions[k], tg.directions[k]) for k in below]
-            kept = all(e.pos_err <= opts.pos_tol and e.dir_err <= math.radians(opts.dir_tol_deg) for e in seed_errs)
-            if set(bad.tolist()) <= set(below) and kept and all(body.free(x0[k]) for k in below):
+            kept = not _off_target(model, x0, tg, opts, below) and all(body.free(x0[k]) for k in below)
+            if set(bad.tolist()) <= set(below) and kept:
                 mixed = x.copy()
                 mixed[below] = x0[below]
                 fallback = (guess, mixed, True, np.zeros(0, dtype=int), status_text, iters, float(sol["f"]), below)
@@ -611,6 +607,18 @@ def _plan_nodes(
         unreachable_nodes=bad.tolist() if status is not Status.OK else [],
         info=info,
     )
+
+
+def _off_target(model, x: np.ndarray, targets, opts: NLPOptions, nodes) -> list[int]:
+    """The nodes among ``nodes`` whose configuration in ``x`` (nodes, 2N) misses its target by more than
+    the tolerances (``model``: the arm's tip model)."""
+    dir_tol = math.radians(opts.dir_tol_deg)
+    out = []
+    for k in nodes:
+        e = model(x[k], targets.positions[k], targets.directions[k])
+        if e.pos_err > opts.pos_tol or e.dir_err > dir_tol:
+            out.append(int(k))
+    return out
 
 
 def _tension_limit(problem: Problem, opts: NLPOptions) -> TensionLimit | None:
