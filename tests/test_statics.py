@@ -241,7 +241,8 @@ def test_an_arm_no_cable_can_hold(planner, tmp_path, capsys):
         "[arm]\nsegments = 3\njoints_per_segment = 3\nlink_length = 0.1\njoint_limit_deg = 15.0\n"
         "link_mass = 0.05\npayload_mass = 0.1\n"
         f'[task]\nkind = "waypoints"\npoints = [[{point}]]\ndirection = [{direction}]\nnode_time = 1.0\n'
-        "[cables]\nper_segment = 3\nradius = 0.012\ndisk_offset = 0.008\nmax_tension = 0.01\n"
+        # the cables of _problem (one compiled statics model for the file), with a cap no cable can keep
+        '[cables]\nper_segment = 3\nradius = 0.012\ndisk_offset = 0.008\nrouting = "segment"\nmax_tension = 0.01\n'
     )
     code = main(["solve", str(path), "--planner", planner, "--out", str(tmp_path / "out")])
     out = capsys.readouterr()

@@ -9,7 +9,9 @@ the same time.  It stops at the first node it cannot finish, and the Python loop
 (refused nodes; a node the direct iteration misses, whose whole search, the homotopy and the restarts,
 is one more C call: :meth:`CompiledLoop.search`); then it takes over again.
 
-The library is compiled once per arm (and kept in the disk cache).  Without a compiler, with
+The loop's library does not depend on the arm: it is compiled once (and kept in the disk cache), and it
+calls the tip task through the address of the arm's compiled model, the library that
+:class:`.base.TipModel` loads (compiled once per arm anyway).  Without a compiler, with
 ``EQPLAN_NO_JIT`` set, or when the build fails (logged), :func:`loop_of` returns None and the Python
 loop does every node: the same algorithm, with answers equal to round-off (the tests compare both).
 """
@@ -17,6 +19,7 @@ loop does every node: the same algorithm, with answers equal to round-off (the t
 from __future__ import annotations
 
 import ctypes
+import functools
 import logging
 from pathlib import Path
 
@@ -24,13 +27,14 @@ import casadi as ca
 import numpy as np
 
 from ..kinematics.arm import Arm, shared_compiled
-from ..kinematics.evaluate import checked_address, compile_library, generate_source, work_folder
+from ..kinematics.evaluate import checked_address, compile_library, compiled_library, work_folder
 from .base import tip_model
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("nodeloop.c")
-#: Compiler flags of the loop (its model included): the hot path of the free arc.
+#: Compiler flags of the loop (the model is the arm's single-configuration library,
+#: :data:`eqplan.kinematics.evaluate.SINGLE_FLAGS`): the hot path of the free arc.
 FLAGS = ["-O2"]
 # Arrays go to C as addresses (``ctypes.c_void_p``), each checked by :func:`_ptr`: numpy's ``ndpointer``
 # argument types cost about 30 us per array per call (its ``data_as``), more than a node's C work.
@@ -52,6 +56,8 @@ def _casadi_folder() -> Path:
 # scene (ints, doubles), margin, within, damper, rows at most, the clearances' count
 _SCENE = [ctypes.c_void_p] * 4 + [ctypes.c_double] * 3 + [ctypes.c_int, _P_INT]
 _NO_SCENE = (None, None, None, None, 0.0, 0.0, 0.0, 0, None)
+#: The tip task's generated functions that the loop calls (CasADi's names for the Function ``tip_task``).
+_MODEL = ("tip_task", "tip_task_work")
 
 
 class SceneRows:
@@ -78,34 +84,41 @@ class SceneRows:
         self.clear.body.checks += checks
 
 
+@functools.cache
+def _library() -> ctypes.CDLL:
+    """The loop's library (one per process; raises as :func:`~eqplan.kinematics.evaluate.compile_library`)."""
+    casadi = _casadi_folder()
+    flags = [*FLAGS, f"-I{casadi / 'include'}"]
+    link = [f"-L{casadi}", "-ldaqp", f"-Wl,-rpath,{casadi}", "-lm"]
+    return compile_library("nodeloop", [str(SOURCE)], flags, link, ctypes.CDLL, work_folder())
+
+
 class CompiledLoop:
     """The compiled node loop of one arm (thread-safe: the C code keeps no state between calls)."""
 
     def __init__(self, arm: Arm):
         self.dof = arm.dof
-        work = work_folder()
-        model = generate_source(tip_model(arm).function, work)
-        casadi = _casadi_folder()
-        flags = [*FLAGS, f"-I{casadi / 'include'}"]
-        # -Bsymbolic: the library's own tip_task, whatever other arms' loops a process has loaded
-        link = [f"-L{casadi}", "-ldaqp", f"-Wl,-rpath,{casadi}", "-Wl,-Bsymbolic", "-lm"]
-        self._lib = compile_library("nodeloop", [str(SOURCE), model], flags, link, ctypes.CDLL, work)
-        f = self._lib.eq_plan_nodes
+        self._lib = lib = _library()
+        self._model = model = compiled_library(tip_model(arm).function)  # kept: C calls into it
+        # every entry point begins with the model's two functions and the arm's 2N
+        self._task = tuple(ctypes.cast(getattr(model, name), ctypes.c_void_p).value for name in _MODEL)
+        v = ctypes.c_void_p
+        f = lib.eq_plan_nodes
         f.restype = ctypes.c_int
         i, d = ctypes.c_int, ctypes.c_double
-        f.argtypes = [i, i, i, _P_DOUBLE, _P_DOUBLE, _P_CHAR, _P_DOUBLE, _P_DOUBLE]
+        f.argtypes = [v, v, i, i, i, _P_DOUBLE, _P_DOUBLE, _P_CHAR, _P_DOUBLE, _P_DOUBLE]
         f.argtypes += [d, d, i, d, d, d, d, i, _P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT]
         f.argtypes += [_P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT]
         self._run = f
-        g = self._lib.eq_converge
+        g = lib.eq_converge
         g.restype = ctypes.c_int
-        g.argtypes = [i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d, _P_INT, _P_DOUBLE]
-        g.argtypes += [_P_INT, *_SCENE]
+        g.argtypes = [v, v, i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d]
+        g.argtypes += [_P_INT, _P_DOUBLE, _P_INT, *_SCENE]
         self._converge = g
-        h = self._lib.eq_search
+        h = lib.eq_search
         h.restype = ctypes.c_int
-        h.argtypes = [i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d, i, i, _P_DOUBLE]
-        h.argtypes += [d, i, _P_DOUBLE, d, d, _P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT, _P_INT, *_SCENE, i]
+        h.argtypes = [v, v, i, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, _P_DOUBLE, d, d, i, d, d, d, d]
+        h.argtypes += [i, i, _P_DOUBLE, d, i, _P_DOUBLE, d, d, _P_DOUBLE, _P_INT, _P_DOUBLE, _P_INT, _P_INT, *_SCENE, i]
         self._search = h
 
     def converge(
@@ -132,8 +145,8 @@ class CompiledLoop:
         target, bounds, tolerances and damping), and the arrays they point into (kept alive by the caller
         during the call)."""
         arrays = [np.ascontiguousarray(v, dtype=float) for v in (q, p_t, a_t, lb, ub)]
-        head = [self.dof, *(_ptr(a, "d") for a in arrays), pos_tol, dir_tol, max_iter, opts.damping, opts.max_step]
-        return head + [limits["max_damping"], limits["slow_damping"]], arrays
+        head = [*self._task, self.dof, *(_ptr(a, "d") for a in arrays), pos_tol, dir_tol, max_iter]
+        return head + [opts.damping, opts.max_step, limits["max_damping"], limits["slow_damping"]], arrays
 
     def search(
         self,
@@ -210,6 +223,7 @@ class CompiledLoop:
         lb, ub = np.ascontiguousarray(lb, dtype=float), np.ascontiguousarray(ub, dtype=float)
         a = s.address
         k = self._run(
+            *self._task,
             self.dof,
             s.nodes,
             k0,

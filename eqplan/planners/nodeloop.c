@@ -8,7 +8,8 @@
  * clearance comes from eq_clearance (eqplan/constraints/clearance.c) through its address.
  *
  * It is the same algorithm as the Python code, step for step: the same model (the tip task's
- * CasADi-generated C, compiled into the same library as this file), the same box QP (DAQP, the library
+ * CasADi-generated C, the very library eqplan.planners.base.TipModel calls, passed in through its
+ * address: this file does not depend on the arm and is compiled once), the same box QP (DAQP, the library
  * shipped with CasADi), the same damping rules and tolerances, the same predictor.  The loop stops at
  * the first node it cannot finish (a node the direct iteration does not reach, or one the caller
  * refuses), and the caller goes on from there in Python; the search of such a node (NodeSolver.search:
@@ -26,9 +27,10 @@
 #define casadi_int long long int
 #endif
 
-/* the tip task (eqplan.planners.base.TipModel): q, p_t, a_t -> [p, a, r, J, J'J, J'r, errors] */
-extern int tip_task(const double **arg, double **res, casadi_int *iw, double *w, int mem);
-extern int tip_task_work(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+/* the tip task (eqplan.planners.base.TipModel), CasADi's generated tip_task and tip_task_work of the
+ * arm's library: q, p_t, a_t -> [p, a, r, J, J'J, J'r, errors] */
+typedef int (*TaskFn)(const double **arg, double **res, casadi_int *iw, double *w, int mem);
+typedef int (*TaskWorkFn)(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
 
 /* what one evaluation of the model leaves (views into its output vector) */
 typedef struct {
@@ -38,6 +40,7 @@ typedef struct {
 } State;
 
 typedef struct {
+    TaskFn task;
     int n;
     const double *p_t, *a_t;
     casadi_int *iw;
@@ -54,7 +57,7 @@ static void evaluate(Model *m, const double *q, State *s) {
     arg[1] = m->p_t;
     arg[2] = m->a_t;
     res[0] = s->v;
-    tip_task(arg, res, m->iw, m->w, 0);
+    m->task(arg, res, m->iw, m->w, 0);
     int n = m->n;
     s->jtj = s->v + 12 + 6 * n;
     s->jtr = s->jtj + n * n;
@@ -431,16 +434,16 @@ typedef struct {
     double *scratch, *guess;
 } Work;
 
-static int allocate(int n, Work *wk) {
+static int allocate(void *task, void *task_work, int n, Work *wk) {
     casadi_int sz_arg, sz_res, sz_iw, sz_w;
-    tip_task_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    ((TaskWorkFn)task_work)(&sz_arg, &sz_res, &sz_iw, &sz_w);
     int size = 12 + 6 * n + n * n + n + 3;
     /* the model's w, two states, then dlb, dub, dq, q_new, f, h (n x n), sense (n ints), the guess */
     size_t doubles = (size_t)sz_w + 2 * (size_t)size + 5 * (size_t)n + (size_t)n * n + (size_t)n + 2 * (size_t)n;
     double *mem = malloc(doubles * sizeof(double) + (size_t)(sz_iw + 1) * sizeof(casadi_int));
     if (!mem) return 0;
     wk->mem = mem;
-    wk->m = (Model){n, NULL, NULL, (casadi_int *)(mem + doubles), mem, size, 0, (int)sz_arg, (int)sz_res};
+    wk->m = (Model){(TaskFn)task, n, NULL, NULL, (casadi_int *)(mem + doubles), mem, size, 0, (int)sz_arg, (int)sz_res};
     wk->s = (State){mem + sz_w};
     wk->s_new = (State){mem + sz_w + size};
     wk->scratch = mem + sz_w + 2 * size;
@@ -499,18 +502,21 @@ static void in_task_space(int n, const double *jac, const double *q, double *gue
     }
 }
 
-/* Plan nodes k0 .. nodes-1 from q (the last node reached, updated), stopping at the first one that is
+/* Every entry point begins with the arm's tip_task and tip_task_work (their addresses) and its 2N.
+ *
+ * Plan nodes k0 .. nodes-1 from q (the last node reached, updated), stopping at the first one that is
  * refused or that the direct iteration cannot reach.  The history (node index and angles of the last
  * degree + 1 nodes reached, oldest first) is read and updated.  Fills out (nodes x n), iters and
  * errors (nodes x 2) for the nodes planned and for the node the direct iteration missed (what it
  * reached), and adds the box QPs solved to *solves.  Returns the index of the node to go on with (nodes
  * when every node is done), or -1 when memory runs out. */
-int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const double *directions, const char *refused,
-                  const double *lb, const double *ub, double pos_tol, double dir_tol, int max_iter, double damping,
-                  double max_step, double max_damping, double slow_damping, int degree, double *q, int *hist_k,
-                  double *hist_q, int *hist_len, double *out, int *iters, double *errors, int *solves) {
+int eq_plan_nodes(void *task, void *task_work, int n, int nodes, int k0, const double *positions,
+                  const double *directions, const char *refused, const double *lb, const double *ub, double pos_tol,
+                  double dir_tol, int max_iter, double damping, double max_step, double max_damping,
+                  double slow_damping, int degree, double *q, int *hist_k, double *hist_q, int *hist_len, double *out,
+                  int *iters, double *errors, int *solves) {
     Work wk;
-    if (!allocate(n, &wk)) return -1;
+    if (!allocate(task, task_work, n, &wk)) return -1;
     Model m = wk.m;
     State s = wk.s, s_new = wk.s_new;
     double *scratch = wk.scratch, *guess = wk.guess;
@@ -559,13 +565,13 @@ int eq_plan_nodes(int n, int nodes, int k0, const double *positions, const doubl
  * converge of a plan in a scene (clearance_fn and the scene's arguments; NULL: no scene).
  * Returns 1 when converged, 0 when not, -1 when memory runs out; iters, errors (pos_err, dir_err), the
  * box QPs solved (added to *solves) and the clearances computed (added to *checks) as in Python. */
-int eq_converge(int n, double *q, const double *p_t, const double *a_t, const double *lb, const double *ub,
-                double pos_tol, double dir_tol, int max_iter, double damping, double max_step, double max_damping,
-                double slow_damping, int *iters, double *errors, int *solves, void *clearance_fn,
+int eq_converge(void *task, void *task_work, int n, double *q, const double *p_t, const double *a_t, const double *lb,
+                const double *ub, double pos_tol, double dir_tol, int max_iter, double damping, double max_step,
+                double max_damping, double slow_damping, int *iters, double *errors, int *solves, void *clearance_fn,
                 void *const *functions, const int *si, const double *sd, double margin, double within,
                 double damper, int most, int *checks) {
     Work wk;
-    if (!allocate(n, &wk)) return -1;
+    if (!allocate(task, task_work, n, &wk)) return -1;
     SceneArgs sa = {clearance_fn, functions, si, sd, margin, within, damper, most};
     Clear cl;
     if (clearance_fn && !clear_open(&cl, &sa, n)) {
@@ -674,14 +680,15 @@ static void search_keep(Search *sr, const double *q, double ep, double ed, doubl
  * goes to out; *total gets the steps spent, errors its (pos_err, dir_err), *drawn the configurations
  * taken from draws (those Python's loop would have drawn), the box QPs are added to *solves and the
  * clearances computed to *checks.  Returns 1 when reached, 0 when not, -1 when memory runs out. */
-int eq_search(int n, const double *q, const double *p_t, const double *a_t, const double *lb, const double *ub,
-              double pos_tol, double dir_tol, int max_iter, double damping, double max_step, double max_damping,
-              double slow_damping, int budget, int restarts, const double *draws, double length, int direct,
-              const double *q_direct, double direct_ep, double direct_ed, double *out, int *total, double *errors,
-              int *solves, int *drawn, void *clearance_fn, void *const *functions, const int *si, const double *sd,
-              double margin, double within, double damper, int most, int *checks, int restart_draws) {
+int eq_search(void *task, void *task_work, int n, const double *q, const double *p_t, const double *a_t,
+              const double *lb, const double *ub, double pos_tol, double dir_tol, int max_iter, double damping,
+              double max_step, double max_damping, double slow_damping, int budget, int restarts,
+              const double *draws, double length, int direct, const double *q_direct, double direct_ep,
+              double direct_ed, double *out, int *total, double *errors, int *solves, int *drawn, void *clearance_fn,
+              void *const *functions, const int *si, const double *sd, double margin, double within, double damper,
+              int most, int *checks, int restart_draws) {
     Work wk;
-    if (!allocate(n, &wk)) return -1;
+    if (!allocate(task, task_work, n, &wk)) return -1;
     double *mem = malloc((size_t)4 * n * sizeof(double));
     SceneArgs sa = {clearance_fn, functions, si, sd, margin, within, damper, most};
     Clear cl;
