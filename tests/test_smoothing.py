@@ -69,23 +69,23 @@ def _shaken(solver, problem, nodes, seed: int) -> np.ndarray:
     return shaken
 
 
-@pytest.mark.parametrize(("seed", "removed"), [(3, True), (4, True), (5, False)])
-def test_smoothing_a_jerky_path_keeps_every_promise(clutter_nodes, seed, removed):
+@pytest.mark.parametrize(("seed", "rounds"), [(3, 1), (4, 1), (5, 2)])
+def test_smoothing_a_jerky_path_keeps_every_promise(clutter_nodes, seed, rounds):
     """qp's clutter-arc nodes, shaken within the task's null space (:func:`_shaken`), need the task slowed
-    more than 1.2x; smoothed, the merit falls, every moved node is on its target to the planner's tolerance
-    (1e-12 m, 1e-10 deg: the tolerance the planner promises), inside the box, at least the margin
-    (exactly, with the planner's own check), and the first node is where it was.  The smoothing is local
-    (sequential QPs from the nodes given): from seeds 3 and 4 it removes the slowdown; from seed 5 it
-    stalls at 7.3x (measured), which must still keep every promise."""
+    more than 1.2x; smoothed, the timing needs no slowing, the merit falls, every moved node is on its
+    target to the planner's tolerance (1e-12 m, 1e-10 deg: the tolerance the planner promises), inside the
+    box, at least the margin (exactly, with the planner's own check), and the first node is where it was.
+    From seeds 3 and 4 the squares alone remove the slowdown; from seed 5 they stall at 7.3x (measured),
+    and the second round, the exact extreme rates bounded, removes it."""
     problem, opts, solver, nodes = clutter_nodes
     shaken = _shaken(solver, problem, nodes, seed)
     lb, ub, tg = solver.limits.lb, solver.limits.ub, problem.targets
     assert time_task(shaken, problem.node_time, problem.motion).slowdown > 1.2
     out, info = smooth_path(problem, solver, shaken, opts)
     assert info["merit_after"] < info["merit_before"]
-    if removed:
-        assert info["slowdown_after"] <= 1.0
-        assert time_task(out, problem.node_time, problem.motion).slowdown <= 1.0
+    assert ("rate_iterations" in info) == (rounds == 2)
+    assert info["slowdown_after"] <= 1.0
+    assert time_task(out, problem.node_time, problem.motion).slowdown <= 1.0
     np.testing.assert_array_equal(out[0], shaken[0])
     assert np.all(out >= lb) and np.all(out <= ub)
     for k in range(len(out)):

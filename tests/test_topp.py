@@ -136,6 +136,41 @@ def test_the_hermite_curve_as_a_piecewise_polynomial():
         np.testing.assert_allclose(poly(s, order), ref, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
+@pytest.mark.parametrize("nodes", [2, 3, 4, 13])
+def test_the_hermite_rates_are_the_curves_extremes_and_their_gradient_its_differences(nodes):
+    """hermite_rates on random walks (turning points included, where a slope is 0): the values' largest
+    magnitudes are derivative_bounds (two evaluations of the same cubics: 1e-12 of the scale); the
+    gradient matches central differences of the values at 1e-7 (truncation ~1e-14 times the third
+    derivatives, round-off ~1e-16 |v| / 1e-7 ~ 1e-7 for values up to ~100: 1e-6 of the largest entry;
+    measured 4e-10), the vertices' positions moving with ``y`` (stationary: their motion changes the
+    rates to second order only)."""
+    from eqplan.motion.path import hermite_rates
+
+    rng = np.random.default_rng(nodes)
+    h = 0.3
+    for _ in range(5):
+        y = np.cumsum(rng.normal(size=(nodes, 3)), axis=0) * 0.1
+        values, gradient, order = hermite_rates(y, h)
+        curve = HermiteCurve(np.arange(nodes) * h, y)
+        vel, acc = curve.derivative_bounds()
+        scale = max(vel.max(), acc.max())
+        assert np.abs(values[order == 1]).max(initial=0.0) == pytest.approx(vel.max(), abs=1e-12 * scale)
+        assert np.abs(values[order == 2]).max() == pytest.approx(acc.max(), abs=1e-12 * scale)
+        assert set(order) <= {1, 2} and gradient.shape == (len(values), y.size)
+        numeric = np.zeros(gradient.shape)
+        for k in range(y.size):
+            moved = []
+            for e in (1e-7, -1e-7):
+                yk = y.reshape(-1).copy()
+                yk[k] += e
+                v, _, o = hermite_rates(yk.reshape(y.shape), h)
+                assert np.array_equal(o, order)  # the same extremes (no slope or vertex appears or goes)
+                moved.append(v)
+            numeric[:, k] = (moved[0] - moved[1]) / 2e-7
+        dense = gradient.toarray()
+        np.testing.assert_allclose(dense, numeric, rtol=0, atol=1e-6 * np.abs(dense).max())
+
+
 @pytest.mark.parametrize("knots", [2, 3, 4, 5, 10, 101])
 def test_the_compiled_spline_is_scipys(knots):
     """spline.c's not-a-knot spline against scipy's CubicSpline on random knots and values: values and

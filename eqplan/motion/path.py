@@ -53,6 +53,75 @@ def monotone_slopes(y: np.ndarray, h: np.ndarray, ends: str = "rest") -> np.ndar
     return d
 
 
+def hermite_rates(y: np.ndarray, h: float):
+    """The extreme rates of :class:`HermiteCurve` through ``y`` (M+1, d) at the knots ``0, h, .., M h``
+    (rest at both ends), and their gradients in ``y``: every value whose largest magnitude is
+    :meth:`HermiteCurve.derivative_bounds`.
+
+    Returns ``(values, gradient, order)``: ``values`` (R,), the first derivative at every interior
+    knot and at every piece's vertex of ``y'`` inside it, and the second derivative at both ends of
+    every piece; ``gradient``, (R, (M+1) d) sparse (CSR), their derivatives in ``y`` flattened row
+    by row, with the shape-preserving slopes (:func:`monotone_slopes`) differentiated where their
+    secants share a sign (elsewhere a slope is 0 and stays 0 nearby); ``order`` (R,), 1 or 2.  The
+    vertices' positions are held fixed (the rate there is stationary in them).  For the linearised
+    rate limits of the whole-path smoothing (:mod:`eqplan.planners.smoothing`).
+    """
+    import scipy.sparse as sp
+
+    y = np.asarray(y, dtype=float)
+    m, dim = len(y) - 1, y.shape[1]
+    if m < 1:
+        return np.zeros(0), sp.csr_matrix((0, y.size)), np.zeros(0, dtype=int)
+    slopes = monotone_slopes(y, np.full(m, h))
+    delta = np.diff(y, axis=0) / h
+    # each slope's derivatives in the secants before and after it (uniform knots: d = 2ab / (a + b))
+    da, db = np.zeros_like(y), np.zeros_like(y)
+    if m > 1:
+        a, b = delta[:-1], delta[1:]
+        same = a * b > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            da[1:-1] = np.where(same, 2 * b**2 / (a + b) ** 2, 0.0)
+            db[1:-1] = np.where(same, 2 * a**2 / (a + b) ** 2, 0.0)
+    # the values: (piece, joint, t, order)
+    piece, joint = np.meshgrid(np.arange(m), np.arange(dim), indexing="ij")
+    piece, joint = piece.ravel(), joint.ravel()
+    d0, d1 = slopes[:-1].ravel() * h, slopes[1:].ravel() * h
+    y0, y1 = y[:-1].ravel(), y[1:].ravel()
+    qa = 6 * y0 + 3 * d0 - 6 * y1 + 3 * d1
+    qb = -6 * y0 - 4 * d0 + 6 * y1 - 2 * d1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tv = np.where(qa != 0, -qb / (2 * qa), -1.0)
+    inside = (tv > 0) & (tv < 1)
+    knot = piece > 0
+    sel = [knot, inside, np.ones_like(knot), np.ones_like(knot)]
+    ts = [np.zeros(m * dim), tv, np.zeros(m * dim), np.ones(m * dim)]
+    orders = [1, 1, 2, 2]
+    i = np.concatenate([piece[k] for k in sel])
+    j = np.concatenate([joint[k] for k in sel])
+    t = np.concatenate([ts[c][sel[c]] for c in range(4)])
+    order = np.concatenate([np.full(int(sel[c].sum()), orders[c]) for c in range(4)])
+    first = order == 1
+    # the Hermite basis (or its derivatives) at t, for y0, h d0, y1, h d1, over h^order
+    c0 = np.where(first, 6 * t**2 - 6 * t, 12 * t - 6)
+    c1 = np.where(first, 3 * t**2 - 4 * t + 1, 6 * t - 4)
+    c2 = -c0
+    c3 = np.where(first, 3 * t**2 - 2 * t, 6 * t - 2)
+    scale = np.where(first, 1.0 / h, 1.0 / h**2)
+    values = scale * (c0 * y[i, j] + c1 * h * slopes[i, j] + c2 * y[i + 1, j] + c3 * h * slopes[i + 1, j])
+    # gradient: y_i and y_(i+1) directly; each slope d_k through y_(k-1), y_k, y_(k+1)
+    rows = np.arange(len(values))
+    entries = [(i, scale * c0), (i + 1, scale * c2)]
+    for k, w in ((i, scale * c1 * h), (i + 1, scale * c3 * h)):
+        entries += [(k - 1, -w * da[k, j] / h), (k, w * (da[k, j] - db[k, j]) / h), (k + 1, w * db[k, j] / h)]
+    r = np.concatenate([rows] * len(entries))
+    node = np.concatenate([n for n, _ in entries])
+    v = np.concatenate([w for _, w in entries])
+    ok = (node >= 0) & (node <= m) & (v != 0)
+    cols = node[ok] * dim + np.concatenate([j] * len(entries))[ok]
+    gradient = sp.csr_matrix((v[ok], (r[ok], cols)), shape=(len(values), y.size))
+    return values, gradient, order
+
+
 class HermiteCurve:
     """Piecewise cubic Hermite curve through ``y`` (M+1, d) at knots ``x`` (M+1,) with slopes ``d``."""
 

@@ -27,9 +27,15 @@ clearance at least the margin (a node for which that fails tries half its move, 
 iteration is kept only when the merit (the objective, plus :data:`PENALTY` times each sample's depth
 below the margin itself) falls, else shorter moves and then a smaller trust region are tried.
 The smoothing ends when the task timing needs no slowing and every sample keeps the margin, or when
-it stalls.  The QPs are solved by Clarabel (an interior-point method, through ``qpsolvers``) on
-sparse matrices; OSQP was measured to stall on them.  No promise rests on the QP: every node is
-checked exactly, and the executed curve is certified afterwards (:func:`.approach.check_path`).
+it stalls.  The squares spread the motion evenly but do not bound its peak: when they stall with the
+timing still needing slowing, a second round adds the executed curve's exact extreme rates
+(:func:`eqplan.motion.path.hermite_rates`: the velocities at the knots and at the vertices, the
+accelerations at the pieces' ends), linearised, each within :data:`RATE_AIM` of its limit plus a
+slack of cost :data:`RATE_PENALTY` (the rows near the limit only, :data:`RATE_WATCH`), and the merit
+adds that penalty for every rate over its limit itself.  The QPs are solved by Clarabel (an
+interior-point method, through ``qpsolvers``) on sparse matrices; OSQP was measured to stall on them.
+No promise rests on the QP: every node is checked exactly, and the executed curve is certified
+afterwards (:func:`.approach.check_path`).
 """
 
 from __future__ import annotations
@@ -63,6 +69,12 @@ START = 0.1
 #: The acceleration out of rest at the first node (and into rest at the last) per unit of the first
 #: (last) step over ``T^2``: a cubic Hermite piece from slope 0 to the chord's slope.
 REST = 4.0
+#: The second round's exact penalty per unit of a rate's excess over its limit (as a fraction of it) in
+#: the merit, and per unit of its excess over :data:`RATE_AIM` in the QP; rates above
+#: :data:`RATE_WATCH` times the aim get rows (the objective's gradient per row is about 2 / K).
+RATE_PENALTY = 1.0
+RATE_AIM = 0.98
+RATE_WATCH = 0.8
 #: Points of each piece of the executed curve (fractions of it) whose clearance is watched.
 FRACTIONS = np.array([0.25, 0.5, 0.75])
 #: Fractions of an iteration's moves tried in turn, until every node converges back onto its target
@@ -88,7 +100,6 @@ def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = 
     def slowdown(q):
         return time_task(q, node_time, settings).slowdown
 
-    tg = problem.targets
     # each node's rate and acceleration as fractions of the limits, at the task's own node times
     rates = (1.0 / (settings.max_velocity * node_time), 1.0 / (settings.max_acceleration * node_time**2))
     start = problem.start.reshape(-1) if first_free else None
@@ -100,8 +111,26 @@ def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = 
     if len(nodes) <= path.first or done:
         info["slowdown_after"] = info["slowdown_before"]
         return q, info
-    lb, ub = solver.limits.lb, solver.limits.ub
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    q, merit = _descend(path, q, merit, tol, slowdown, info)
+    info["merit_after"] = merit
+    info["slowdown_after"] = slowdown(q)
+    if info["slowdown_after"] > 1.0:  # the squares stalled short of the limits: bound the peaks
+        path.rates_capped = True
+        merit = path.merit(q)[0]
+        before = info["iterations"]
+        q, merit = _descend(path, q, merit, tol, slowdown, info)
+        info["rate_iterations"] = info["iterations"] - before
+        info["merit_after"] = merit
+        info["slowdown_after"] = slowdown(q)
+    return q, info
+
+
+def _descend(path, q, merit, tol, slowdown, info) -> tuple[np.ndarray, float]:
+    """Iterations of :func:`smooth_path` on ``path`` from ``q`` (of merit ``merit``) until the timing needs no
+    slowing with every sample clear, a stall or :data:`ITERATIONS`; counted into ``info``."""
+    solver, tg = path.solver, path.targets
+    lb, ub = solver.limits.lb, solver.limits.ub
     step = STEP
     for _ in range(ITERATIONS):
         if step < MIN_STEP:
@@ -125,9 +154,7 @@ def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = 
         if gain < STALL or (slowdown(q) <= 1.0 and clear):
             break
         step = min(2 * step, MAX_STEP)
-    info["merit_after"] = merit
-    info["slowdown_after"] = slowdown(q)
-    return q, info
+    return q, merit
 
 
 def smooth_with_first(problem, solver, nodes: np.ndarray, opts, quick, had_quick) -> tuple[np.ndarray, dict, object]:
@@ -164,6 +191,24 @@ class _Path:
         moving = self.ops[:, self.first * dof :]
         self.p = (moving.T @ moving).tocsc()
         self.moving = moving.T.tocsr()
+        self.limits = (problem.motion.max_velocity, problem.motion.max_acceleration)
+        self.rates_capped = False
+        """The second round: the executed curve's extreme rates bounded (:func:`smooth_path`)."""
+
+    def _rates(self, q: np.ndarray) -> tuple[np.ndarray, object]:
+        """The executed curve's extreme rates as fractions of their limits (signed), and their gradient
+        in the moving nodes (:func:`eqplan.motion.path.hermite_rates`)."""
+        from ..motion.path import hermite_rates
+
+        values, gradient, order = hermite_rates(q, self.node_time)
+        limit = np.where(order == 1, self.limits[0], self.limits[1])
+        return values / limit, sp.diags(1.0 / limit) @ gradient[:, self.first * self.dof :]
+
+    def _rate_excess(self, q: np.ndarray) -> float:
+        """The rates' total excess over their limits (fractions of them): 0 when no slowing is needed."""
+        if not self.rates_capped:
+            return 0.0
+        return float(np.maximum(np.abs(self._rates(q)[0]) - 1.0, 0.0).sum())
 
     def _rows(self, q: np.ndarray) -> np.ndarray:
         """The motion's rows at ``q``: the scaled rates and accelerations whose squares are summed."""
@@ -198,7 +243,8 @@ class _Path:
         the rows' aim: the executed curve moves with its nodes nonlinearly, so the samples' clearance
         within the cushion is not what the rows predict), and whether every sample keeps the margin."""
         depths = self._depths(q)
-        return float(np.sum(self._rows(q) ** 2) / self.nodes + PENALTY * depths.sum()), not depths.any()
+        merit = np.sum(self._rows(q) ** 2) / self.nodes + PENALTY * depths.sum() + RATE_PENALTY * self._rate_excess(q)
+        return float(merit), not depths.any()
 
     def _clearance_rows(self, configs, weights_of):
         """The soft clearance rows of every sample and the hard rows of every moving node (blocks for
@@ -221,6 +267,16 @@ class _Path:
             soft_rows += len(hc)
         return hard, hard_h, soft, soft_h
 
+    def _rate_rows(self, q: np.ndarray) -> tuple[object, np.ndarray]:
+        """The second round's rows ``G dq - e <= h`` of the rates above :data:`RATE_WATCH` times the aim
+        (each on the side of its sign): ``(G (R, moving angles), h (R,))``, none in the first round."""
+        if not self.rates_capped:
+            return sp.csr_matrix((0, self.m)), np.zeros(0)
+        values, gradient = self._rates(q)
+        near = np.flatnonzero(np.abs(values) > RATE_WATCH * RATE_AIM)
+        sign = np.sign(values[near])
+        return sp.diags(sign) @ gradient[near], RATE_AIM - sign * values[near]
+
     def step(self, q: np.ndarray, step: float, lb, ub):
         """The moves (K - first, 2N) of the moving nodes that the QP asks for, or None."""
         solver, tg, kk, n, m, f = self.solver, self.targets, self.nodes, self.dof, self.m, self.first
@@ -236,21 +292,27 @@ class _Path:
         with solver.clear.batch(configs):
             hard, hard_h, soft, soft_h = self._clearance_rows(configs, weights_of)
         ns = sum(map(len, soft_h))
-        width = m + ns
-        x_lb = np.concatenate([np.maximum(lb - q[f:], -step).reshape(-1), np.zeros(ns)])
-        x_ub = np.concatenate([np.minimum(ub - q[f:], step).reshape(-1), np.full(ns, np.inf)])
+        rate_g, rate_h = self._rate_rows(q)
+        nr = len(rate_h)
+        width = m + ns + nr
+        x_lb = np.concatenate([np.maximum(lb - q[f:], -step).reshape(-1), np.zeros(ns + nr)])
+        x_ub = np.concatenate([np.minimum(ub - q[f:], step).reshape(-1), np.full(ns + nr, np.inf)])
         p = self.p / self.nodes
-        p_mat = sp.block_diag([p, sp.eye(ns) * 1e-9], format="csc") if ns else p
-        q_vec = np.concatenate([self.moving @ self._rows(q) / self.nodes, np.full(ns, PENALTY)])
+        p_mat = sp.block_diag([p, sp.eye(ns + nr) * 1e-9], format="csc") if ns + nr else p
+        q_vec = np.concatenate(
+            [self.moving @ self._rows(q) / self.nodes, np.full(ns, PENALTY), np.full(nr, RATE_PENALTY)]
+        )
         a_mat = _stacked(a_rows, 5 * len(b_rows), n, width).tocsc()
         g_parts = []
         if hard:
             g_parts.append(_stacked(hard, sum(map(len, hard_h)), n, width))
         if ns:
-            slack = sp.hstack([sp.csr_matrix((ns, m)), sp.eye(ns)]).tocsr()
+            slack = sp.hstack([sp.csr_matrix((ns, m)), sp.eye(ns), sp.csr_matrix((ns, nr))]).tocsr()
             g_parts.append(_stacked(soft, ns, n, width) - slack)
+        if nr:  # sign * (rate + its gradient dq) <= aim + slack
+            g_parts.append(sp.hstack([rate_g, sp.csr_matrix((nr, ns)), -sp.eye(nr)]).tocsr())
         g_mat = sp.vstack(g_parts).tocsc() if g_parts else None
-        h_vec = np.concatenate(hard_h + soft_h) if g_parts else None
+        h_vec = np.concatenate(hard_h + soft_h + [rate_h]) if g_parts else None
         problem = qpsolvers.Problem(p_mat, q_vec, g_mat, h_vec, a_mat, np.concatenate(b_rows), x_lb, x_ub)
         solution = qpsolvers.solve_problem(problem, solver="clarabel")
         x = solution.x if solution.found else None
