@@ -129,6 +129,29 @@ def test_arc_far_out_of_reach_is_refused_at_once(planner):
     assert traj.plan.iterations == 0  # refused by the bounds, not by a search
 
 
+def test_nlp_refuses_an_arc_with_nodes_out_of_reach_without_ipopt(paper, monkeypatch):
+    """The paper's arc with its last 10 nodes moved 5 m away: those are refused, so the plan is unreachable
+    whatever IPOPT makes of the 91 others; nlp returns its qp seed's nodes there without running IPOPT
+    (which fails the test if called), reached to the planner's tolerance (1e-12 m, 1e-10 deg)."""
+    import dataclasses
+
+    from eqplan.planners import nlp
+
+    def no_ipopt(*args, **kwargs):
+        raise AssertionError("IPOPT run on a plan that cannot be ok")
+
+    monkeypatch.setattr(nlp, "_plan_nodes", no_ipopt)
+    tg = paper.targets
+    far = tg.positions.copy()
+    far[-10:] += [5.0, 0.0, 0.0]
+    problem = dataclasses.replace(paper, targets=dataclasses.replace(tg, positions=far))
+    traj = eqplan.solve(problem, "nlp")
+    assert traj.status is eqplan.Status.UNREACHABLE
+    assert traj.plan.unreachable_nodes == list(range(91, 101))
+    assert "IPOPT not run (the other 91 node(s)" in traj.plan.message
+    assert traj.measured.pos_err_m[:91].max() <= 1e-12 and traj.measured.dir_err_deg[:91].max() <= 1e-10
+
+
 def test_a_direction_the_box_excludes_is_refused():
     """A 2 x 3 arm turns its tip at most 6 x 21.09 deg from +z: straight down is refused."""
     arm = {"segments": 2, "joints_per_segment": 3, "link_length": 0.1, "joint_limit_deg": 15.0}

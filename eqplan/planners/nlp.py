@@ -35,7 +35,10 @@ Sections, in the order of the code:
   or the start configuration at every node (``init="start"``, from scratch);
   when IPOPT fails from it (IPOPT is a local method: from a poor guess it can
   end in the restoration phase), the other guesses are tried in turn
-  (``retry``), and the summary lists every attempt;
+  (``retry``), and the summary lists every attempt.  Nodes that the
+  reachability bounds refuse, or that no ``qp`` seed's search reaches (the
+  seeds ``qp`` and ``qp-posture`` in turn), make the plan ``unreachable``
+  without IPOPT: it returns the seed's nodes at once;
 * solve: IPOPT with exact Hessians from CasADi; its status and iteration
   count go into the summary.
 
@@ -45,7 +48,6 @@ mode, and reused with the targets as parameters.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
@@ -63,7 +65,7 @@ from ..constraints.tension import TensionLimit, plan_within_margins
 from ..interrupt import interruptible
 from ..kinematics.directions import tangent_basis
 from ..kinematics.reach import ReachBounds
-from ..problem import Problem, Targets
+from ..problem import Problem
 from .approach import Approach, check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .insertion import shortcut
@@ -324,7 +326,7 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
     """:func:`plan_nlp` with one tension limit (or none)."""
     tg = problem.targets
     nodes = tg.nodes
-    refused, _ = _reachable(problem, opts)
+    refused = _refused(problem, opts)
     seeds = [opts.init] + ([g for g in GUESSES if g != opts.init] if opts.retry else [])
     guesses: dict[str, np.ndarray] = {}
     out_of_reach = set(refused)
@@ -359,21 +361,16 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
     info: dict = {"refused_nodes": {str(k): v for k, v in sorted(refused.items())}}
     if retries:
         info["seed_retries"] = retries
-    if not keep:
+    if out_of_reach:
+        # nodes out of reach (refused by the reach bounds, or reached by no qp seed's search) make the plan
+        # unreachable whatever IPOPT does with the others: the seed's nodes, at once (IPOPT over the rest
+        # of an unreachable arc took up to 150 s to end in its iteration limit, and changed nothing)
         plan = Plan(base.reshape(nodes, -1, 2).copy(), Status.UNREACHABLE, "", info={"options": asdict(opts)})
     else:
-        sub = problem if len(keep) == nodes else _subproblem(problem, keep)
         # the qp seed, which keeps the tension limit too, found no held configuration at some node:
         # IPOPT's finding the program infeasible from it then ends the search (a quick refusal)
         unheld_seed = seed is not None and bool(seed.info.get("unholdable_nodes"))
-        plan = _plan_nodes(sub, opts, seeds, {g: x[keep] for g, x in guesses.items()}, limit, unheld_seed)
-        if len(keep) < nodes:
-            full = base.reshape(nodes, -1, 2).copy()
-            full[keep] = plan.active
-            plan.active = full
-            plan.unreachable_nodes = [keep[k] for k in plan.unreachable_nodes]
-            if "seed_nodes" in plan.info:
-                plan.info["seed_nodes"] = [keep[k] for k in plan.info["seed_nodes"]]
+        plan = _plan_nodes(problem, opts, seeds, guesses, limit, unheld_seed)
     info.update(plan.info)
     plan.info = info
     if out_of_reach:
@@ -387,9 +384,8 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
             why += f"; closest pair there: link {near.link} and {near.other}, {near.clearance:.4g} m"
         plan.unreachable_nodes = missed
         prefix = f"{len(missed)} node(s) unreachable: {missed[:10]}; node {first}: {why}"
-        plan.message = prefix + (f"; the NLP over the other {len(keep)}: {plan.message}" if keep else "")
-        if plan.status is Status.OK:
-            plan.status = Status.UNREACHABLE
+        rest = f" (the other {len(keep)} node(s): the {seeds[0]!r} guess)" if keep else ""
+        plan.message = f"{prefix}; IPOPT not run{rest}"
     unheld = [] if seed is None else seed.info.get("unholdable_nodes", [])
     if unheld and plan.status in (Status.UNREACHABLE, Status.FAILED) and not out_of_reach:
         # every node reachable, but neither the qp seed nor IPOPT held all of them: the seed's answer
@@ -463,12 +459,6 @@ def _quick_approach(problem: Problem, body, solver, first: np.ndarray, seed_appr
         if not failing_lines(body, way[-2:]):
             return Approach(shortcut(body, way).reshape(-1, problem.arm.segments, 2), "qp seed's approach")
     return None
-
-
-def _subproblem(problem: Problem, keep: list[int]) -> Problem:
-    """``problem`` with only the nodes ``keep`` (their targets and times)."""
-    tg = problem.targets
-    return dataclasses.replace(problem, targets=Targets(tg.positions[keep], tg.directions[keep], tg.times[keep]))
 
 
 def _plan_nodes(
@@ -658,22 +648,21 @@ def _initial_guess(problem: Problem, opts: NLPOptions, guess: str) -> np.ndarray
     return _qp_seed(problem, opts, guess).active.reshape(problem.targets.nodes, -1)
 
 
-def _reachable(problem: Problem, opts: NLPOptions) -> tuple[dict[int, str], list[int]]:
-    """The nodes refused by the reachability bounds (``{node: reason}``) and the others."""
+def _refused(problem: Problem, opts: NLPOptions) -> dict[int, str]:
+    """The nodes refused by the reachability bounds: ``{node: reason}``."""
     tg = problem.targets
-    refused = ReachBounds.of(problem.arm).refusals(
+    return ReachBounds.of(problem.arm).refusals(
         tg.positions, tg.directions, opts.pos_tol, math.radians(opts.dir_tol_deg)
     )
-    return refused, [k for k in range(tg.nodes) if k not in refused]
 
 
 def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
-    """Build the NLP of the nodes within the reachability bounds (once per arm, node count and
-    options) and the qp seed's models.  With a scene the program is built when planning, only when the
-    guess has no pair near contact (and then counted as set-up, see ``program_build_s``): a guess with
-    pairs near contact has its own."""
-    _, keep = _reachable(problem, opts)
-    if keep and _scene_body(problem, opts) is None:
-        _build(problem if len(keep) == problem.targets.nodes else _subproblem(problem, keep), opts)
+    """Build the NLP (once per arm, node count and options; none when the reachability bounds refuse a
+    node: the plan is then unreachable without it) and the qp seed's models.  With a scene the program
+    is built when planning, only when the guess has no pair near contact (and then counted as set-up,
+    see ``program_build_s``): a guess with pairs near contact has its own."""
+    refused = _refused(problem, opts)
+    if not refused and _scene_body(problem, opts) is None:
+        _build(problem, opts)
     tip_model(problem.arm)
     prepare_qp(problem, QPOptions(limits=opts.limits, scene=opts.scene, tensions=opts.tensions))
