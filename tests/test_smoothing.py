@@ -3,6 +3,8 @@ what it promises of the nodes it returns."""
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -81,7 +83,9 @@ def test_smoothing_a_jerky_path_keeps_every_promise(clutter_nodes, seed, rounds)
     shaken = _shaken(solver, problem, nodes, seed)
     lb, ub, tg = solver.limits.lb, solver.limits.ub, problem.targets
     assert time_task(shaken, problem.node_time, problem.motion).slowdown > 1.2
-    out, info = smooth_path(problem, solver, shaken, opts)
+    with warnings.catch_warnings():  # Clarabel ends short of its tolerances on seed 3: logged, not warned
+        warnings.simplefilter("error")
+        out, info = smooth_path(problem, solver, shaken, opts)
     assert info["merit_after"] < info["merit_before"]
     assert ("rate_iterations" in info) == (rounds == 2)
     assert info["slowdown_after"] <= 1.0

@@ -41,6 +41,7 @@ afterwards (:func:`.approach.check_path`).
 from __future__ import annotations
 
 import logging
+import warnings
 
 import numpy as np
 import qpsolvers
@@ -314,7 +315,12 @@ class _Path:
         g_mat = sp.vstack(g_parts).tocsc() if g_parts else None
         h_vec = np.concatenate(hard_h + soft_h + [rate_h]) if g_parts else None
         problem = qpsolvers.Problem(p_mat, q_vec, g_mat, h_vec, a_mat, np.concatenate(b_rows), x_lb, x_ub)
-        solution = qpsolvers.solve_problem(problem, solver="clarabel")
+        # Clarabel warns when it ends short of its tolerances (the merit decides): log, do not warn the user
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            solution = qpsolvers.solve_problem(problem, solver="clarabel")
+        for w in caught:
+            log.debug("smoothing: %s", w.message)
         x = solution.x if solution.found else None
         if x is None:
             info = solution.extras.get("info")
