@@ -387,6 +387,21 @@ def test_a_jump_between_nodes_is_planned_away_backwards():
         assert e.pos_err <= opts.pos_tol and e.dir_err <= solver.dir_tol
 
 
+def test_a_crossing_below_the_jump_size_is_planned_away_backwards():
+    """tests/data/crossing_path.toml (a path feasible by construction): the node loop's line from node 37 to
+    node 38 crosses a sphere with a step of 11.8 deg, under the size of a jump (10 median steps + 0.05 rad
+    = 12 deg), and neither continuation nor smoothing repairs it (status ``collision`` before).  Counted as
+    a jump because its line stays uncertified, it is planned away backwards from node 38: ``ok``, no
+    slowing, every node on target (1e-12 m, 1e-10 deg on the chain) and every motion row over the margin."""
+    problem = eqplan.load_problem(ROOT / "tests" / "data" / "crossing_path.toml")
+    traj = eqplan.solve(problem, "qp")
+    assert traj.plan.info["backward"]["from_node"] == 38
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert traj.motion.slowdown == 1.0
+    assert traj.measured.pos_err_m.max() <= 1e-12 and traj.measured.dir_err_deg.max() <= 1e-10
+    assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
+
+
 def test_nlp_keeps_the_seeds_node_where_ipopts_answer_stays_below_the_margin(monkeypatch):
     """IPOPT's answer on target but with a link inside an obstacle (here forced: every solve answers
     ``q_bad``, a configuration on the target whose joint centre 17 is the centre of a 3 cm sphere), on

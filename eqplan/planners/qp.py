@@ -203,18 +203,19 @@ def _first_node_approach(problem, solver, q1, p_t, a_t, bounds, opts, rng):
     return q1, None
 
 
-def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> np.ndarray:
+def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> tuple[np.ndarray, bool]:
     """Node ``k`` in the homotopy of node ``k - 1``: ``q1`` when the straight line from ``q_prev`` to it is
     certified, else the node reached by continuation from ``q_prev`` (:data:`CONTINUATION` intermediate
     targets on the line and great circle between the two targets, each converged with the clearance
-    rows), when its line is certified; else ``q1``.
+    rows), when its line is certified; else ``q1``.  Also whether the line to the node returned stays
+    uncertified (a crossing that :func:`_one_homotopy` tries to plan away).
 
     A node that the search reached from elsewhere (a restart) may be in another homotopy class: every
     node is clear, but the motion between them crosses an obstacle.
     """
     body = solver.clear.body
     if not failing_lines(body, np.stack([q_prev, q1])):
-        return q1
+        return q1, False
     p0, a0 = tg.positions[k - 1], tg.directions[k - 1]
     p1, a1 = tg.positions[k], tg.directions[k]
     loose = dict(pos_tol=1e-7, dir_tol=1e-7)
@@ -233,11 +234,11 @@ def _continuous(solver, q_prev, q1, tg, k, bounds, opts: QPOptions) -> np.ndarra
             **(tol if final else loose),
         )[:2]
         if not ok:
-            return q1
+            return q1, True
     if failing_lines(body, np.stack([q_prev, q])):
-        return q1
+        return q1, True
     log.debug("node %d: reached by continuation from node %d (the search's answer crossed an obstacle)", k, k - 1)
-    return q
+    return q, False
 
 
 #: A step between consecutive nodes (the largest angle change) of more than this many times the median
@@ -246,9 +247,12 @@ BACKWARD_JUMP = 10.0
 BACKWARD_FLOOR = 0.05
 
 
-def _one_homotopy(problem, solver, out: np.ndarray, approach, opts: QPOptions, tol: dict):
+def _one_homotopy(problem, solver, out: np.ndarray, approach, opts: QPOptions, tol: dict, crossed=()):
     """The nodes before a jump planned again backwards from the node after it, so that every node is in
     the jump's later homotopy class.  Returns ``(nodes, approach of the first node or None, info)``.
+    A jump is a step of more than :data:`BACKWARD_JUMP` times the median step (plus
+    :data:`BACKWARD_FLOOR`), or one of the nodes ``crossed``, whose line from the node before stayed
+    uncertified whatever its size (:func:`_continuous`).
 
     Marching forwards, a node whose homotopy ends at an obstacle (the arm pressed against it, no
     continuation further) is reached by the search in another class: every node is clear, but the
@@ -264,7 +268,7 @@ def _one_homotopy(problem, solver, out: np.ndarray, approach, opts: QPOptions, t
     if not len(steps):
         return out, approach, None
     limit = BACKWARD_JUMP * float(np.median(steps)) + BACKWARD_FLOOR
-    jumps = [int(i) + 1 for i in np.flatnonzero(steps > limit)]
+    jumps = sorted({int(i) + 1 for i in np.flatnonzero(steps > limit)} | set(crossed))
     if not jumps:
         return out, approach, None
     tg, body = problem.targets, solver.clear.body
@@ -468,6 +472,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     history: list = []
     first_approach = None
     unreachable, unholdable, strategies = [], [], {"direct": 0, "search": 0, "refused": 0}
+    crossed: list[int] = []  # nodes whose line from the node before stayed uncertified (_continuous)
     tol = dict(pos_tol=opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
     degree = PREDICTORS[opts.predictor]
     in_task = solver.clear is None or not problem.scene.obstacles  # see in_task_space
@@ -558,7 +563,9 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         if k == 0 and ok and solver.clear is not None:
             q1, first_approach = _first_node_approach(problem, solver, q1, p_t, a_t, (lb, ub), opts, rng)
         elif ok and solver.clear is not None and history and history[-1][0] == k - 1 and solver.tension is None:
-            q1 = _continuous(solver, out[k - 1], q1, tg, k, (lb, ub), opts)
+            q1, crossing = _continuous(solver, out[k - 1], q1, tg, k, (lb, ub), opts)
+            if crossing:
+                crossed.append(k)
         out[k] = q1
         node_it[k] = it
         if ok:
@@ -570,7 +577,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
     info: dict = {}
     if solver.clear is not None and not unreachable and solver.tension is None and not solver.limits.couples:
-        out, first_approach, backward = _one_homotopy(problem, solver, out, first_approach, opts, tol)
+        out, first_approach, backward = _one_homotopy(problem, solver, out, first_approach, opts, tol, crossed)
         if backward is not None:
             info["backward"] = backward
         out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
