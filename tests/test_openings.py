@@ -402,6 +402,37 @@ def test_a_crossing_below_the_jump_size_is_planned_away_backwards():
     assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
 
 
+@pytest.mark.parametrize("seed_certified", [True, False])
+def test_nlp_falls_back_to_the_seeds_path_where_its_motion_crosses_an_obstacle(monkeypatch, seed_certified):
+    """The clutter arc with the certificate of IPOPT's answer forced to fail (the motion between two nodes
+    below the margin, as IPOPT's clearance rows at the nodes allow): nlp returns the qp seed's nodes, ``ok``,
+    certified and measured on the chain (1e-12 m, 1e-10 deg, the margin at every motion row); when the seed's
+    motion fails too, the plan stays ``collision``."""
+    import eqplan.planners.nlp as nlp
+
+    real, calls = nlp._check_path, []
+
+    def check(problem, opts, body, plan, seed_approach=None):
+        real(problem, opts, body, plan, seed_approach)
+        calls.append(plan.active.copy())
+        if len(calls) == 1 or not seed_certified:
+            plan.status, plan.message = eqplan.Status.COLLISION, "the line from node 7 to the next breaks the margin"
+
+    monkeypatch.setattr(nlp, "_check_path", check)
+    problem = eqplan.load_problem(ROOT / "problems" / "clutter_arc.toml")
+    traj = eqplan.solve(problem, "nlp")
+    assert len(calls) == 2
+    if not seed_certified:
+        assert traj.status is eqplan.Status.COLLISION
+        return
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert traj.plan.info["seed_path"] == "the line from node 7 to the next breaks the margin"
+    np.testing.assert_array_equal(traj.active, calls[1])
+    assert not np.array_equal(calls[0], calls[1])  # IPOPT's nodes are not the seed's
+    assert traj.measured.pos_err_m.max() <= 1e-12 and traj.measured.dir_err_deg.max() <= 1e-10
+    assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
+
+
 def test_nlp_keeps_the_seeds_node_where_ipopts_answer_stays_below_the_margin(monkeypatch):
     """IPOPT's answer on target but with a link inside an obstacle (here forced: every solve answers
     ``q_bad``, a configuration on the target whose joint centre 17 is the centre of a 3 cm sphere), on

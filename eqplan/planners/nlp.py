@@ -402,7 +402,23 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
     body = _scene_body(problem, opts)
     if body is not None and plan.status in (Status.OK, Status.UNREACHABLE):
         _check_path(problem, opts, body, plan, None if seed is None else seed.approach)
+        if plan.status is Status.COLLISION and seed is not None and seed.status is Status.OK:
+            _seed_path(problem, opts, body, plan, seed)
     return plan
+
+
+def _seed_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed: Plan) -> None:
+    """``plan``, whose motion between two nodes breaks the margin (IPOPT's clearance rows hold at the nodes
+    only), replaced by the qp seed's nodes where their motion is certified (:func:`_check_path`)."""
+    other = Plan(seed.active.copy(), Status.OK, "", info={})
+    _check_path(problem, opts, body, other, seed.approach)
+    if other.status is not Status.OK:
+        return
+    why = plan.message.split(";")[0]
+    plan.active, plan.approach, plan.status = other.active, other.approach, Status.OK
+    plan.message = f"IPOPT's answer: {why}; the qp seed's nodes, whose motion keeps the margin"
+    plan.info.update(other.info)
+    plan.info["seed_path"] = why
 
 
 def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_approach=None) -> None:
