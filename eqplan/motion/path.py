@@ -53,6 +53,16 @@ def monotone_slopes(y: np.ndarray, h: np.ndarray, ends: str = "rest") -> np.ndar
     return d
 
 
+def _basis(t, order: int):
+    """The cubic Hermite basis on ``[0, 1]`` (for ``y0, h d0, y1, h d1``) or its derivative of ``order``
+    (0, 1 or 2) in ``t``, at ``t``."""
+    if order == 0:
+        return 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+    if order == 1:
+        return 6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t
+    return 12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2
+
+
 def hermite_rates(y: np.ndarray, h: float):
     """The extreme rates of :class:`HermiteCurve` through ``y`` (M+1, d) at the knots ``0, h, .., M h``
     (rest at both ends), and their gradients in ``y``: every value whose largest magnitude is
@@ -101,11 +111,10 @@ def hermite_rates(y: np.ndarray, h: float):
     t = np.concatenate([ts[c][sel[c]] for c in range(4)])
     order = np.concatenate([np.full(int(sel[c].sum()), orders[c]) for c in range(4)])
     first = order == 1
-    # the Hermite basis (or its derivatives) at t, for y0, h d0, y1, h d1, over h^order
-    c0 = np.where(first, 6 * t**2 - 6 * t, 12 * t - 6)
-    c1 = np.where(first, 3 * t**2 - 4 * t + 1, 6 * t - 4)
-    c2 = -c0
-    c3 = np.where(first, 3 * t**2 - 2 * t, 6 * t - 2)
+    # the Hermite basis's derivatives at t, for y0, h d0, y1, h d1, over h^order
+    c0, c1, c2, c3 = np.empty((4, len(t)))
+    for rows_of, k in ((first, 1), (~first, 2)):
+        c0[rows_of], c1[rows_of], c2[rows_of], c3[rows_of] = _basis(t[rows_of], k)
     scale = np.where(first, 1.0 / h, 1.0 / h**2)
     values = scale * (c0 * y[i, j] + c1 * h * slopes[i, j] + c2 * y[i + 1, j] + c3 * h * slopes[i + 1, j])
     # gradient: y_i and y_(i+1) directly; each slope d_k through y_(k-1), y_k, y_(k+1)
@@ -140,16 +149,10 @@ class HermiteCurve:
         h = self.h[i][:, None]
         t = ((x - self.x[i]) / self.h[i])[:, None]
         y0, y1, d0, d1 = self.y[i], self.y[i + 1], self.d[i] * h, self.d[i + 1] * h
-        if order == 0:
-            h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
-            return h00 * y0 + h10 * d0 + h01 * y1 + h11 * d1
-        if order == 1:
-            g00, g10, g01, g11 = 6 * t**2 - 6 * t, 3 * t**2 - 4 * t + 1, -6 * t**2 + 6 * t, 3 * t**2 - 2 * t
-            return (g00 * y0 + g10 * d0 + g01 * y1 + g11 * d1) / h
-        if order == 2:
-            k00, k10, k01, k11 = 12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2
-            return (k00 * y0 + k10 * d0 + k01 * y1 + k11 * d1) / h**2
-        raise InputError(f"order must be 0, 1 or 2, got {order}")
+        if order not in (0, 1, 2):
+            raise InputError(f"order must be 0, 1 or 2, got {order}")
+        b00, b10, b01, b11 = _basis(t, order)
+        return (b00 * y0 + b10 * d0 + b01 * y1 + b11 * d1) / h**order
 
     def ppoly(self) -> tuple[np.ndarray, np.ndarray]:
         """The curve as a piecewise polynomial: knots ``x`` (M+1,) and coefficients (4, M, d), the highest
