@@ -67,31 +67,20 @@ def test_nlp_threads_the_example_openings(kind):
     _margin_everywhere(traj)
 
 
-def test_a_sealed_box_is_unreachable_and_named(tmp_path):
+def test_a_sealed_box_is_unreachable_and_named(tmp_path, capsys):
     """The box's opening closed: qp and nlp report ``unreachable`` with exit code 1, and qp names the
-    closest pair (an obstacle of the box)."""
+    closest pair (an obstacle of the box).  The CLI's own entry point, in this process (a subprocess
+    would only add its imports)."""
+    from eqplan.cli import main
+
     table = openings.generate("box_opening", 3, sealed=True)
     path = tmp_path / "sealed.toml"
     path.write_text(openings.toml_text(table, "sealed box"))
     for planner in ("qp", "nlp"):
-        run = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "eqplan",
-                "solve",
-                str(path),
-                "--planner",
-                planner,
-                "--out",
-                str(tmp_path / planner),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert run.returncode == 1, run.stderr
-        assert "Traceback" not in run.stderr
+        code = main(["solve", str(path), "--planner", planner, "--out", str(tmp_path / planner)])
+        err = capsys.readouterr().err
+        assert code == 1, err
+        assert "Traceback" not in err
         summary = (tmp_path / planner / "summary.json").read_text()
         assert '"status": "unreachable"' in summary
     assert "scene.obstacles[" in (tmp_path / "qp" / "summary.json").read_text()
@@ -479,6 +468,9 @@ def test_nlp_keeps_the_seeds_node_where_ipopts_answer_stays_below_the_margin(mon
 
     monkeypatch.setattr(nlp, "_make", answering(nlp._make))
     monkeypatch.setattr(nlp, "_build", answering(nlp._build))
+    # the process's built programs: this test's answering ones must not outlive it (a later nlp plan of a
+    # one-node problem on this arm would take its cached solver and answer q_bad)
+    monkeypatch.setattr(nlp, "_solvers", {})
     traj = eqplan.solve(problem, "nlp")
     assert traj.status is eqplan.Status.OK, traj.plan.message
     assert traj.plan.info["seed_nodes"] == [0]
