@@ -129,6 +129,9 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     spec = _spec(planner)
     opts = planner_options(planner, **options)
     t0 = time.perf_counter()
+    # the executed curve's module, which every plan's dense checks use, loads toppra (and its plotting):
+    # 0.5-0.8 s once per process, set-up rather than the first plan's planning time
+    from ..motion import timing  # noqa: F401
     if spec.prepare is not None:
         spec.prepare(problem, opts)
     t1 = time.perf_counter()
