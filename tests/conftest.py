@@ -3,9 +3,17 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
-import numpy as np
+# Each of the suite's workers (-n auto: one per core) computes with one OpenMP and one BLAS thread, so that
+# the workers do not oversubscribe the cores (as eqplan.parallel.WORKER_ENV does for Dask's workers; on
+# 2 cores the warm suite took 77 s instead of 81 s).  Set before numpy (and its BLAS) is first imported.
+if "numpy" not in sys.modules:
+    for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(_name, "1")
+
+import numpy as np  # noqa: E402
 import pytest
 from hypothesis import settings
 
