@@ -88,9 +88,12 @@ def test_equivalent_jacobian_paper_coordinates():
 
 
 def test_jacobians_finite_at_straight_arm():
-    """Reverse-mode derivatives through the straight segment's series stay finite."""
+    """Reverse-mode derivatives through the straight segment's series stay finite.  The expressions are
+    evaluated in CasADi's virtual machine: finiteness is the expression's, and the compiled
+    ``tip_jacobian`` is checked against differences by ``test_tip_jacobian_active`` (its compilation here
+    cost the cold suite about 4 s for nothing more)."""
     for segments, joints in [(5, 6), (5, 2), (8, 1)]:
         arm = Arm(segments, joints, (0.1,) * segments, np.radians(15))
         f = arm.paper_jacobian_function
         assert np.all(np.isfinite(np.asarray(f(np.zeros(2 * segments))[2])))
-        assert np.all(np.isfinite(arm.tip_jacobian(np.zeros((segments, 2)))[2]))
+        assert np.all(np.isfinite(np.asarray(arm.jacobian_function(np.zeros(2 * segments))[2])))
