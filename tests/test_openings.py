@@ -391,31 +391,45 @@ def test_a_crossing_below_the_jump_size_is_planned_away_backwards():
     assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
 
 
+#: The two ways IPOPT's answer (every node on target and clear) can fail its path: ``(status, message,
+#: unreachable nodes)`` that the forced certificate reports.
+PATH_FAILURES = {
+    "crossing": ("collision", "the line from node 7 to the next breaks the margin", []),
+    "no approach": ("unreachable", "node 0: no collision-free approach from the start found (forced)", [0]),
+}
+
+
+@pytest.mark.parametrize("failure", list(PATH_FAILURES))
 @pytest.mark.parametrize("seed_certified", [True, False])
-def test_nlp_falls_back_to_the_seeds_path_where_its_motion_crosses_an_obstacle(monkeypatch, seed_certified):
-    """The clutter arc with the certificate of IPOPT's answer forced to fail (the motion between two nodes
-    below the margin, as IPOPT's clearance rows at the nodes allow): nlp returns the qp seed's nodes, ``ok``,
-    certified and measured on the chain (1e-12 m, 1e-10 deg, the margin at every motion row); when the seed's
-    motion fails too, the plan stays ``collision``."""
+def test_nlp_falls_back_to_the_seeds_path_where_its_own_fails(monkeypatch, seed_certified, failure):
+    """The clutter arc with the certificate of IPOPT's answer forced to fail, by a crossing (the motion
+    between two nodes below the margin, as IPOPT's clearance rows at the nodes allow) or by no approach to
+    its first node (IPOPT's least motion can end pressed against an obstacle, where none is found; seen on
+    an unseen window of bench_threading): nlp returns the qp seed's nodes, ``ok``, certified and measured
+    on the chain (1e-12 m, 1e-10 deg, the margin at every motion row); when the seed's path fails too, the
+    plan keeps the failure's status."""
     import eqplan.planners.nlp as nlp
 
+    status, message, unreachable = PATH_FAILURES[failure]
     real, calls = nlp._check_path, []
 
     def check(problem, opts, body, plan, seed_approach=None):
         real(problem, opts, body, plan, seed_approach)
         calls.append(plan.active.copy())
         if len(calls) == 1 or not seed_certified:
-            plan.status, plan.message = eqplan.Status.COLLISION, "the line from node 7 to the next breaks the margin"
+            plan.status, plan.message = eqplan.Status(status), message
+            plan.unreachable_nodes = sorted({*unreachable, *plan.unreachable_nodes})
 
     monkeypatch.setattr(nlp, "_check_path", check)
     problem = eqplan.load_problem(ROOT / "problems" / "clutter_arc.toml")
     traj = eqplan.solve(problem, "nlp")
     assert len(calls) == 2
     if not seed_certified:
-        assert traj.status is eqplan.Status.COLLISION
+        assert traj.status is eqplan.Status(status)
         return
     assert traj.status is eqplan.Status.OK, traj.plan.message
-    assert traj.plan.info["seed_path"] == "the line from node 7 to the next breaks the margin"
+    assert traj.plan.info["seed_path"] == message
+    assert traj.plan.unreachable_nodes == []
     np.testing.assert_array_equal(traj.active, calls[1])
     assert not np.array_equal(calls[0], calls[1])  # IPOPT's nodes are not the seed's
     assert traj.measured.pos_err_m.max() <= 1e-12 and traj.measured.dir_err_deg.max() <= 1e-10

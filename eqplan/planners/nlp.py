@@ -401,22 +401,28 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         plan.info["unholdable_nodes"] = unheld
     body = _scene_body(problem, opts)
     if body is not None and plan.status in (Status.OK, Status.UNREACHABLE):
+        answered = plan.status is Status.OK
         _check_path(problem, opts, body, plan, None if seed is None else seed.approach)
-        if plan.status is Status.COLLISION and seed is not None and seed.status is Status.OK:
+        # IPOPT's nodes, each on target and clear, whose motion breaks the margin or whose first node has
+        # no approach (IPOPT's least motion can end pressed against an obstacle, where no approach is
+        # found): the qp seed's plan where it is whole
+        if answered and plan.status is not Status.OK and seed is not None and seed.status is Status.OK:
             _seed_path(problem, opts, body, plan, seed)
     return plan
 
 
 def _seed_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed: Plan) -> None:
     """``plan``, whose motion between two nodes breaks the margin (IPOPT's clearance rows hold at the nodes
-    only), replaced by the qp seed's nodes where their motion is certified (:func:`_check_path`)."""
+    only) or whose first node has no approach, replaced by the qp seed's nodes where their motion is
+    certified and their first node approached (:func:`_check_path`)."""
     other = Plan(seed.active.copy(), Status.OK, "", info={})
     _check_path(problem, opts, body, other, seed.approach)
     if other.status is not Status.OK:
         return
     why = plan.message.split(";")[0]
     plan.active, plan.approach, plan.status = other.active, other.approach, Status.OK
-    plan.message = f"IPOPT's answer: {why}; the qp seed's nodes, whose motion keeps the margin"
+    plan.unreachable_nodes = list(other.unreachable_nodes)
+    plan.message = f"IPOPT's answer: {why}; the qp seed's nodes, whose motion (approach included) keeps the margin"
     plan.info.update(other.info)
     plan.info["seed_path"] = why
 
