@@ -132,6 +132,7 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     # the executed curve's module, which every plan's dense checks use, loads toppra (and its plotting):
     # 0.5-0.8 s once per process, set-up rather than the first plan's planning time
     from ..motion import timing  # noqa: F401
+
     if spec.prepare is not None:
         spec.prepare(problem, opts)
     t1 = time.perf_counter()
