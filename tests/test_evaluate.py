@@ -45,6 +45,29 @@ def test_compiled_path_is_machine_code_with_the_interpreters_values(cache):
     np.testing.assert_allclose(_values(g, x), _values(f, x), rtol=0, atol=ULPS * 10)
 
 
+def test_the_two_single_configuration_builds_compute_the_same_bits(cache):
+    """Every model is built with SINGLE_FLAGS except the node loop's tip model (HOT_FLAGS, for its call
+    cost): both compute the same numbers to the bit, as IEEE arithmetic in the order the C code states
+    (no -ffast-math, no FMA without -march) must; here the tip model and the body model of a 3 x 4 arm
+    at 50 random configurations and targets."""
+    import eqplan
+    from eqplan.kinematics.body import BodyModel
+    from eqplan.planners.base import TipModel
+
+    assert evaluate.SINGLE_FLAGS != evaluate.HOT_FLAGS  # else this test compares a build with itself
+    arm = eqplan.Arm(3, 4, (0.1, 0.12, 0.08), np.radians(20))
+    rng = np.random.default_rng(9)
+    for f in (TipModel(arm).function, BodyModel(arm).function):
+        one, hot = (
+            evaluate.FastFunction(evaluate.compile_function(f, flags))
+            for flags in (evaluate.SINGLE_FLAGS, evaluate.HOT_FLAGS)
+        )
+        for _ in range(50):
+            args = [rng.uniform(-0.4, 0.4, f.nnz_in(i)) for i in range(f.n_in())]
+            a = [r.copy() for r in one(*args)]
+            assert all(np.array_equal(x, y) for x, y in zip(a, hot(*args), strict=True)), f.name()
+
+
 def test_second_compile_is_read_from_the_disk_cache_without_a_compiler(cache, monkeypatch):
     f = _function()
     first = evaluate.compile_function(f, evaluate.SINGLE_FLAGS)

@@ -57,10 +57,17 @@ SMALL_CHUNK = 1024
 SMALL_BATCH = 64
 #: Compiler flags of the batch maps.  No -ffast-math: the model relies on IEEE NaN semantics.
 JIT_FLAGS = ["-O3", "-march=native", "-fopenmp"]
-#: Compiler flags of single-configuration functions.  -O1: the models are long straight-line code, which
-#: -O2 compiles up to 3x more slowly for no measured gain per call (the clutter arc's cold set-up 3.2-4.0 s
-#: against 9.8 s; its planning 0.27-0.31 s with either).
-SINGLE_FLAGS = ["-O1"]
+#: Compiler flags of single-configuration functions.  The models are long straight-line code: -O2 compiles
+#: up to 3x more slowly than -O1 for no measured gain per call (the clutter arc's cold set-up 3.2-4.0 s
+#: against 9.8 s; its planning 0.27-0.31 s with either), and -Og 10-50 % faster again than -O1 (the 5 x 6
+#: arm's body model 2.4 s against 2.6-3.3 s, its statics 1.9 s against 2.8 s, its kernels 1.0 s against
+#: 1.2 s), with calls within 5 % (2.7-7.8 us each through :class:`FastFunction`) and the same plans to the
+#: bit (the result files of the four example problems, every planner, byte for byte).
+SINGLE_FLAGS = ["-Og"]
+#: Flags of the one model on the node loop's hot path (:class:`eqplan.planners.base.TipModel`, called
+#: about 200 times per free arc): at -Og the free arc planned about 4 % more slowly (0.84 ms against 0.80,
+#: medians of 8 interleaved processes on the AMD VM).
+HOT_FLAGS = ["-O1"]
 
 _jit_dir: str | None = None
 _jit_lock = threading.Lock()
@@ -213,13 +220,14 @@ def _quiet_native_stderr():
         os.close(saved)
 
 
-def compiled(f: ca.Function) -> ca.Function:
-    """``f`` compiled to machine code by the system C compiler, or ``f`` itself
-    (with a logged warning) when that fails or ``EQPLAN_NO_JIT`` is set."""
+def compiled(f: ca.Function, flags: list[str] | None = None) -> ca.Function:
+    """``f`` compiled to machine code by the system C compiler (with ``flags``, default
+    :data:`SINGLE_FLAGS`), or ``f`` itself (with a logged warning) when that fails or ``EQPLAN_NO_JIT``
+    is set."""
     if os.environ.get("EQPLAN_NO_JIT"):
         return f
     try:
-        return compile_function(f, SINGLE_FLAGS)
+        return compile_function(f, SINGLE_FLAGS if flags is None else flags)
     except RuntimeError as exc:
         log.warning("could not compile %s, using CasADi's VM: %s", f.name(), exc)
         return f
@@ -235,12 +243,13 @@ def checked_address(a: np.ndarray, dtype) -> int:
         return a.ctypes.data
 
 
-def compiled_library(f: ca.Function) -> ctypes.CDLL:
-    """The shared library of :func:`compiled` ``(f)`` (the same build, from the disk cache when it holds it),
-    loaded with :mod:`ctypes` for C code that calls ``f`` through its address.  Raises as
+def compiled_library(f: ca.Function, flags: list[str] | None = None) -> ctypes.CDLL:
+    """The shared library of :func:`compiled` ``(f, flags)`` (the same build, from the disk cache when it
+    holds it), loaded with :mod:`ctypes` for C code that calls ``f`` through its address.  Raises as
     :func:`compile_library`."""
     work = work_folder()
-    return compile_library(f.name(), [generate_source(f, work)], SINGLE_FLAGS, [], ctypes.CDLL, work)
+    flags = SINGLE_FLAGS if flags is None else flags
+    return compile_library(f.name(), [generate_source(f, work)], flags, [], ctypes.CDLL, work)
 
 
 class FastFunction:

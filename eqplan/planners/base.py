@@ -16,7 +16,7 @@ import numpy as np
 
 from ..kinematics.arm import Arm, shared
 from ..kinematics.coordinates import active_to_equivalent
-from ..kinematics.evaluate import FastFunction, compiled
+from ..kinematics.evaluate import HOT_FLAGS, FastFunction, compiled
 from ..problem import Problem
 from ..verify import Measured
 
@@ -257,7 +257,7 @@ class TipModel:
         errs = ca.vertcat(ca.norm_2(p - pt), ca.atan2(ca.norm_2(ca.cross(a, at)), ca.dot(a, at)), ca.dot(r, r))
         parts = [p, a, r, ca.vec(j), ca.vec(ca.densify(j.T @ j)), j.T @ r, errs]
         self.function = ca.Function("tip_task", [q, pt, at], [ca.vertcat(*parts)])
-        self._fast = FastFunction(compiled(self.function))
+        self._fast = FastFunction(compiled(self.function, HOT_FLAGS))
         n = self.dof = arm.dof
         sizes = [3, 3, 6, 6 * n, n * n, n, 3]
         self._cuts = [int(c) for c in np.cumsum([0, *sizes])]

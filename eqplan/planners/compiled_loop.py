@@ -27,14 +27,14 @@ import casadi as ca
 import numpy as np
 
 from ..kinematics.arm import Arm, shared_compiled
-from ..kinematics.evaluate import checked_address, compile_library, compiled_library, work_folder
+from ..kinematics.evaluate import HOT_FLAGS, checked_address, compile_library, compiled_library, work_folder
 from .base import tip_model
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("nodeloop.c")
-#: Compiler flags of the loop (the model is the arm's single-configuration library,
-#: :data:`eqplan.kinematics.evaluate.SINGLE_FLAGS`): the hot path of the free arc.
+#: Compiler flags of the loop (the model is the arm's tip-model library, the one :class:`.base.TipModel`
+#: loads, built with :data:`eqplan.kinematics.evaluate.HOT_FLAGS`): the hot path of the free arc.
 FLAGS = ["-O2"]
 # Arrays go to C as addresses (``ctypes.c_void_p``), each checked by :func:`_ptr`: numpy's ``ndpointer``
 # argument types cost about 30 us per array per call (its ``data_as``), more than a node's C work.
@@ -99,7 +99,7 @@ class CompiledLoop:
     def __init__(self, arm: Arm):
         self.dof = arm.dof
         self._lib = lib = _library()
-        self._model = model = compiled_library(tip_model(arm).function)  # kept: C calls into it
+        self._model = model = compiled_library(tip_model(arm).function, HOT_FLAGS)  # kept: C calls into it
         # every entry point begins with the model's two functions and the arm's 2N
         self._task = tuple(ctypes.cast(getattr(model, name), ctypes.c_void_p).value for name in _MODEL)
         v = ctypes.c_void_p
