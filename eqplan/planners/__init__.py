@@ -109,8 +109,8 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     for ``qp``); bad ones raise :class:`eqplan.errors.OptionsError`.
     motion: also time the motion (the problem's ``[motion]``, see
     :func:`retime`); ``motion_time_s`` in the summary.
-    Building and compiling the models (once per arm and process) is timed
-    apart: ``summary["setup_time_s"]``, with what the planner built of them
+    Building and compiling the models (once per arm and process) and importing toppra (once per
+    process) is timed apart: ``summary["setup_time_s"]``, with what the planner built of them
     while planning (its ``info["program_build_s"]``, seconds per build);
     ``solve_time_s`` is the planning alone.  Thread-safe: many threads may plan at once.
 
