@@ -437,11 +437,13 @@ def test_the_readmes_example_constraint_is_held_by_both_planners(monkeypatch, tm
 
 
 def test_nlp_counts_building_its_program_while_planning_as_set_up(monkeypatch):
-    """In a scene nlp builds the program of its arm and node count when planning first needs it (a guess
-    with no pair near contact); that build, kept for the process, is set-up: ``setup_time_s``, not
+    """A program that nlp builds when planning first needs it (one its set-up did not build: here none
+    is built before planning), kept for the process, is set-up: ``setup_time_s``, not
     ``solve_time_s``.  The build is made 0.5 s longer here, so the split shows whatever the machine."""
+    import dataclasses
     import time
 
+    import eqplan.planners as planners
     import eqplan.planners.nlp as nlp
 
     far = _beside(0.5)  # a sphere far from the arm: no pair near contact
@@ -454,12 +456,13 @@ def test_nlp_counts_building_its_program_while_planning_as_set_up(monkeypatch):
     p = eqplan.problem.problem_from_dict({**data, "scene": scene}, name="far")
     make = nlp._make
 
-    def slow_make(problem, opts, clearance=None):
+    def slow_make(*args):
         time.sleep(0.5)
-        return make(problem, opts, clearance)
+        return make(*args)
 
     monkeypatch.setattr(nlp, "_solvers", {})  # this process has built no program yet
     monkeypatch.setattr(nlp, "_make", slow_make)
+    monkeypatch.setitem(planners.PLANNERS, "nlp", dataclasses.replace(planners.PLANNERS["nlp"], prepare=None))
     t0 = time.perf_counter()
     traj = eqplan.solve(p, "nlp", motion=False)
     wall = time.perf_counter() - t0

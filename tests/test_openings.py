@@ -473,6 +473,9 @@ def test_nlp_keeps_the_seeds_node_where_ipopts_answer_stays_below_the_margin(mon
         def stats(self):
             return self.solver.stats()
 
+        def get_function(self, name):  # the program's own functions (a scene's program is built on them)
+            return self.solver.get_function(name)
+
     def answering(build):
         def built(*a, **k):
             solver, bounds, form = build(*a, **k)

@@ -26,8 +26,10 @@ pairs near contact at the configuration they are linearised at.
   (:meth:`ClearanceLimit.admits`) and a step that ends below the margin is
   halved; the closed-form joint centres used here equal the chain's to
   1e-13 m.
-* ``nlp`` constrains the expressions of the pairs it selects near its guess
-  (:meth:`BodyClearance.near`, :meth:`BodyClearance.symbolic`).
+* ``nlp`` constrains the pairs it selects near its guess
+  (:meth:`BodyClearance.near`), their rows and exact derivatives evaluated
+  numerically (:mod:`.clearance_rows`; :meth:`BodyClearance.symbolic` is the
+  same rows for CasADi).
 
 Its violation (for :func:`eqplan.solve` and the summary) is each node's
 shortfall below the margin [m], measured with the 2Nn-axis chain's joint
@@ -329,7 +331,9 @@ class BodyClearance:
 
     def symbolic(self, q: ca.MX, pairs: list[Pairs]) -> ca.MX:
         """The clearances of ``pairs`` as an expression of one node's flat angles ``q`` (the same
-        kernels as :meth:`linearise`, with the joint centres of the equivalent arm)."""
+        kernels as :meth:`linearise`, with the joint centres of the equivalent arm): the rows that
+        ``nlp`` evaluates numerically (:class:`~eqplan.constraints.clearance_rows.PairRows`), written
+        for CasADi's own derivatives."""
         centres = ca.reshape(self.body.centres_function(q), 3, -1).T  # (K, 3)
         out = []
         for p in pairs:

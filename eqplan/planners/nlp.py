@@ -26,10 +26,11 @@ Sections, in the order of the code:
   ``qp``'s rows (:mod:`eqplan.constraints.distance`).  Every node of the
   answer is then checked exactly; where one is below the margin (a pair
   that was far at the guess came near), its near pairs join and IPOPT runs
-  again (at most ``CLEAR_ROUNDS`` solves).  The NLP of a scene is built for
-  its problem (its pairs are its own), so its build counts in the planning
-  time; the approach to the first node and the lines between nodes are
-  checked as ``qp``'s (:mod:`.approach`);
+  again (at most ``CLEAR_ROUNDS`` solves).  The rows join the scene-free
+  program of the arm and node count (built once) as numeric functions with
+  their exact derivatives (:mod:`eqplan.constraints.clearance_rows`): no
+  program is derived symbolically per solve.  The approach to the first node
+  and the lines between nodes are checked as ``qp``'s (:mod:`.approach`);
 * initial guess: the ``qp`` planner's result (``init="qp"``, default), the
   same with a posture pull towards the straight arm (``init="qp-posture"``),
   or the start configuration at every node (``init="start"``, from scratch);
@@ -61,6 +62,8 @@ from ..constraints import Kind, by_kind, cache_key, intersect_bounds, named, nod
 from ..constraints import clearance as clearance_limit
 from ..constraints import tension as tension_limit
 from ..constraints.clearance import BodyClearance, merge_pairs
+from ..constraints.clearance_rows import PairRows
+from ..constraints.clearance_rows import prepare as prepare_rows
 from ..constraints.tension import TensionLimit, plan_within_margins
 from ..interrupt import interruptible
 from ..kinematics.directions import tangent_basis
@@ -69,6 +72,7 @@ from ..problem import Problem
 from .approach import Approach, check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .insertion import shortcut
+from .nlp_rows import joined
 from .node_solver import NodeSolver
 from .options import at_least, check_types, one_of, positive
 from .qp import QPOptions, plan_qp, prepare_qp, repair_crossings
@@ -177,9 +181,29 @@ def _by_kind(constraints) -> tuple[list, list, list]:
     return kinds[Kind.BOUND], kinds[Kind.ROW], kinds[Kind.COUPLED_BOUND] + kinds[Kind.COUPLED_ROW]
 
 
-def _make(problem: Problem, opts: NLPOptions, clearance=None):
+def _ipopt_options(opts: NLPOptions) -> dict:
+    """IPOPT's options (CasADi's ``nlpsol``) of every program."""
+    return {
+        "calc_lam_p": False,  # multipliers are not used: skip their extra derivative pass
+        "calc_lam_x": False,
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "print_time": False,
+        "ipopt.tol": opts.ipopt_tol,
+        "ipopt.constr_viol_tol": opts.pos_tol * 0.1,
+        "ipopt.max_iter": opts.max_iter,
+        "ipopt.mu_strategy": "adaptive",
+        "ipopt.bound_relax_factor": 0.0,  # bounds are hard: IPOPT must not relax them
+        "ipopt.honor_original_bounds": "yes",
+    }
+
+
+def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None = None):
     """The NLP of ``problem``; ``clearance``: ``(body, pairs per node)`` adds ``clearance >= margin``
-    for each pair (:class:`eqplan.constraints.clearance.BodyClearance`)."""
+    for each pair (:class:`eqplan.constraints.clearance.BodyClearance`) to the scene-free program of the
+    arm and node count (:func:`_with_rows`; ``spent``: as :func:`_build`'s)."""
+    if clearance is not None:
+        return _with_rows(problem, opts, *clearance, spent)
     arm = problem.arm
     nodes, dof = problem.targets.nodes, arm.dof
 
@@ -211,14 +235,6 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     g = ca.vec(g_all)
     for c in coupled:
         g = ca.vertcat(g, *(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes)))
-    clear_rows = 0
-    if clearance is not None:
-        body, near = clearance
-        xs = ca.SX.sym("Q", dof, nodes)
-        extra = [body.symbolic(xs[:, k], pairs) for k, pairs in enumerate(near) if pairs]
-        if extra:
-            g = ca.vertcat(g, ca.Function("clearance", [xs], [ca.vertcat(*extra)])(x))
-            clear_rows = sum(e.shape[0] for e in extra)
     # --- the tension limit: each node's tensions are unknowns, in equilibrium, within their bounds
     limit = named(constraints, "tension")
     unknowns = ca.vec(x)
@@ -230,23 +246,8 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
         f = f + TENSION_REGULARISATION * ca.sumsqr(tens / limit.cap)  # a unique distribution per node
         unknowns = ca.vertcat(unknowns, ca.vec(tens))
     nlp = {"x": unknowns, "p": ca.vec(par), "f": f, "g": g}
-    ipopt = {
-        # SX evaluates about 2x faster than MX, but expanding costs 1-2 s: worth it for the scene-free
-        # program (built once per arm and node count), not for one with clearance rows (built per solve)
-        "expand": clearance is None,
-        "calc_lam_p": False,  # multipliers are not used: skip their extra derivative pass
-        "calc_lam_x": False,
-        "ipopt.print_level": 0,
-        "ipopt.sb": "yes",
-        "print_time": False,
-        "ipopt.tol": opts.ipopt_tol,
-        "ipopt.constr_viol_tol": opts.pos_tol * 0.1,
-        "ipopt.max_iter": opts.max_iter,
-        "ipopt.mu_strategy": "adaptive",
-        "ipopt.bound_relax_factor": 0.0,  # bounds are hard: IPOPT must not relax them
-        "ipopt.honor_original_bounds": "yes",
-    }
-    solver = ca.nlpsol("trajectory", "ipopt", nlp, ipopt)
+    # SX evaluates about 2x faster than MX; expanding costs 1-2 s, once per arm and node count
+    solver = ca.nlpsol("trajectory", "ipopt", nlp, dict(_ipopt_options(opts), expand=True))
     # --- constraint bounds per node: 5 equalities, a . a_t >= 0, relaxed limits
     eq = 0 if least_squares else TASK_ROWS
     lo = [0.0] * eq + [0.0]
@@ -258,9 +259,6 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     for c in coupled:
         bounds["lbg"] = np.concatenate([bounds["lbg"], np.tile(c.lower, nodes - 1)])
         bounds["ubg"] = np.concatenate([bounds["ubg"], np.tile(c.upper, nodes - 1)])
-    if clear_rows:  # a hair above the margin: IPOPT meets its constraints to its own tolerance
-        bounds["lbg"] = np.concatenate([bounds["lbg"], np.full(clear_rows, problem.scene.margin + CLEAR_SLACK)])
-        bounds["ubg"] = np.concatenate([bounds["ubg"], np.full(clear_rows, np.inf)])
     lb, ub = intersect_bounds(bounds_of, dof)
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
     if limit is not None:  # equilibrium rows (2N per node), then the tensions' bounds
@@ -273,9 +271,24 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None):
     form = {
         "least_squares": least_squares,
         "lock": threading.Lock(),
-        "clearance_rows": clear_rows,
+        "clearance_rows": 0,
         "tensions": limit,
     }
+    return solver, bounds, form
+
+
+def _with_rows(problem: Problem, opts: NLPOptions, body: BodyClearance, near: list, spent: list | None = None):
+    """The scene-free program of the arm and node count (:func:`_build`, built once) with ``clearance >=
+    margin + CLEAR_SLACK`` for the pairs ``near`` each node after its rows: their values and exact
+    derivatives computed numerically (:mod:`eqplan.constraints.clearance_rows`), the program's own
+    through its functions; nothing is derived symbolically per solve."""
+    free, free_bounds, free_form = _build(problem, opts, spent)
+    rows = PairRows(body, near)
+    solver, callbacks = joined(free, rows, _ipopt_options(opts))
+    bounds = dict(free_bounds)
+    bounds["lbg"] = np.concatenate([free_bounds["lbg"], np.full(rows.count, problem.scene.margin + CLEAR_SLACK)])
+    bounds["ubg"] = np.concatenate([free_bounds["ubg"], np.full(rows.count, np.inf)])
+    form = dict(free_form, lock=threading.Lock(), clearance_rows=rows.count, callbacks=callbacks)
     return solver, bounds, form
 
 
@@ -493,7 +506,7 @@ def _plan_nodes(
     arm, tg = problem.arm, problem.targets
     nodes, dof = tg.nodes, arm.dof
     body = _scene_body(problem, opts)
-    # without a scene, the NLP of this arm and node count, built once; with one, each solve's own (below)
+    # the NLP of this arm and node count, built once; with a scene, each round's rows join it (below)
     # the seconds spent building this arm's and node count's program (kept for the process): set-up
     spent: list[float] = []
     solver, bounds, form = _build(problem, opts, spent) if body is None else (None, None, None)
@@ -527,8 +540,10 @@ def _plan_nodes(
         rounds = CLEAR_ROUNDS + (1 if wide else 0) if body is not None else 1
         for round_ in range(rounds):
             if body is not None:  # the pairs near contact at the guess and at the answers so far
-                # none near: the scene-free program, built once for this arm and node count, is this one
-                solver, bounds, form = _make(problem, opts, (body, near)) if any(near) else _build(problem, opts, spent)
+                # the scene-free program of this arm and node count (built once), with the rows of those pairs
+                solver, bounds, form = (
+                    _make(problem, opts, (body, near), spent) if any(near) else _build(problem, opts, spent)
+                )
             start = x0.reshape(-1)
             if limit is not None:  # the tensions' bounds, and their guess: the distributions of the guess
                 t_lo, t_hi = limit.tension_bounds()
@@ -680,11 +695,13 @@ def _refused(problem: Problem, opts: NLPOptions) -> dict[int, str]:
 
 def prepare_nlp(problem: Problem, opts: NLPOptions) -> None:
     """Build the NLP (once per arm, node count and options; none when the reachability bounds refuse a
-    node: the plan is then unreachable without it) and the qp seed's models.  With a scene the program
-    is built when planning, only when the guess has no pair near contact (and then counted as set-up,
-    see ``program_build_s``): a guess with pairs near contact has its own."""
+    node: the plan is then unreachable without it), with a scene the compiled derivatives of its
+    clearance rows (:func:`eqplan.constraints.clearance_rows.prepare`), and the qp seed's models."""
     refused = _refused(problem, opts)
-    if not refused and _scene_body(problem, opts) is None:
+    if not refused:
         _build(problem, opts)
+    body = _scene_body(problem, opts)
+    if body is not None:
+        prepare_rows(body)
     tip_model(problem.arm)
     prepare_qp(problem, QPOptions(limits=opts.limits, scene=opts.scene, tensions=opts.tensions))

@@ -1,0 +1,232 @@
+"""``nlp``'s clearance rows evaluated numerically: values, Jacobian and Hessian from compiled pieces.
+
+``nlp`` constrains ``clearance(pair) >= margin`` for the pairs near contact at each node of its guess
+(:meth:`~eqplan.constraints.clearance.BodyClearance.near`).  Written as one symbolic expression per
+program, IPOPT's exact Hessian had to be derived through every pair's distance and every node's
+joint centres by CasADi each time: 4-9 s for a few hundred rows on 101 nodes, more than IPOPT's
+solve.  Here the rows of one program are a fixed list of pairs, and their derivatives come from the
+chain rule through functions built once per arm and kernel:
+
+* the joint centres ``c(q)`` and their Jacobian ``dc/dq`` (:class:`~eqplan.kinematics.body.BodyModel`);
+* each kernel's distance ``d(P)``, its gradient and its Hessian in the pair's points ``P``
+  (:mod:`.distance`, the same expressions);
+* the second derivative of a weighted sum of joint centres, ``d^2 (W . c(q)) / dq^2``
+  (:class:`CentresCurvature`).
+
+A row is ``r_i(q) = d_i(P_i(q)) - offset_i`` with ``P_i`` the joint centres of its link ends (and of
+the other link's, for a pair of links).  Its gradient is ``J_P^T grad d``, and the Hessian of
+``sum_i lambda_i r_i`` at one node is ``sum_i lambda_i J_P^T (d^2 d_i) J_P + d^2 (W . c) / dq^2``,
+where ``W`` gathers ``lambda_i grad_P d_i`` onto the centres.  These are the exact derivatives of the
+same rows as the symbolic form (the tests compare them with CasADi's and with finite differences).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import casadi as ca
+import numpy as np
+
+from ..kinematics.arm import shared
+from ..kinematics.body import body_model, centres_sym
+from ..kinematics.evaluate import FastFunction, compiled
+from .clearance import BodyClearance, Pairs, moving_ends
+from .distance import COLUMNS, KERNELS
+
+_kernels: dict[str, PairCurvature] = {}
+_lock = threading.Lock()
+
+
+class _Map:
+    """A one-input CasADi Function of one row, compiled as a map over :data:`COLUMNS` rows;
+    ``__call__(x)`` on (B, nnz_in) rows for any B, padded to whole maps.  Thread-safe."""
+
+    def __init__(self, f: ca.Function):
+        self.width, self.out = f.nnz_in(0), f.nnz_out(0)
+        xs = ca.MX.sym("x", self.width, COLUMNS)
+        self._fast = FastFunction(compiled(ca.Function(f.name() + "_map", [xs], [f.map(COLUMNS, "serial")(xs)])))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        rows = len(x)
+        out = np.empty((rows, self.out))
+        for start in range(0, rows, COLUMNS):
+            stop = min(start + COLUMNS, rows)
+            chunk = np.zeros((COLUMNS, self.width))
+            chunk[: stop - start] = x[start:stop]
+            out[start:stop] = self._fast(chunk.reshape(-1))[0].reshape(COLUMNS, self.out)[: stop - start]
+        return out
+
+
+class PairCurvature:
+    """A kernel's distance, gradient and Hessian in its points, compiled and mapped over
+    :data:`~eqplan.constraints.distance.COLUMNS` pairs.  Thread-safe."""
+
+    def __init__(self, name: str):
+        build, self.points, params = KERNELS[name]
+        x = ca.SX.sym("x", 3 * self.points + params)
+        d = build()(x)[0]
+        pts = x[: 3 * self.points]
+        hess = ca.densify(ca.hessian(d, pts)[0])
+        self._map = _Map(
+            ca.Function(name + "_curvature", [x], [ca.vertcat(d, ca.densify(ca.gradient(d, pts)), ca.vec(hess))])
+        )
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """x: (P, width) pair rows.  Returns the distances (P,), gradients (P, 3 points) and Hessians
+        (P, 3 points, 3 points) in the points."""
+        k = 3 * self.points
+        out = self._map(x)
+        return out[:, 0], out[:, 1 : 1 + k], out[:, 1 + k :].reshape(len(x), k, k)
+
+
+def pair_curvature(name: str) -> PairCurvature:
+    """The compiled :class:`PairCurvature` of kernel ``name``, built once per process."""
+    try:
+        return _kernels[name]
+    except KeyError:
+        with _lock:
+            if name not in _kernels:
+                _kernels[name] = PairCurvature(name)
+            return _kernels[name]
+
+
+class CentresCurvature:
+    """The body of many configurations and the curvature of weighted sums of its joint centres, each in
+    one compiled map: ``body(q)`` -> joint centres (B, K, 3) and their Jacobian (B, K, 3, 2N) of the
+    flat configurations ``q`` (B, 2N) (:class:`~eqplan.kinematics.body.BodyModel`'s, mapped);
+    ``curvature(q, w)`` -> ``d^2 (w . c(q)) / dq^2`` (B, 2N, 2N) for weights ``w`` (B, K, 3).
+    Thread-safe."""
+
+    def __init__(self, arm):
+        model = body_model(arm)
+        self.dof, self.count = arm.dof, model.count
+        self._body = _Map(model.function)
+        q = arm.q_sym
+        flat = ca.vec(centres_sym(arm, q).T)  # x0, y0, z0, x1, ...
+        w = ca.SX.sym("w", flat.shape[0])
+        hess = ca.densify(ca.hessian(ca.dot(w, flat), q)[0])
+        self._curvature = _Map(ca.Function("centres_curvature", [ca.vertcat(q, w)], [ca.vec(hess)]))
+
+    def body(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out = self._body(q)
+        n3, b = 3 * self.count, len(q)
+        jac = out[:, n3:].reshape(b, self.dof, n3).transpose(0, 2, 1).reshape(b, self.count, 3, self.dof)
+        return out[:, :n3].reshape(b, self.count, 3), jac
+
+    def curvature(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        out = self._curvature(np.hstack([q, w.reshape(len(q), -1)]))
+        return out.reshape(len(q), self.dof, self.dof)  # symmetric: column-major is row-major
+
+
+def centres_curvature(arm) -> CentresCurvature:
+    """The :class:`CentresCurvature` of ``arm``, built once per process."""
+    return shared(arm, "centres_curvature", CentresCurvature)
+
+
+def prepare(body: BodyClearance) -> None:
+    """Build (and compile) what the rows of ``body``'s scene need, once per process: the curvature of
+    each kernel its pairs use and of the arm's joint centres."""
+    for kernel, *_ in body.groups:
+        pair_curvature(kernel)
+    if body.self_pairs is not None:
+        pair_curvature("segment_segment")
+    centres_curvature(body.arm)
+
+
+class PairRows:
+    """The clearance rows of fixed pairs at each node: ``near[k]`` the pairs of node ``k``.
+
+    Rows are in node order, then in the order of each node's pairs (as
+    :meth:`BodyClearance.symbolic` writes them).  :meth:`evaluate` takes the
+    nodes' flat configurations ``x`` (nodes, 2N).  Not thread-safe (it keeps the
+    last configurations' kernel values): one per program.
+    """
+
+    def __init__(self, body: BodyClearance, near: list[list[Pairs]]):
+        self.arm = body.arm
+        self.model = body_model(body.arm)
+        self.nodes = len(near)
+        groups: dict[str, list] = {}
+        row = 0
+        for k, pairs in enumerate(near):
+            for p in pairs:
+                ka, kb = moving_ends(p.kernel, p.link)
+                for i in range(len(p.link)):
+                    ends = [int(ka[i]), int(kb[i])]
+                    if p.self:
+                        ends += [int(p.other[i]), int(p.other[i]) + 1]
+                        rest = np.zeros(0)
+                    else:
+                        rest = np.asarray(p.rows[i, 6:], dtype=float)
+                    groups.setdefault(p.kernel, []).append((row, k, ends, rest, float(p.offset[i])))
+                    row += 1
+        self.count = row
+        self.row_nodes = np.zeros(self.count, dtype=int)
+        self.groups = []
+        for kernel, items in groups.items():
+            _, points, params = KERNELS[kernel]
+            rows = np.array([it[0] for it in items])
+            node = np.array([it[1] for it in items])
+            # each pair's points: a joint centre of the body (its index), or fixed in its rows (-1: an
+            # obstacle's segment ends, for the segment kernel; its parameters follow the points)
+            index = np.full((len(items), points), -1)
+            fixed = np.zeros((len(items), 3 * points + params))
+            for j, (_, _, ends, rest, _) in enumerate(items):
+                index[j, : len(ends)] = ends
+                fixed[j, 3 * len(ends) :] = rest
+            offset = np.array([it[4] for it in items])
+            self.groups.append((kernel, rows, node, index, fixed, offset))
+            self.row_nodes[rows] = node
+        self.busy = np.unique(self.row_nodes)
+        """The nodes that have rows."""
+        self._last: tuple[bytes, tuple] | None = None
+
+    def _kernels(self, x: np.ndarray):
+        """Per node with rows its joint centres' Jacobian, and per group the kernels' distances, gradients
+        and Hessians in the points, at ``x`` (the last ``x``'s kept)."""
+        key = x.tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        count = self.model.count
+        centres = np.zeros((self.nodes, count, 3))
+        jac = np.zeros((self.nodes, count, 3, self.arm.dof))
+        centres[self.busy], jac[self.busy] = centres_curvature(self.arm).body(x[self.busy])
+        out = []
+        for kernel, _, node, index, fixed, _ in self.groups:
+            inputs = fixed.copy()
+            for m in range(index.shape[1]):
+                on = index[:, m] >= 0
+                inputs[on, 3 * m : 3 * m + 3] = centres[node[on], index[on, m]]
+            out.append(pair_curvature(kernel)(inputs))
+        self._last = (key, (jac, out))
+        return jac, out
+
+    def evaluate(self, x, lam=None, gradients: bool = True):
+        """``(values (R,), gradients (R, 2N) or None, node Hessians (nodes, 2N, 2N) of sum lam_i r_i or
+        None)`` at the flat configurations ``x`` (nodes, 2N)."""
+        x = np.ascontiguousarray(x, dtype=float).reshape(self.nodes, -1)
+        jac, kernels = self._kernels(x)
+        dof = self.arm.dof
+        values = np.zeros(self.count)
+        grads = np.zeros((self.count, dof)) if gradients or lam is not None else None
+        hess = None if lam is None else np.zeros((self.nodes, dof, dof))
+        weights = None if lam is None else np.zeros((self.nodes, self.model.count, 3))
+        for (_, rows, node, index, _, offset), (d, g, h) in zip(self.groups, kernels, strict=True):
+            values[rows] = d - offset
+            if grads is None:
+                continue
+            points = index.shape[1]
+            jp = np.zeros((len(rows), 3 * points, dof))  # the points' Jacobian (fixed points: 0)
+            for m in range(points):
+                on = index[:, m] >= 0
+                jp[on, 3 * m : 3 * m + 3] = jac[node[on], index[on, m]]
+            grads[rows] = np.einsum("pa,paj->pj", g, jp)
+            if lam is not None:
+                li = lam[rows]
+                np.add.at(hess, node, np.einsum("p,pai,pab,pbj->pij", li, jp, h, jp, optimize=True))
+                for m in range(points):
+                    on = index[:, m] >= 0
+                    np.add.at(weights, (node[on], index[on, m]), li[on, None] * g[on, 3 * m : 3 * m + 3])
+        if lam is not None:
+            hess[self.busy] += centres_curvature(self.arm).curvature(x[self.busy], weights[self.busy])
+        return values, grads, hess
