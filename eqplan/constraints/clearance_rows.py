@@ -29,37 +29,17 @@ import numpy as np
 
 from ..kinematics.arm import shared
 from ..kinematics.body import body_model, centres_sym
-from ..kinematics.evaluate import FastFunction, compiled
 from .clearance import BodyClearance, Pairs, moving_ends
-from .distance import COLUMNS, KERNELS
+from .distance import KERNELS, ColumnMap
 
 _kernels: dict[str, PairCurvature] = {}
 _lock = threading.Lock()
 
 
-class _Map:
-    """A one-input CasADi Function of one row, compiled as a map over :data:`COLUMNS` rows;
-    ``__call__(x)`` on (B, nnz_in) rows for any B, padded to whole maps.  Thread-safe."""
-
-    def __init__(self, f: ca.Function):
-        self.width, self.out = f.nnz_in(0), f.nnz_out(0)
-        xs = ca.MX.sym("x", self.width, COLUMNS)
-        self._fast = FastFunction(compiled(ca.Function(f.name() + "_map", [xs], [f.map(COLUMNS, "serial")(xs)])))
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        rows = len(x)
-        out = np.empty((rows, self.out))
-        for start in range(0, rows, COLUMNS):
-            stop = min(start + COLUMNS, rows)
-            chunk = np.zeros((COLUMNS, self.width))
-            chunk[: stop - start] = x[start:stop]
-            out[start:stop] = self._fast(chunk.reshape(-1))[0].reshape(COLUMNS, self.out)[: stop - start]
-        return out
-
-
 class PairCurvature:
     """A kernel's distance, gradient and Hessian in its points, compiled and mapped over
-    :data:`~eqplan.constraints.distance.COLUMNS` pairs.  Thread-safe."""
+    :data:`~eqplan.constraints.distance.COLUMNS` pairs (a :class:`~eqplan.constraints.distance.ColumnMap`).
+    Thread-safe."""
 
     def __init__(self, name: str):
         build, self.points, params = KERNELS[name]
@@ -67,7 +47,7 @@ class PairCurvature:
         d = build()(x)[0]
         pts = x[: 3 * self.points]
         hess = ca.densify(ca.hessian(d, pts)[0])
-        self._map = _Map(
+        self._map = ColumnMap(
             ca.Function(name + "_curvature", [x], [ca.vertcat(d, ca.densify(ca.gradient(d, pts)), ca.vec(hess))])
         )
 
@@ -100,12 +80,12 @@ class CentresCurvature:
     def __init__(self, arm):
         model = body_model(arm)
         self.dof, self.count = arm.dof, model.count
-        self._body = _Map(model.function)
+        self._body = ColumnMap(model.function)
         q = arm.q_sym
         flat = ca.vec(centres_sym(arm, q).T)  # x0, y0, z0, x1, ...
         w = ca.SX.sym("w", flat.shape[0])
         hess = ca.densify(ca.hessian(ca.dot(w, flat), q)[0])
-        self._curvature = _Map(ca.Function("centres_curvature", [ca.vertcat(q, w)], [ca.vec(hess)]))
+        self._curvature = ColumnMap(ca.Function("centres_curvature", [ca.vertcat(q, w)], [ca.vec(hess)]))
 
     def body(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out = self._body(q)

@@ -134,6 +134,27 @@ KERNELS = {
 COLUMNS = 64
 
 
+class ColumnMap:
+    """A one-input CasADi Function of one row, compiled as a map over :data:`COLUMNS` rows;
+    ``__call__(x)`` on (B, nnz_in) rows for any B (padded to whole maps), (B, nnz_out) out.  Thread-safe
+    (per-thread buffers, :class:`FastFunction`)."""
+
+    def __init__(self, f: ca.Function):
+        self.width, self.out = f.nnz_in(0), f.nnz_out(0)
+        x = ca.MX.sym("x", self.width, COLUMNS)  # MX: the map stays a loop in C
+        self._fast = FastFunction(compiled(ca.Function(f.name() + "_map", [x], [f.map(COLUMNS, "serial")(x)])))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        rows = len(x)
+        out = np.empty((rows, self.out))
+        for start in range(0, rows, COLUMNS):
+            stop = min(start + COLUMNS, rows)
+            chunk = np.zeros((COLUMNS, self.width))
+            chunk[: stop - start] = x[start:stop]
+            out[start:stop] = self._fast(chunk.reshape(-1))[0].reshape(COLUMNS, self.out)[: stop - start]
+        return out
+
+
 class PairKernel:
     """A kernel compiled and mapped over :data:`COLUMNS` pairs; ``__call__(X)`` for any number of rows.
 
@@ -148,21 +169,11 @@ class PairKernel:
         """The distance alone, for symbolic use (``nlp``)."""
         self.width = 3 * self.points + params
         self.out = 1 + 3 * self.points
-        x = ca.MX.sym("x", self.width, COLUMNS)  # MX: the map stays a loop in C
-        mapped = self.function.map(COLUMNS, "serial")
-        self._fast = FastFunction(compiled(ca.Function(name + "_map", [x], [mapped(x)])))
+        self._map = ColumnMap(self.function)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """x: (P, width) pair rows.  Returns (P, 1 + 3 points): distance, then its gradient."""
-        p = len(x)
-        out = np.empty((p, self.out))
-        for start in range(0, p, COLUMNS):
-            stop = min(start + COLUMNS, p)
-            chunk = np.zeros((COLUMNS, self.width))
-            chunk[: stop - start] = x[start:stop]
-            res = self._fast(chunk.reshape(-1))[0]
-            out[start:stop] = res.reshape(COLUMNS, self.out)[: stop - start]
-        return out
+        return self._map(x)
 
 
 _kernels: dict[str, PairKernel] = {}
