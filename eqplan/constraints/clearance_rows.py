@@ -70,31 +70,27 @@ def pair_curvature(name: str) -> PairCurvature:
             return _kernels[name]
 
 
+#: Nodes per call of the compiled map of :class:`CentresCurvature` (a round's nodes with rows are
+#: often a few: a wide map would mostly compute padding).
+CURVATURE_COLUMNS = 16
+
+
 class CentresCurvature:
-    """The body of many configurations and the curvature of weighted sums of its joint centres, each in
-    one compiled map: ``body(q)`` -> joint centres (B, K, 3) and their Jacobian (B, K, 3, 2N) of the
-    flat configurations ``q`` (B, 2N) (:class:`~eqplan.kinematics.body.BodyModel`'s, mapped);
-    ``curvature(q, w)`` -> ``d^2 (w . c(q)) / dq^2`` (B, 2N, 2N) for weights ``w`` (B, K, 3).
-    Thread-safe."""
+    """``(q, w) -> d^2 (w . c(q)) / dq^2`` (B, 2N, 2N): the curvature of weighted sums of the joint
+    centres ``c`` (K x 3) of many flat configurations ``q`` (B, 2N), weights ``w`` (B, K, 3); one
+    compiled map.  Thread-safe."""
 
     def __init__(self, arm):
-        model = body_model(arm)
-        self.dof, self.count = arm.dof, model.count
-        self._body = ColumnMap(model.function)
+        self.dof = arm.dof
         q = arm.q_sym
         flat = ca.vec(centres_sym(arm, q).T)  # x0, y0, z0, x1, ...
         w = ca.SX.sym("w", flat.shape[0])
         hess = ca.densify(ca.hessian(ca.dot(w, flat), q)[0])
-        self._curvature = ColumnMap(ca.Function("centres_curvature", [ca.vertcat(q, w)], [ca.vec(hess)]))
+        f = ca.Function("centres_curvature", [ca.vertcat(q, w)], [ca.vec(hess)])
+        self._map = ColumnMap(f, CURVATURE_COLUMNS)
 
-    def body(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        out = self._body(q)
-        n3, b = 3 * self.count, len(q)
-        jac = out[:, n3:].reshape(b, self.dof, n3).transpose(0, 2, 1).reshape(b, self.count, 3, self.dof)
-        return out[:, :n3].reshape(b, self.count, 3), jac
-
-    def curvature(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
-        out = self._curvature(np.hstack([q, w.reshape(len(q), -1)]))
+    def __call__(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        out = self._map(np.hstack([q, w.reshape(len(q), -1)]))
         return out.reshape(len(q), self.dof, self.dof)  # symmetric: column-major is row-major
 
 
@@ -170,7 +166,8 @@ class PairRows:
         count = self.model.count
         centres = np.zeros((self.nodes, count, 3))
         jac = np.zeros((self.nodes, count, 3, self.arm.dof))
-        centres[self.busy], jac[self.busy] = centres_curvature(self.arm).body(x[self.busy])
+        for k in self.busy:  # the body model qp compiles (a map of it would be one more compilation)
+            centres[k], jac[k] = self.model(x[k])
         out = []
         for kernel, _, node, index, fixed, _ in self.groups:
             inputs = fixed.copy()
@@ -208,5 +205,5 @@ class PairRows:
                     on = index[:, m] >= 0
                     np.add.at(weights, (node[on], index[on, m]), li[on, None] * g[on, 3 * m : 3 * m + 3])
         if lam is not None:
-            hess[self.busy] += centres_curvature(self.arm).curvature(x[self.busy], weights[self.busy])
+            hess[self.busy] += centres_curvature(self.arm)(x[self.busy], weights[self.busy])
         return values, grads, hess

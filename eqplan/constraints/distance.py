@@ -135,23 +135,24 @@ COLUMNS = 64
 
 
 class ColumnMap:
-    """A one-input CasADi Function of one row, compiled as a map over :data:`COLUMNS` rows;
-    ``__call__(x)`` on (B, nnz_in) rows for any B (padded to whole maps), (B, nnz_out) out.  Thread-safe
-    (per-thread buffers, :class:`FastFunction`)."""
+    """A one-input CasADi Function of one row, compiled as a map over ``columns`` rows (default
+    :data:`COLUMNS`); ``__call__(x)`` on (B, nnz_in) rows for any B (padded to whole maps), (B, nnz_out)
+    out.  Thread-safe (per-thread buffers, :class:`FastFunction`)."""
 
-    def __init__(self, f: ca.Function):
-        self.width, self.out = f.nnz_in(0), f.nnz_out(0)
-        x = ca.MX.sym("x", self.width, COLUMNS)  # MX: the map stays a loop in C
-        self._fast = FastFunction(compiled(ca.Function(f.name() + "_map", [x], [f.map(COLUMNS, "serial")(x)])))
+    def __init__(self, f: ca.Function, columns: int = COLUMNS):
+        self.width, self.out, self.columns = f.nnz_in(0), f.nnz_out(0), columns
+        x = ca.MX.sym("x", self.width, columns)  # MX: the map stays a loop in C
+        name = f.name() + ("_map" if columns == COLUMNS else f"_map{columns}")
+        self._fast = FastFunction(compiled(ca.Function(name, [x], [f.map(columns, "serial")(x)])))
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        rows = len(x)
+        rows, columns = len(x), self.columns
         out = np.empty((rows, self.out))
-        for start in range(0, rows, COLUMNS):
-            stop = min(start + COLUMNS, rows)
-            chunk = np.zeros((COLUMNS, self.width))
+        for start in range(0, rows, columns):
+            stop = min(start + columns, rows)
+            chunk = np.zeros((columns, self.width))
             chunk[: stop - start] = x[start:stop]
-            out[start:stop] = self._fast(chunk.reshape(-1))[0].reshape(COLUMNS, self.out)[: stop - start]
+            out[start:stop] = self._fast(chunk.reshape(-1))[0].reshape(columns, self.out)[: stop - start]
         return out
 
 
