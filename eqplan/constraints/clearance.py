@@ -130,12 +130,18 @@ class BodyClearance:
         out.margin = margin
         return out
 
+    @property
+    def kernels(self) -> list[str]:
+        """The names of the kernels this scene's pairs use (:data:`.distance.KERNELS`)."""
+        names = [kernel for kernel, *_ in self.groups]
+        if self.self_pairs is not None and "segment_segment" not in names:
+            names.append("segment_segment")
+        return names
+
     def prepare(self) -> None:
         """Build (and compile) the body model and the kernels this scene needs, once per process."""
-        for kernel, *_ in self.groups:
+        for kernel in self.kernels:
             pair_kernel(kernel)
-        if self.self_pairs is not None:
-            pair_kernel("segment_segment")
         self.body.centres(np.zeros((MANY, self.arm.dof)))  # compiles the map of the dense checks
         library_of(self.arm)
 

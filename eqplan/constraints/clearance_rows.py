@@ -102,10 +102,8 @@ def centres_curvature(arm) -> CentresCurvature:
 def prepare(body: BodyClearance) -> None:
     """Build (and compile) what the rows of ``body``'s scene need, once per process: the curvature of
     each kernel its pairs use and of the arm's joint centres."""
-    for kernel, *_ in body.groups:
+    for kernel in body.kernels:
         pair_curvature(kernel)
-    if body.self_pairs is not None:
-        pair_curvature("segment_segment")
     centres_curvature(body.arm)
 
 
