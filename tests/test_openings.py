@@ -436,6 +436,50 @@ def test_nlp_falls_back_to_the_seeds_path_where_its_own_fails(monkeypatch, seed_
     assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
 
 
+@pytest.mark.parametrize("case", ["window", "window, seed uncertified", "free arc"])
+def test_nlp_takes_the_qp_seeds_plan_where_ipopt_finds_none(monkeypatch, case):
+    """IPOPT can call the program infeasible from the qp seed, a feasible point of it (its first iterate is
+    pushed off the seed into the interior of the bounds; seen on an unseen pipe grid, where qp's plan is
+    whole).  Forced here: every IPOPT run ends ``Infeasible_Problem_Detected``.  Where the seed is ``ok``,
+    nlp returns the seed's nodes: in a scene through the seed's certified motion (``ok``, every node within
+    the planners' tolerances on the chain, 1e-12 m and 1e-10 deg, and every motion row over the margin),
+    else unchanged; where the seed's motion fails its certificate, the plan stays ``unreachable``."""
+    import eqplan.planners.nlp as nlp
+
+    def no_answer(problem, opts, seeds, guesses, limit=None, unheld_seed=False):
+        x = guesses[seeds[0]].reshape(problem.targets.nodes, -1, 2).copy()
+        msg = "IPOPT: Infeasible_Problem_Detected from every guess; 1 node(s) off target"
+        return eqplan.planners.Plan(x, eqplan.Status.UNREACHABLE, msg, unreachable_nodes=[0], info={})
+
+    monkeypatch.setattr(nlp, "_plan_nodes", no_answer)
+    if case == "window, seed uncertified":
+        real = nlp._check_path
+
+        def fail(problem, opts, body, plan, seed_approach=None):  # the seed's plan (ok) fails, IPOPT's is as it is
+            was_ok = plan.status is eqplan.Status.OK
+            real(problem, opts, body, plan, seed_approach)
+            if was_ok:
+                plan.status, plan.message = eqplan.Status.COLLISION, "forced"
+
+        monkeypatch.setattr(nlp, "_check_path", fail)
+    name = "paper_arc.toml" if case == "free arc" else "window.toml"
+    problem = eqplan.load_problem(ROOT / "problems" / name)
+    traj = eqplan.solve(problem, "nlp")
+    if case == "window, seed uncertified":
+        assert traj.status is eqplan.Status.UNREACHABLE
+        return
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert traj.plan.message.startswith("IPOPT's answer: IPOPT: Infeasible_Problem_Detected from every guess;")
+    assert traj.measured.pos_err_m.max() <= 1e-12 and traj.measured.dir_err_deg.max() <= 1e-10
+    if case == "free arc":
+        seed = eqplan.solve(problem, "qp", motion=False)
+        np.testing.assert_array_equal(traj.active, seed.active)
+        assert traj.plan.info["seed_plan"].startswith("IPOPT: Infeasible_Problem_Detected")
+    else:
+        assert traj.plan.info["seed_path"].startswith("IPOPT: Infeasible_Problem_Detected")
+        assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
+
+
 def test_nlp_keeps_the_seeds_node_where_ipopts_answer_stays_below_the_margin(monkeypatch):
     """IPOPT's answer on target but with a link inside an obstacle (here forced: every solve answers
     ``q_bad``, a configuration on the target whose joint centre 17 is the centre of a 3 cm sphere), on

@@ -413,6 +413,12 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         plan.status, plan.active, plan.unreachable_nodes = Status.TENSION_INFEASIBLE, seed.active.copy(), []
         plan.info["unholdable_nodes"] = unheld
     body = _scene_body(problem, opts)
+    if not out_of_reach and plan.status in (Status.UNREACHABLE, Status.FAILED) and seed is not None:
+        # IPOPT found no answer (it can call the program infeasible from the qp seed, a feasible point of
+        # it: its first iterate is pushed off the seed into the bounds' interior), but the seed reached every
+        # node within every constraint: the seed's plan, where its motion is certified too
+        if seed.status is Status.OK and _seed_plan(problem, opts, body, plan, seed):
+            return plan
     if body is not None and plan.status in (Status.OK, Status.UNREACHABLE):
         answered = plan.status is Status.OK
         _check_path(problem, opts, body, plan, None if seed is None else seed.approach)
@@ -422,6 +428,20 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         if answered and plan.status is not Status.OK and seed is not None and seed.status is Status.OK:
             _seed_path(problem, opts, body, plan, seed)
     return plan
+
+
+def _seed_plan(problem: Problem, opts: NLPOptions, body, plan: Plan, seed: Plan) -> bool:
+    """``plan``, which IPOPT did not answer, replaced by the qp seed's (``ok``: every node on target within
+    every constraint), with a scene only where the seed's motion is certified (:func:`_seed_path`);
+    whether it was."""
+    why = plan.message.split(";")[0]
+    if body is not None:
+        _seed_path(problem, opts, body, plan, seed)
+        return plan.status is Status.OK
+    plan.active, plan.status, plan.unreachable_nodes = seed.active.copy(), Status.OK, []
+    plan.message = f"IPOPT's answer: {why}; the qp seed's nodes, each on target within the limits"
+    plan.info["seed_plan"] = why
+    return True
 
 
 def _seed_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed: Plan) -> None:
