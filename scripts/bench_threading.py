@@ -3,7 +3,8 @@
 
 Problems: ``--count`` of each kind (window, box_opening, pipes, shelf), seeds
 ``--seed`` onwards, each feasible by construction (see ``scripts/openings.py``),
-and ``--sealed`` sealed boxes (the opening closed: unreachable).  Each problem is
+and ``--sealed`` sealed boxes (the opening closed: unreachable); ``--variant``: the
+generator's variant (tilted openings, other plates, slides, depths and starts).  Each problem is
 solved by ``qp`` and ``nlp`` (``eqplan.solve`` with its motion) and by pink, in
 turn per problem (interleaved).
 
@@ -22,7 +23,8 @@ straight lines); solved as above, with every line of that path certified by
 eqplan's dense check.
 
 Writes ``results/bench_threading.json`` and prints a table.
-Usage: ``python scripts/bench_threading.py [--count 25] [--seed 0] [--sealed 5] [--no-pink] [--out NAME.json]``.
+Usage: ``python scripts/bench_threading.py [--count 25] [--seed 0] [--sealed 5] [--variant] [--no-pink]
+[--out NAME.json]``.
 """
 
 from __future__ import annotations
@@ -186,13 +188,15 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=25, help="problems per kind")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sealed", type=int, default=5)
+    ap.add_argument("--variant", action="store_true", help="the generator's variant (openings.generate)")
     ap.add_argument("--no-pink", action="store_true")
     ap.add_argument("--out", default="bench_threading.json", help="file name in results/")
     args = ap.parse_args()
     problems = []
     for kind in openings.KINDS:
         for s in range(args.seed, args.seed + args.count):
-            problems.append((kind, s, openings.problem(openings.generate(kind, s), name=f"{kind}_{s}")))
+            made = openings.generate(kind, s, variant=args.variant)
+            problems.append((kind, s, openings.problem(made, name=f"{kind}_{s}")))
     planners = ["qp", "nlp"] + ([] if args.no_pink else ["pink"])
     rows = {pl: {k: {"solved": 0, "count": 0, "times": [], "failures": {}} for k in openings.KINDS} for pl in planners}
     approach_methods: dict = {}
@@ -225,7 +229,8 @@ def main() -> int:
         )
     sealed = []
     for s in range(args.sealed):
-        problem = openings.problem(openings.generate("box_opening", 1000 + s, sealed=True), name=f"sealed_{s}")
+        closed = openings.generate("box_opening", 1000 + s, sealed=True, variant=args.variant)
+        problem = openings.problem(closed, name=f"sealed_{s}")
         for pl in ("qp", "nlp"):
             traj = eqplan.solve(problem, pl, motion=False)
             sealed.append(
@@ -241,6 +246,7 @@ def main() -> int:
         "machine": machine(),
         "count_per_kind": args.count,
         "seed": args.seed,
+        "variant": args.variant,
         "planners": {},
         "sealed": sealed,
         "approach_methods": approach_methods,

@@ -8,7 +8,9 @@ steps, in the box); the approach is the straight joint-space line from the strai
 end of the slide, then the slide.  The obstacles are built around the body's sweep along that
 approach (densely sampled), so that every sample keeps :data:`NODE_CLEARANCE` from every obstacle,
 and the instance is drawn again if the finished scene breaks that anywhere.  ``sealed`` variants
-close the box's opening (an unreachable target).
+close the box's opening (an unreachable target).  ``generate(..., variant=True)`` varies the construction
+beyond the default problems: the opening's plane tilted up to 25 deg from the tip's axis, other plate
+thicknesses, slide lengths and depths, and random starts.
 
 Used by ``scripts/bench_threading.py`` and the tests; ``python scripts/openings.py`` rewrites the
 example problem files ``problems/{window,box_opening,pipes,shelf}.toml``.
@@ -69,15 +71,15 @@ def _box(origin, frame, lo, hi) -> dict:
     return {"kind": "box", "center": centre.tolist(), "size": (hi - lo).tolist(), "rpy_deg": _rpy_deg(frame)}
 
 
-def _slide(arm, q_star, rng) -> np.ndarray | None:
-    """(K, 2N) configurations from ``q_star`` with the tip slid back 0..SLIDE along its axis, or None."""
+def _slide(arm, q_star, rng, length: float = SLIDE) -> np.ndarray | None:
+    """(K, 2N) configurations from ``q_star`` with the tip slid back 0..``length`` [m] along its axis, or None."""
     model = tip_model(arm)
     lim = math.radians(ARM["joint_limit_deg"])
     s0 = model(q_star, np.zeros(3), np.zeros(3))
     p0, a0 = s0.p.copy(), s0.a.copy()
     out = [q_star]
     q = q_star.copy()
-    for s in np.arange(0.01, SLIDE + 1e-9, 0.01):
+    for s in np.arange(0.01, length + 1e-9, 0.01):
         pt = p0 - s * a0
         for _ in range(50):
             st = model(q, pt, a0)
@@ -145,38 +147,39 @@ def _plate_with_hole(origin, frame, hole, extent, w0, w1) -> list[dict]:
     ]
 
 
-def _build(kind: str, loc, node_loc, origin, frame, depth, rng, sealed: bool):
-    """The obstacle tables of one kind around the sweep ``loc`` (frame coordinates); None if impossible."""
+def _build(kind: str, loc, node_loc, origin, frame, depth, rng, sealed: bool, plate: float = PLATE):
+    """The obstacle tables of one kind around the sweep ``loc`` (frame coordinates), with plates ``plate`` [m]
+    thick; None if impossible."""
     R = ARM["link_radius"] + NODE_CLEARANCE
     extra = lambda: float(rng.uniform(0.003, 0.02))  # noqa: E731
     if kind == "window":
-        hole = _hole(loc, -PLATE / 2 - R, PLATE / 2 + R, R + extra())
+        hole = _hole(loc, -plate / 2 - R, plate / 2 + R, R + extra())
         if hole is None:
             return None
-        return _plate_with_hole(origin, frame, hole, float(rng.uniform(0.5, 0.8)), -PLATE / 2, PLATE / 2)
+        return _plate_with_hole(origin, frame, hole, float(rng.uniform(0.5, 0.8)), -plate / 2, plate / 2)
     if kind == "box_opening":
-        hole = _hole(loc, -PLATE / 2 - R, PLATE / 2 + R, R + extra())
+        hole = _hole(loc, -plate / 2 - R, plate / 2 + R, R + extra())
         inside = node_loc[node_loc[:, 2] > 0]
         if hole is None or not len(inside):
             return None
-        inner = loc[loc[:, 2] > PLATE / 2]
+        inner = loc[loc[:, 2] > plate / 2]
         g = R + extra()
         u0, u1 = min(inner[:, 0].min() - g, hole[0] - 0.03), max(inner[:, 0].max() + g, hole[1] + 0.03)
         v0, v1 = min(inner[:, 1].min() - g, hole[2] - 0.03), max(inner[:, 1].max() + g, hole[3] + 0.03)
         back = inner[:, 2].max() + R + extra()
-        e = max(abs(u0), abs(u1), abs(v0), abs(v1)) + PLATE
-        t = PLATE
+        e = max(abs(u0), abs(u1), abs(v0), abs(v1)) + plate
+        t = plate
         walls = [
             _box(origin, frame, (u0 - t, v0 - t, back), (u1 + t, v1 + t, back + t)),  # back
-            _box(origin, frame, (u0 - t, v0 - t, PLATE / 2), (u0, v1 + t, back)),  # sides
-            _box(origin, frame, (u1, v0 - t, PLATE / 2), (u1 + t, v1 + t, back)),
-            _box(origin, frame, (u0, v0 - t, PLATE / 2), (u1, v0, back)),
-            _box(origin, frame, (u0, v1, PLATE / 2), (u1, v1 + t, back)),
+            _box(origin, frame, (u0 - t, v0 - t, plate / 2), (u0, v1 + t, back)),  # sides
+            _box(origin, frame, (u1, v0 - t, plate / 2), (u1 + t, v1 + t, back)),
+            _box(origin, frame, (u0, v0 - t, plate / 2), (u1, v0, back)),
+            _box(origin, frame, (u0, v1, plate / 2), (u1, v1 + t, back)),
         ]
         if sealed:
-            front = [_box(origin, frame, (u0 - t, v0 - t, -PLATE / 2), (u1 + t, v1 + t, PLATE / 2))]
+            front = [_box(origin, frame, (u0 - t, v0 - t, -plate / 2), (u1 + t, v1 + t, plate / 2))]
         else:
-            front = _plate_with_hole(origin, frame, hole, e, -PLATE / 2, PLATE / 2)
+            front = _plate_with_hole(origin, frame, hole, e, -plate / 2, plate / 2)
             # the front plate no wider than the box
             front = [_clip_plate(f, origin, frame, (u0 - t, u1 + t, v0 - t, v1 + t)) for f in front]
             front = [f for f in front if f is not None]
@@ -218,9 +221,9 @@ def _build(kind: str, loc, node_loc, origin, frame, depth, rng, sealed: bool):
         back = inner[:, 2].max() + R + extra()
         u0, u1 = inner[:, 0].min() - 0.3, inner[:, 0].max() + 0.3
         return [
-            _box(origin, frame, (u0, hi, 0.0), (u1, hi + PLATE, back + PLATE)),  # the shelf above
-            _box(origin, frame, (u0, lo - PLATE, 0.0), (u1, lo, back + PLATE)),  # the one below
-            _box(origin, frame, (u0, lo, back), (u1, hi, back + PLATE)),  # the back wall
+            _box(origin, frame, (u0, hi, 0.0), (u1, hi + plate, back + plate)),  # the shelf above
+            _box(origin, frame, (u0, lo - plate, 0.0), (u1, lo, back + plate)),  # the one below
+            _box(origin, frame, (u0, lo, back), (u1, hi, back + plate)),  # the back wall
         ]
     raise ValueError(kind)
 
@@ -248,35 +251,47 @@ def _shelf_frame(a: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cross(v, w), v, w])
 
 
-def generate(kind: str, seed: int, *, sealed: bool = False, tries: int = 200) -> dict:
-    """One problem (a problem-file table) of ``kind``, seeded; with its known node under ``known``."""
+def generate(kind: str, seed: int, *, sealed: bool = False, tries: int = 200, variant: bool = False) -> dict:
+    """One problem (a problem-file table) of ``kind``, seeded; with its known node under ``known``.
+
+    ``variant``: the construction varied beyond the default problems (the same seed gives another problem):
+    the opening's plane tilted 0-25 deg from the tip's axis, plates 2-7 cm thick, a slide of 0.3-0.6 m,
+    depths of 8-40 cm, and in half the draws a random start (within half the box) instead of the straight
+    one; a sealed variant keeps the whole start body in front of the closed box's front face."""
     from eqplan.kinematics.arm import Arm  # noqa: F401 (the arm comes from the problem itself)
 
-    rng = np.random.default_rng([KINDS.index(kind), seed])
+    rng = np.random.default_rng([KINDS.index(kind), seed] + ([1] if variant else []))
     lim = math.radians(ARM["joint_limit_deg"])
     base = _table([], None, None)
     arm = problem_from_dict(base).arm
     start = np.zeros(arm.dof)
     model = tip_model(arm)
+    plate, length = PLATE, SLIDE
     for _ in range(tries):
+        if variant:
+            plate, length = float(rng.uniform(0.02, 0.07)), float(rng.uniform(0.3, 0.6))
+            start = rng.uniform(-0.5 * lim, 0.5 * lim, arm.dof) if rng.uniform() < 0.5 else np.zeros(arm.dof)
         q_star = rng.uniform(-lim, lim, arm.dof)
         c_node = joint_centres(arm, q_star.reshape(-1, 2))
         if _self_clearance(c_node, ARM["link_radius"]) < NODE_CLEARANCE:
             continue
-        slide = _slide(arm, q_star, rng)
+        slide = _slide(arm, q_star, rng, length)
         if slide is None:
             continue
         st = model(q_star, np.zeros(3), np.zeros(3))
         p, a = st.p.copy(), st.a.copy()
         if p[2] < 0.4:  # keep the opening away from the base
             continue
-        depth = float(rng.uniform(0.12, 0.3))
+        depth = float(rng.uniform(0.08, 0.4) if variant else rng.uniform(0.12, 0.3))
         origin = p - depth * a
-        frame = _shelf_frame(a) if kind == "shelf" else _frame(a)
+        normal = _tilted(a, rng) if variant else a
+        frame = _shelf_frame(normal) if kind == "shelf" else _frame(normal)
         cen = _samples(arm, start, slide)
         loc = _local(cen, origin, frame)
         node_loc = _local(c_node[None], origin, frame)
-        obstacles = _build(kind, loc, node_loc, origin, frame, depth, rng, sealed)
+        if sealed and variant and _local(cen[:1], origin, frame)[:, 2].max() > -plate / 2:
+            continue  # some of the start body is behind the front face: the closed box might hold it too
+        obstacles = _build(kind, loc, node_loc, origin, frame, depth, rng, sealed, plate)
         if not obstacles:
             continue
         if not sealed and _clearance(obstacles, _line(arm, start, q_star), ARM["link_radius"]) >= MARGIN:
@@ -285,12 +300,20 @@ def generate(kind: str, seed: int, *, sealed: bool = False, tries: int = 200) ->
         check = cen[:1] if sealed else cen
         if _clearance(obstacles, check, ARM["link_radius"]) < NODE_CLEARANCE - 1e-9:
             continue
-        if sealed and _clearance(obstacles, c_node[None], ARM["link_radius"]) >= 0:
-            pass  # the node is inside the closed box by construction
         table = _table(obstacles, p, a)
-        table["known"] = {"node_deg": np.degrees(q_star).reshape(-1, 2).round(12).tolist(), "slide_m": SLIDE}
+        if variant:
+            table["start"] = {"active_deg": np.degrees(start).reshape(-1, 2).round(12).tolist()}
+        table["known"] = {"node_deg": np.degrees(q_star).reshape(-1, 2).round(12).tolist(), "slide_m": length}
         return table
     raise RuntimeError(f"no {kind} instance in {tries} draws (seed {seed})")
+
+
+def _tilted(a: np.ndarray, rng) -> np.ndarray:
+    """The unit vector ``a`` turned by 0-25 deg about a random axis normal to it."""
+    axis = np.cross(a, rng.normal(size=3))
+    axis /= np.linalg.norm(axis)
+    angle = math.radians(float(rng.uniform(0.0, 25.0)))
+    return math.cos(angle) * a + math.sin(angle) * np.cross(axis, a)
 
 
 def _self_clearance(c: np.ndarray, r: float) -> float:

@@ -309,18 +309,20 @@ def test_an_approach_sampled_by_ompl_depends_on_its_problem_alone():
     np.testing.assert_array_equal(attempt(goal), first)
 
 
-def test_the_generator_builds_what_it_promises():
-    """Each kind's instance: the known node keeps 2 cm from every obstacle and from itself, its tip is the
-    target, and the straight line from the start to it is blocked (otherwise it is not a threading problem)."""
+@pytest.mark.parametrize("variant", [False, True])
+def test_the_generator_builds_what_it_promises(variant):
+    """Each kind's instance (and its variant's: tilted openings, other plates, slides and starts): the known
+    node keeps 2 cm from every obstacle and from itself, its tip is the target, and the straight line from
+    the start to it is blocked (otherwise it is not a threading problem)."""
     for kind in KINDS:
-        table = openings.generate(kind, 7)
+        table = openings.generate(kind, 7, variant=variant)
         problem = openings.problem(table)
         q = np.radians(np.array(table["known"]["node_deg"]))
         near = clearance(problem.scene, joint_centres(problem.arm, q))
         assert near.clearance >= 0.02 - 1e-9, kind
         f = problem.arm.fk_chain(q)
         assert np.linalg.norm(f[:3, 3] - problem.targets.positions[0]) <= 1e-8
-        line = np.linspace(0, 1, 200)[:, None, None] * q[None]
+        line = problem.start[None] + np.linspace(0, 1, 200)[:, None, None] * (q - problem.start)[None]
         worst = min(n.clearance for n in body_clearances(problem.arm, problem.scene, line))  # the verifier's
         assert worst < problem.scene.margin, kind
 
