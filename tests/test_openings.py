@@ -67,6 +67,21 @@ def test_nlp_threads_the_example_openings(kind):
     _margin_everywhere(traj)
 
 
+def test_qp_inserts_the_tip_into_a_box_its_search_cannot_enter():
+    """A box of the generator's variant (opening tilted 23 deg from the target's axis, a random start) whose
+    node neither the direct iteration, the homotopy nor the 20 restarts reach (``unreachable`` before): the
+    tip brought onto the target's axis 0.3 m out and slid in (:func:`eqplan.planners.insertion.insert`)
+    gives the node, and the plan is ``ok``: within 1e-12 m and 1e-10 deg on the chain, in the box, the
+    margin at the node and at every motion row, approach included."""
+    problem = openings.problem(openings.generate("box_opening", 4, variant=True))
+    traj = eqplan.solve(problem, "qp")
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert traj.plan.info["node_strategies"]["insertion"] == 1
+    s = traj.summary
+    assert s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
+    _margin_everywhere(traj)
+
+
 def test_a_sealed_box_is_unreachable_and_named(tmp_path, capsys):
     """The box's opening closed: qp and nlp report ``unreachable`` with exit code 1, and qp names the
     closest pair (an obstacle of the box).  The CLI's own entry point, in this process (a subprocess

@@ -62,6 +62,32 @@ def slide(solver, q, p, a, s_from: float, s_to: float, step: float = STEP) -> np
     return np.array(out)
 
 
+#: Distances [m] out along the target's axis from which :func:`insert` slides the tip in, in turn.
+INSERTION_STANDOFFS = (0.3, 0.5)
+
+
+def insert(solver, q, p, a, bounds, rng) -> np.ndarray | None:
+    """A configuration on the target ``(p, a)`` reached as a snake arm goes in, or None: for each distance
+    ``s`` of :data:`INSERTION_STANDOFFS`, the tip is first brought to ``p - s a`` with direction ``a``
+    (outside an opening whose target lies ``s`` behind it), by the node solver's search from ``q`` with the
+    clearance rows, then slid in along its axis to the target (:func:`slide`, stations :data:`STEP`
+    apart), the last station converged onto the target to the node's tolerances and kept only where it
+    keeps the margin.  For a node the search cannot reach in an enclosure (a random restart rarely
+    starts inside it, and the homotopy from the current tip runs it into the walls)."""
+    tol = dict(pos_tol=solver.opts.pos_tol * 0.5, dir_tol=solver.dir_tol * 0.5)
+    for s in INSERTION_STANDOFFS:
+        q0, ok = solver.search(q, p - s * a, a, bounds, rng)[:2]
+        if not ok:
+            continue
+        stations = slide(solver, q0, p, a, s, 0.0)
+        if len(stations) < max(1, math.ceil(s / STEP - 1e-9)) + 1:
+            continue  # stopped before the target
+        q1, ok = solver.converge(stations[-1], p, a, bounds, posture=False, max_iter=solver.opts.max_iter, **tol)[:2]
+        if ok and solver.clear.free(q1):
+            return q1
+    return None
+
+
 def retraction(solver, clear, q_node, p, a, cushion: float | None = None, posture: float = 0.0) -> np.ndarray:
     """(K, 2N) stations from ``q_node`` outwards as the tip slides back along its axis, up to
     :data:`LONGEST`; the lines between consecutive stations certified (the first that is not ends it).

@@ -99,6 +99,7 @@ from ..scene import checks_anything
 from .approach import check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .compiled_loop import LoopState, loop_of
+from .insertion import insert
 from .node_solver import LOOP_LIMITS, RESTART_DRAWS, NodeSolver
 from .options import at_least, check_types, one_of, positive
 from .smoothing import smooth_with_first
@@ -445,6 +446,11 @@ def _extrapolate(history: list, k: int, degree: int):
     return out
 
 
+#: Nodes of a plan that neither the search nor an insertion (:func:`.insertion.insert`) reached, after which
+#: no more insertions are tried: a node out of reach costs each of them a search per stand-off.
+INSERTION_TRIES = 3
+
+
 def plan_qp(problem: Problem, opts: QPOptions | None = None, *, with_path: bool = True) -> Plan:
     """Plan every node of ``problem`` with the QP differential IK.
 
@@ -485,6 +491,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     )
     resume, stopped = 0, -1  # the compiled loop did the nodes before ``resume`` and could not do ``stopped``
     compiled_nodes = 0
+    insertions = 0  # nodes neither the search nor an insertion reached (at most INSERTION_TRIES tried)
     for k in range(tg.nodes):
         if k < resume:
             continue
@@ -548,6 +555,14 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             q1, ok, it2, ep, ed = solver.search(q, p_t, a_t, (lb, ub), rng, (q1, ep, ed) if plain else None, prev=prev)
             it += it2
             strategies["search"] += 1
+            if not ok and insertions < INSERTION_TRIES and solver.clear is not None and not solver.limits.couples:
+                # an enclosure's node: the tip in along the target's axis from outside the opening
+                inserted = insert(solver, q, p_t, a_t, (lb, ub), rng) if solver.tension is None else None
+                if inserted is not None:
+                    q1, ok, ep, ed = inserted, True, 0.0, 0.0
+                    strategies["insertion"] = strategies.get("insertion", 0) + 1
+                else:
+                    insertions += 1
         if ok and solver.tension is not None and not solver.tension.holdable(q1):
             # the cables cannot hold the node reached: from the last node (or the start), which they
             # hold, along configurations they hold; else the node itself repaired
