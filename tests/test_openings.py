@@ -430,8 +430,8 @@ def test_nlp_falls_back_to_the_seeds_path_where_its_own_fails(monkeypatch, seed_
     status, message, unreachable = PATH_FAILURES[failure]
     real, calls = nlp._check_path, []
 
-    def check(problem, opts, body, plan, seed_approach=None):
-        real(problem, opts, body, plan, seed_approach)
+    def check(problem, opts, body, plan, seed_approach=None, connect=False):
+        real(problem, opts, body, plan, seed_approach, connect)
         calls.append(plan.active.copy())
         if len(calls) == 1 or not seed_certified:
             plan.status, plan.message = eqplan.Status(status), message
@@ -472,9 +472,9 @@ def test_nlp_takes_the_qp_seeds_plan_where_ipopt_finds_none(monkeypatch, case):
     if case == "window, seed uncertified":
         real = nlp._check_path
 
-        def fail(problem, opts, body, plan, seed_approach=None):  # the seed's plan (ok) fails, IPOPT's is as it is
+        def fail(problem, opts, body, plan, seed_approach=None, connect=False):  # the seed's plan (ok) fails
             was_ok = plan.status is eqplan.Status.OK
-            real(problem, opts, body, plan, seed_approach)
+            real(problem, opts, body, plan, seed_approach, connect)
             if was_ok:
                 plan.status, plan.message = eqplan.Status.COLLISION, "forced"
 

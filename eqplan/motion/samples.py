@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from ..kinematics.cables import cable_model
+from .connections import expand
 from .settings import MotionSettings
 from .timing import MotionError, check_samples, time_optimal, time_task
 
@@ -85,14 +86,18 @@ def _sample_times(total: float, period: float, nodes: np.ndarray) -> tuple[np.nd
     return times, np.searchsorted(times, nodes)
 
 
-def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = None, approach=None) -> Motion:
+def build_motion(
+    problem, active: np.ndarray, settings: MotionSettings | None = None, approach=None, connections=None
+) -> Motion:
     """The motion of the node configurations ``active`` (nodes, N, 2) [rad] of ``problem``.
 
     settings: the limits and timing (default: the problem's ``[motion]``);
     approach: waypoints (K, N, 2) of a geometric path from the start to the
     first node, joined by straight lines (default: the straight line between
     them); each line is timed from rest to rest, so that the motion stays on
-    the lines that were checked for collisions.
+    the lines that were checked for collisions; connections: ``{k: (V, 2N)}``,
+    waypoints that the task passes between node ``k`` and node ``k + 1``
+    (:mod:`.connections`).
     """
     settings = settings or problem.motion
     arm = problem.arm
@@ -101,14 +106,14 @@ def build_motion(problem, active: np.ndarray, settings: MotionSettings | None = 
     start = problem.start.reshape(-1).astype(float)
     way = np.vstack([start, nodes[0]]) if approach is None else np.asarray(approach, dtype=float).reshape(-1, arm.dof)
     try:
-        return _build_motion(problem, arm, cables, nodes, way, settings, approach)
+        return _build_motion(problem, arm, cables, nodes, way, settings, approach, connections)
     except MotionError as exc:
         if problem.path is None:
             raise
         raise MotionError(f"{problem.path}: {exc}") from exc
 
 
-def _build_motion(problem, arm, cables, nodes, way, settings, approach) -> Motion:
+def _build_motion(problem, arm, cables, nodes, way, settings, approach, connections) -> Motion:
     period = settings.control_period
     # --- timing: the approach (as fast as the limits allow), then the task
     # with "fastest" the approach's samples are the motion's first (see time_optimal's sampled_from)
@@ -121,9 +126,11 @@ def _build_motion(problem, arm, cables, nodes, way, settings, approach) -> Motio
         t_app = math.ceil(app.duration / period - 1e-9) * period
         stretch = t_app / app.duration
     if settings.timing == "task":
-        task = time_task(nodes, problem.node_time, settings, cables)
+        task = time_task(nodes, problem.node_time, settings, cables, connections)
     else:
-        task = time_optimal(nodes, settings, cables, arm.joint_limit, sampled_from=t_app)
+        through, _, index = expand(nodes, connections)
+        task = time_optimal(through, settings, cables, arm.joint_limit, sampled_from=t_app)
+        task.passes = task.passes[index]
     total = t_app + task.duration
 
     # --- samples

@@ -31,6 +31,7 @@ import toppra.constraint as constraint
 
 from ..errors import EqplanError
 from . import topp
+from .connections import expand
 from .path import HermiteCurve, HermitePath
 
 log = logging.getLogger(__name__)
@@ -237,16 +238,18 @@ class ExecutedCurve:
     ``timing = "task"``: the shape-preserving Hermite curve of :func:`time_task` (in time; stretching
     the time does not change it); ``"fastest"``: the parts of :func:`time_optimal` (splines or
     shape-preserving curves on chord-length knots).  Piece ``i`` at fraction ``f`` is the curve
-    between node ``i`` and node ``i + 1``.
+    between node ``i`` and node ``i + 1``; with ``connections`` (:mod:`.connections`), the curve through
+    their waypoints, piece ``i`` then spanning its waypoints' intervals in equal shares of ``f``.
     """
 
-    def __init__(self, nodes: np.ndarray, settings, node_time: float, box: float | None):
-        w = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
+    def __init__(self, nodes: np.ndarray, settings, node_time: float, box: float | None, connections=None):
+        nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
+        w, knots, self._index = expand(nodes, connections, node_time)
         self.w = w
-        self.pieces = len(w) - 1
-        self._segments = []  # per piece: (curve, x0, x1) or None for a repeated node
-        if self.pieces >= 1:
-            self._segments = self._pieces(w, settings, node_time, box)
+        self.pieces = len(nodes) - 1
+        self._segments = []  # per waypoint interval: (curve, x0, x1) or None for a repeated waypoint
+        if len(w) >= 2:
+            self._segments = self._pieces(w, knots, settings, box)
         # the same per piece as arrays: the index of its curve (-1: a repeated node) and its knots
         self._curves = list({id(seg[0]): seg[0] for seg in self._segments if seg is not None}.values())
         index = {id(c): k for k, c in enumerate(self._curves)}
@@ -255,10 +258,11 @@ class ExecutedCurve:
         self._x1 = np.array([0.0 if seg is None else seg[2] for seg in self._segments])
 
     @staticmethod
-    def _pieces(w, settings, node_time, box) -> list:
-        """Per piece between consecutive nodes ``w``: ``(curve, x0, x1)``, or None for a repeated node."""
+    def _pieces(w, knots, settings, box) -> list:
+        """Per interval between consecutive waypoints ``w``: ``(curve, x0, x1)``, or None for a repeated
+        waypoint; ``knots``: the task timing's times of the waypoints."""
         if settings.timing == "task":
-            curve = HermiteCurve(np.arange(len(w)) * node_time, w)
+            curve = HermiteCurve(knots, w)
             return [(curve, curve.x[i], curve.x[i + 1]) for i in range(len(w) - 1)]
         keep = np.concatenate([[True], np.abs(np.diff(w, axis=0)).max(axis=1) > 0])
         wd = w[keep]
@@ -273,6 +277,13 @@ class ExecutedCurve:
     def at(self, piece: np.ndarray, frac: np.ndarray) -> np.ndarray:
         """The curve at fractions ``frac`` (n,) of pieces ``piece`` (n,): (n, 2N), one evaluation per curve."""
         piece, frac = np.asarray(piece, dtype=int), np.asarray(frac, dtype=float)
+        first, span = self._index[piece], self._index[piece + 1] - self._index[piece]
+        if (span > 1).any():  # a connection's piece: its waypoint intervals in equal shares of the fraction
+            scaled = frac * span
+            sub = np.minimum(np.floor(scaled), span - 1)
+            piece, frac = (first + sub).astype(int), scaled - sub
+        else:
+            piece = first
         out = np.empty((len(piece), self.w.shape[1]))
         which = self._curve_of[piece]
         for c in np.unique(which):
@@ -528,12 +539,15 @@ def _check_count(duration: float, settings) -> int:
     return int(min(_MAX_CHECK, math.ceil(_CHECK_PER_PERIOD * duration / settings.control_period) + 1))
 
 
-def time_task(nodes: np.ndarray, node_time: float, settings, cables=None) -> Timed:
-    """Node ``k`` at ``k * node_time * f``, ``f >= 1`` the least stretch that holds every limit."""
+def time_task(nodes: np.ndarray, node_time: float, settings, cables=None, connections=None) -> Timed:
+    """Node ``k`` at ``k * node_time * f``, ``f >= 1`` the least stretch that holds every limit; with
+    ``connections`` (:mod:`.connections`) their waypoints between the nodes they join.  ``passes``: the
+    nodes' times."""
     w = np.asarray(nodes, dtype=float)
     if len(w) == 1:
         return Timed(0.0, np.zeros(1), lambda t: _rest(w[0], len(t)))
-    curve = HermiteCurve(np.arange(len(w)) * node_time, w)
+    w, knots, index = expand(w, connections, node_time)
+    curve = HermiteCurve(knots, w)
     vmax, amax = curve.derivative_bounds()
     need = max(float(vmax.max() / settings.max_velocity), math.sqrt(float(amax.max() / settings.max_acceleration)))
     if cables is not None and cables.cables.max_speed is not None:
@@ -551,4 +565,4 @@ def time_task(nodes: np.ndarray, node_time: float, settings, cables=None) -> Tim
         s = np.asarray(t, dtype=float) / f
         return curve(s), curve(s, 1) / f, curve(s, 2) / f**2
 
-    return Timed(float(curve.x[-1] * f), curve.x * f, evaluate, f)
+    return Timed(float(curve.x[-1] * f), curve.x[index] * f, evaluate, f)

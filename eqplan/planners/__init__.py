@@ -186,7 +186,9 @@ def retime(traj: Trajectory, settings=None, **motion) -> Trajectory:
     elif motion:
         raise TypeError("give either settings or [motion] keys, not both")
     t0 = time.perf_counter()
-    timed = build_motion(traj.problem, traj.active, settings, approach=traj.plan.approach)
+    timed = build_motion(
+        traj.problem, traj.active, settings, approach=traj.plan.approach, connections=traj.plan.connections
+    )
     return dataclasses.replace(traj, motion=timed, motion_time_s=time.perf_counter() - t0)
 
 

@@ -425,16 +425,21 @@ class PathCheck:
     """For the plan's summary: ``approach`` (method, waypoints, OMPL's attempts) and ``node_lines_below_margin``."""
     no_approach: str = ""
     """Why the first node has no collision-free approach, or ''."""
+    connections: dict = field(default_factory=dict)
+    """``{k: (V, 2N)}``: certified connections from node ``k`` to node ``k + 1`` (:mod:`.connection`)."""
 
 
-def check_path(problem, clear, nodes: np.ndarray, unreachable, limits, solver=None, approach=None) -> PathCheck:
+def check_path(
+    problem, clear, nodes: np.ndarray, unreachable, limits, solver=None, approach=None, connect: bool = False
+) -> PathCheck:
     """The approach to the first node (when reached) and the dense checks of the motion between nodes:
     the curve that the task motion executes (:class:`eqplan.motion.timing.ExecutedCurve`), certified.
 
     nodes: the planned configurations (nodes, 2N); unreachable: the nodes
     not reached (their lines are not judged); solver: the node solver, for
     the retraction (:func:`plan_approach`); approach: the first node's :class:`Approach` when the
-    planner already has it.
+    planner already has it; connect: the crossings left get certified connections where some exist
+    (:func:`.connection.connect_crossings`).
     """
     nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
     info: dict = {}
@@ -451,5 +456,10 @@ def check_path(problem, clear, nodes: np.ndarray, unreachable, limits, solver=No
 
     executed = ExecutedCurve(nodes, problem.motion, problem.node_time, problem.arm.joint_limit)
     crossing = [k for k in failing_pieces(clear, executed) if k not in missed and k + 1 not in missed]
+    connections: dict = {}
+    if connect and crossing:
+        from .connection import connect_crossings
+
+        connections, crossing, info["connections"] = connect_crossings(problem, clear, nodes, crossing, missed, limits)
     info["node_lines_below_margin"] = crossing
-    return PathCheck(approach, crossing, info, why)
+    return PathCheck(approach, crossing, info, why, connections)

@@ -449,20 +449,22 @@ def _seed_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed: Plan)
     only) or whose first node has no approach, replaced by the qp seed's nodes where their motion is
     certified and their first node approached (:func:`_check_path`)."""
     other = Plan(seed.active.copy(), Status.OK, "", info={})
-    _check_path(problem, opts, body, other, seed.approach)
+    _check_path(problem, opts, body, other, seed.approach, connect=True)
     if other.status is not Status.OK:
         return
     why = plan.message.split(";")[0]
     plan.active, plan.approach, plan.status = other.active, other.approach, Status.OK
+    plan.connections = other.connections
     plan.unreachable_nodes = list(other.unreachable_nodes)
     plan.message = f"IPOPT's answer: {why}; the qp seed's nodes, whose motion (approach included) keeps the margin"
     plan.info.update(other.info)
     plan.info["seed_path"] = why
 
 
-def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_approach=None) -> None:
+def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_approach=None, connect=False) -> None:
     """The nodes smoothed (timing, clearance between nodes), the approach to the first node and the
-    certificate of the executed curve between nodes, into ``plan``.
+    certificate of the executed curve between nodes, into ``plan``; ``connect``: with certified
+    connections where the curve between two nodes crosses (:mod:`.connection`).
 
     The first node's approach: the straight line or a retraction from it; else the qp seed's approach
     (``seed_approach``, to the seed's first node) continued by the straight line to the NLP's first
@@ -489,8 +491,9 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
             plan.info["repaired_nodes"] = moved
     if given is None and 0 not in plan.unreachable_nodes:
         given = _quick_approach(problem, body, solver, plan.active[0].reshape(-1), seed_approach)
-    checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver, given)
+    checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver, given, connect)
     plan.approach = checked.approach
+    plan.connections = {k: v.reshape(len(v), -1, 2) for k, v in checked.connections.items()}
     plan.info.update(checked.info)
     if checked.no_approach:
         plan.unreachable_nodes = sorted({0, *plan.unreachable_nodes})

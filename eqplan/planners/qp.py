@@ -597,10 +597,13 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             info["backward"] = backward
         out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
-    approach, crossing, no_approach = None, [], ""
+    approach, crossing, no_approach, connections = None, [], "", {}
     if solver.clear is not None and with_path:
-        checked = check_path(problem, solver.clear.body, out, unreachable, solver.limits, solver, first_approach)
+        checked = check_path(
+            problem, solver.clear.body, out, unreachable, solver.limits, solver, first_approach, connect=True
+        )
         approach, crossing, no_approach = checked.approach, checked.crossing, checked.no_approach
+        connections = checked.connections
         info.update(checked.info)
         if no_approach:
             unreachable.insert(0, 0)
@@ -629,6 +632,11 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         )
     elif crossing:
         msg = f"every node converged, but the line from node {crossing[0]} to the next breaks the margin"
+    elif connections:
+        msg = (
+            f"every node converged; {len(connections)} certified connection(s) between nodes, "
+            f"from node(s) {sorted(connections)}"
+        )
     else:
         msg = "every node converged"
     return Plan(
@@ -652,6 +660,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             **info,
         },
         approach=approach,
+        connections={k: v.reshape(len(v), -1, 2) for k, v in connections.items()},
     )
 
 

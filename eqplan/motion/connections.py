@@ -1,0 +1,56 @@
+"""Certified connections between consecutive nodes: waypoints that the task motion passes between them.
+
+Where the executed curve from node ``k`` to node ``k + 1`` cannot keep the margin (the two nodes lie in
+different homotopy classes around an obstacle, say), a planner may join them by a collision-free path
+of straight lines in the active angles (:mod:`eqplan.planners.connection`): ``connections[k]`` holds its
+interior corners (V, 2N) [rad], V >= 0 (none: the straight line itself).  The task motion then passes
+through the nodes and, between node ``k`` and node ``k + 1``, along that path.
+
+So that the executed curve follows the lines (and not a cubic that cuts their corners), each line is
+split into :data:`SUBDIVISION` equal parts: the shape-preserving slopes (:mod:`.path`) of equally spaced
+collinear waypoints are their common secant, so the curve is the line itself except within one part of
+each corner.  With ``timing = "task"`` the waypoints pass at times between the two nodes' in proportion
+to the path length, so that node ``k`` is still reached ``k * node_time`` after the first node (times a
+common stretch when the limits need one).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Equal parts of each line of a connection (see the module docstring).
+SUBDIVISION = 4
+
+
+def expand(nodes: np.ndarray, connections: dict | None, node_time: float | None = None):
+    """The waypoints of the task motion through ``nodes`` (M+1, 2N) and ``connections``.
+
+    Returns ``(waypoints (W, 2N), knots (W,) or None, node_index (M+1,))``: ``waypoints[node_index[k]]``
+    is node ``k``; ``knots`` (with ``node_time``): the times [s] at which the task timing passes each
+    waypoint, node ``k`` at ``k * node_time``.  Without connections the nodes themselves."""
+    w = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
+    index = np.arange(len(w))
+    if not connections:
+        return w, None if node_time is None else index * float(node_time), index
+    points, knots, index = [w[0]], [0.0], [0]
+    for k in range(len(w) - 1):
+        t0 = k * (node_time or 0.0)
+        if k in connections:
+            corners = np.asarray(connections[k], dtype=float).reshape(-1, w.shape[1])
+            line = np.vstack([w[k], corners, w[k + 1]])
+            line = line[np.concatenate([[True], np.abs(np.diff(line, axis=0)).max(axis=1) > 0])]  # repeats
+            if len(line) < 2:  # node k + 1 is node k
+                line = np.vstack([w[k], w[k + 1]])
+            f = np.linspace(0.0, 1.0, SUBDIVISION + 1)[1:]
+            dense = np.vstack([a + f[:, None] * (b - a) for a, b in zip(line[:-1], line[1:], strict=True)])
+            dense[SUBDIVISION - 1 :: SUBDIVISION] = line[1:]  # the corners and node k + 1 exactly
+            steps = np.linalg.norm(np.diff(np.vstack([w[k], dense]), axis=0), axis=1)
+            share = np.cumsum(steps) / steps.sum() if steps.sum() > 0 else np.linspace(0.0, 1.0, len(dense) + 1)[1:]
+            points.extend(dense)
+            knots.extend(t0 + share * (node_time or 0.0))
+        else:
+            points.append(w[k + 1])
+            knots.append(t0 + (node_time or 0.0))
+        index.append(len(points) - 1)
+    out = np.array(points)
+    return out, None if node_time is None else np.array(knots), np.array(index)

@@ -1,0 +1,87 @@
+"""Certified connections between consecutive nodes whose executed curve crosses an obstacle.
+
+Two nodes that are each clear can lie in different homotopy classes around an obstacle (a restart of the
+node search found the second one elsewhere, and no configuration of the first class reaches its target):
+no curve between them that keeps to the task's timing avoids the obstacle.  A connection joins them by a
+path of straight lines in the active angles that keeps the margin (:func:`join`: the line itself, else
+OMPL's RRTConnect between the two, with the same certificate as the approach, then shortcut); the task
+motion passes along it between the two nodes (:mod:`eqplan.motion.connections`), and the executed curve
+is certified again with it (:func:`connect_crossings`).  The task's node times are kept: a connection is
+a detour within one node interval, so the motion is usually slowed (status ``too_fast``, with the factor),
+never driven through the obstacle.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from .approach import CUSHION, _rrt_connect, failing_lines, failing_pieces
+
+log = logging.getLogger(__name__)
+
+#: Crossings of one plan that get a connection search at most (each costs up to
+#: ``len(ATTEMPTS) * PLAN_TIME`` when no connection exists).
+MAX_CONNECTIONS = 3
+#: OMPL's attempts per connection: (motion checks, resolution), as :data:`.approach.ATTEMPTS`.
+ATTEMPTS = (("cushioned", 0.01), ("certified", 0.01))
+
+
+def join(clear, qa: np.ndarray, qb: np.ndarray, limits) -> tuple[np.ndarray | None, dict]:
+    """A path (K, 2N) from ``qa`` to ``qb`` whose straight lines are certified to keep the margin, or None;
+    and what was tried.  ``limits``: the planner's (``lb``, ``ub``, ``project``)."""
+    from .insertion import shortcut
+
+    qa, qb = np.ravel(qa).astype(float), np.ravel(qb).astype(float)
+    if not failing_lines(clear, np.stack([qa, qb])):
+        return np.stack([qa, qb]), {"method": "straight"}
+    cushioned = clear.with_margin(clear.margin + CUSHION)
+    attempts = []
+    for mode, resolution in ATTEMPTS:
+        path, stats = _rrt_connect(clear, cushioned, qa, qb[None], limits, resolution, mode == "certified")
+        attempts.append(stats)
+        if path is not None and not failing_lines(clear, path):
+            return shortcut(clear, path), {"method": "RRTConnect", "attempts": attempts}
+    return None, {"method": "RRTConnect", "attempts": attempts}
+
+
+def connect_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], missed, limits):
+    """Connections for the crossings of ``nodes`` (M+1, 2N): ``(connections {k: (V, 2N)}, the crossings
+    left, info)``.
+
+    crossing: the nodes ``k`` whose executed curve to node ``k + 1`` is not certified; missed: the nodes not
+    reached (their pieces are not judged).  Each crossing in turn (at most :data:`MAX_CONNECTIONS`) gets a
+    path (:func:`join`); it is kept where the executed curve through it is certified (a connection also
+    changes the curve's slopes at its two nodes: every piece is judged again, and a neighbour it breaks is
+    a crossing of its own)."""
+    from ..motion.timing import ExecutedCurve
+
+    nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
+    box = problem.arm.joint_limit
+
+    def failing(connections: dict) -> list[int]:
+        curve = ExecutedCurve(nodes, problem.motion, problem.node_time, box, connections)
+        return [k for k in failing_pieces(clear, curve) if k not in missed and k + 1 not in missed]
+
+    connections: dict[int, np.ndarray] = {}
+    tried: dict[int, dict] = {}
+    left = list(crossing)
+    while len(tried) < MAX_CONNECTIONS:
+        todo = [k for k in left if k not in tried]
+        if not todo:
+            break
+        k = todo[0]
+        path, tried[k] = join(clear, nodes[k], nodes[k + 1], limits)
+        if path is None:
+            log.info("nodes %d and %d: no certified connection found", k, k + 1)
+            continue
+        trial = {**connections, k: path[1:-1]}
+        now = failing(trial)
+        if k in now:
+            tried[k]["kept"] = False  # the executed curve through the path cuts one of its corners
+            continue
+        connections, left = trial, now
+        tried[k].update(kept=True, waypoints=len(path))
+    info = {str(k): v for k, v in tried.items()}
+    return connections, left, info

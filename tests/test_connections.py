@@ -1,0 +1,149 @@
+"""Certified connections between two nodes whose executed curve crosses an obstacle
+(:mod:`eqplan.planners.connection`, :mod:`eqplan.motion.connections`).
+
+The two nodes here are built so that the straight joint-space line between them sweeps the body through a
+sphere (the arm passes straight up, where the sphere sits), while each node keeps the margin: a crossing
+that no repair of the nodes removes.  The connection must go around it, and the motion that the robot
+executes (every row of a dense ``motion.csv``, measured on the 2Nn-axis chain) must keep the margin."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from eqplan.constraints.clearance import BodyClearance
+from eqplan.motion import MotionSettings, build_motion
+from eqplan.motion.connections import SUBDIVISION, expand
+from eqplan.motion.timing import ExecutedCurve, time_task
+from eqplan.planners.approach import check_path, failing_pieces
+from eqplan.planners.node_solver import Limits
+from eqplan.planners.qp import QPOptions
+from eqplan.problem import problem_from_dict
+from eqplan.verify import body_clearances
+
+MARGIN = 0.01
+
+
+def _crossing_problem():
+    """A 3 x 2 arm (10 cm links, 15 deg box, 1.5 cm radius) whose two nodes are bent 12 deg per joint to
+    either side in pitch, with a 4 cm sphere just above the straight arm's fifth joint centre: at each node
+    the body is more than 3 cm clear of it, halfway between them (the straight arm) the body is inside."""
+    arm = {"segments": 3, "joints_per_segment": 2, "link_length": 0.1, "joint_limit_deg": 15.0, "link_radius": 0.015}
+    q = np.zeros((2, 3, 2))
+    q[0, :, 0], q[1, :, 0] = math.radians(12.0), -math.radians(12.0)
+    base = problem_from_dict(
+        {"arm": arm, "task": {"kind": "waypoints", "points": [[0, 0, 0.6]], "direction": [0, 0, 1], "node_time": 0.1}}
+    )
+    frames = base.arm.fk_chain(q)
+    task = {
+        "kind": "waypoints",
+        "points": frames[:, :3, 3].tolist(),
+        "directions": frames[:, :3, 2].tolist(),
+        "node_time": 0.1,
+    }
+    scene = {"margin": MARGIN, "obstacles": [{"kind": "sphere", "center": [0.0, 0.0, 0.5], "radius": 0.04}]}
+    start = {"active_deg": np.degrees(q[0]).tolist()}  # the straight start is inside the sphere
+    data = {"arm": arm, "start": start, "task": task, "scene": scene, "motion": {"control_period": 0.002}}
+    return problem_from_dict(data, name="crossing"), q.reshape(2, -1)
+
+
+def test_the_connections_waypoints_are_followed_on_their_lines():
+    """:func:`expand`: node ``k`` is waypoint ``index[k]`` at ``k * node_time``; a connection's lines are
+    split into equal parts passed at times in proportion to their length, so the task curve's
+    shape-preserving slopes are the lines' own secants: away from the corners the executed curve is the
+    line itself (to round-off, 1e-12 rad), and it passes every corner."""
+    rng = np.random.default_rng(3)
+    nodes = rng.uniform(-0.2, 0.2, (4, 6))
+    corners = rng.uniform(-0.2, 0.2, (2, 6))
+    w, knots, index = expand(nodes, {1: corners}, 0.1)
+    np.testing.assert_array_equal(w[index], nodes)
+    np.testing.assert_allclose(knots[index], np.arange(4) * 0.1, rtol=0, atol=1e-15)
+    assert len(w) == 4 + 3 * SUBDIVISION - 1
+    assert (np.diff(knots) > 0).all()
+    curve = ExecutedCurve(nodes, MotionSettings(), 0.1, None, {1: corners})
+    line = np.vstack([nodes[1], corners, nodes[2]])
+    for j in range(3):  # the middle parts of each of the connection's 3 lines
+        a, b = line[j], line[j + 1]
+        for part in range(1, SUBDIVISION - 1):
+            f = (j * SUBDIVISION + part + np.linspace(0.0, 1.0, 7)) / (3 * SUBDIVISION)
+            q = curve.at(np.ones(len(f), dtype=int), f)
+            s = (q - a) @ (b - a) / ((b - a) @ (b - a))
+            np.testing.assert_allclose(q, a + s[:, None] * (b - a), rtol=0, atol=1e-12)
+    for j, c in enumerate(corners, start=1):
+        np.testing.assert_allclose(curve.at(np.array([1]), np.array([j / 3])), c[None], rtol=0, atol=1e-12)
+
+
+def test_time_task_passes_the_nodes_at_their_times_with_a_connection():
+    """With a connection the task timing still reaches node ``k`` at ``k * node_time * f`` (one common
+    stretch ``f``), at the node's angles (1e-12 rad: round-off of the cubic at its knots)."""
+    rng = np.random.default_rng(4)
+    nodes = rng.uniform(-0.2, 0.2, (5, 4))
+    timed = time_task(nodes, 0.1, MotionSettings(), None, {2: rng.uniform(-0.2, 0.2, (3, 4))})
+    assert timed.slowdown > 1  # the detour within one node interval breaks the default limits
+    np.testing.assert_allclose(timed.passes, np.arange(5) * 0.1 * timed.slowdown, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(timed.evaluate(timed.passes)[0], nodes, rtol=0, atol=1e-12)
+
+
+def test_a_crossing_between_clear_nodes_gets_a_certified_connection():
+    """Without connections the executed curve between the two nodes is not certified (it sweeps the body
+    through the sphere); with them it is, and the motion built from it keeps the margin at every row
+    (0.002 s apart, measured on the chain), passes both nodes exactly (1e-12 rad) and holds the rate
+    limits (the motion's own check, 1e-6 relative)."""
+    problem, nodes = _crossing_problem()
+    clear = BodyClearance(problem)
+    clear.prepare()
+    limits = Limits(problem, QPOptions())
+    assert all(clear.free(q) for q in nodes)
+    mid = body_clearances(problem.arm, problem.scene, np.zeros((1, 3, 2)))[0].clearance
+    assert mid < 0  # the straight arm, halfway, is inside the sphere
+    plain = check_path(problem, clear, nodes, [], limits)
+    assert plain.crossing == [0] and not plain.connections
+    checked = check_path(problem, clear, nodes, [], limits, connect=True)
+    assert checked.crossing == [] and list(checked.connections) == [0]
+    assert checked.info["connections"]["0"]["kept"] is True
+    motion = build_motion(problem, nodes.reshape(2, 3, 2), approach=None, connections=checked.connections)
+    assert motion.clearance_m.min() >= MARGIN
+    rows = motion.active.reshape(len(motion.t), -1)
+    np.testing.assert_allclose(rows[motion.node_rows], nodes, rtol=0, atol=1e-12)
+    assert motion.info["fd_velocity_ratio"] <= 1 + 1e-6 and motion.info["fd_acceleration_ratio"] <= 1 + 1e-6
+    assert motion.info["box_excess_rad"] == 0
+    # without the connection the same motion runs through the sphere
+    assert build_motion(problem, nodes.reshape(2, 3, 2)).clearance_m.min() < 0
+
+
+def test_the_fastest_timing_follows_a_connection_too():
+    """``timing = "fastest"``: the motion through the connection's waypoints keeps the margin at every row
+    too (the connection was certified on the task curve; the fastest curve through the same waypoints is
+    certified again here) and passes both nodes."""
+    problem, nodes = _crossing_problem()
+    clear = BodyClearance(problem)
+    clear.prepare()
+    checked = check_path(problem, clear, nodes, [], Limits(problem, QPOptions()), connect=True)
+    settings = dataclasses.replace(problem.motion, timing="fastest")
+    curve = ExecutedCurve(nodes, settings, problem.node_time, problem.arm.joint_limit, checked.connections)
+    assert failing_pieces(clear, curve) == []
+    motion = build_motion(problem, nodes.reshape(2, 3, 2), settings, connections=checked.connections)
+    assert motion.clearance_m.min() >= MARGIN
+    np.testing.assert_allclose(motion.active.reshape(len(motion.t), -1)[motion.node_rows], nodes, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("planner", ["qp", "nlp"])
+def test_the_planners_connect_nodes_that_no_curve_in_the_task_timing_joins(planner):
+    """The two targets of :func:`_crossing_problem`: ``qp`` reaches the second node from the first in the
+    other homotopy class (the continuation cannot pass the sphere), ``nlp`` too (from the qp seed); both
+    join them by a certified connection and report ``too_fast`` (the detour within one node interval needs
+    the task slowed, by the factor given), with every node on target (1e-12 m, 1e-10 deg on the chain) and
+    every row of the dense motion keeping the margin.  Before connections both were ``collision``."""
+    import eqplan
+
+    problem, _ = _crossing_problem()
+    traj = eqplan.solve(problem, planner)
+    assert traj.status is eqplan.Status.TOO_FAST, traj.plan.message
+    assert list(traj.plan.connections) == [0]
+    s = traj.summary
+    assert s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
+    assert traj.motion.clearance_m.min() >= MARGIN and s["min_clearance_m"] >= MARGIN
+    assert traj.motion.slowdown > 1 and s["motion"]["slowdown_factor"] == traj.motion.slowdown
