@@ -52,9 +52,9 @@ def _crossing_problem():
 
 def test_the_connections_waypoints_are_followed_on_their_lines():
     """:func:`expand`: node ``k`` is waypoint ``index[k]`` at ``k * node_time``; a connection's lines are
-    split into equal parts passed at times in proportion to their length, so the task curve's
-    shape-preserving slopes are the lines' own secants: away from the corners the executed curve is the
-    line itself (to round-off, 1e-12 rad), and it passes every corner."""
+    sampled at points on them (passed from rest to rest), so the task curve's shape-preserving slopes
+    there are parallel to the line: away from the corners (the parts next to them) the executed curve is
+    the line itself (to round-off, 1e-12 rad), and it passes every corner."""
     rng = np.random.default_rng(3)
     nodes = rng.uniform(-0.2, 0.2, (4, 6))
     corners = rng.uniform(-0.2, 0.2, (2, 6))

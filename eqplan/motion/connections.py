@@ -7,19 +7,22 @@ interior corners (V, 2N) [rad], V >= 0 (none: the straight line itself).  The ta
 through the nodes and, between node ``k`` and node ``k + 1``, along that path.
 
 So that the executed curve follows the lines (and not a cubic that cuts their corners), each line is
-split into :data:`SUBDIVISION` equal parts: the shape-preserving slopes (:mod:`.path`) of equally spaced
-collinear waypoints are their common secant, so the curve is the line itself except within one part of
-each corner.  With ``timing = "task"`` the waypoints pass at times between the two nodes' in proportion
-to the path length, so that node ``k`` is still reached ``k * node_time`` after the first node (times a
-common stretch when the limits need one).
+sampled at :data:`SUBDIVISION` points passed from rest to rest: at times ``u`` equally spaced over the
+line's share of the interval, at the fraction ``(1 - cos(pi u)) / 2`` of its length.  The shape-preserving
+slopes (:mod:`.path`) of waypoints on one line are parallel to it (every secant is), so the curve is the
+line itself except within the two parts next to each corner, where it moves little (4 % of each line).
+With ``timing = "task"`` the lines share the time between the two nodes in proportion to the square root
+of their largest angle change (a rest-to-rest line under an acceleration limit on every angle takes that
+long), and node ``k`` is still reached ``k * node_time`` after the first node (times a common stretch when
+the limits need one).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-#: Equal parts of each line of a connection (see the module docstring).
-SUBDIVISION = 4
+#: Points of each line of a connection (see the module docstring).
+SUBDIVISION = 8
 
 
 def expand(nodes: np.ndarray, connections: dict | None, node_time: float | None = None):
@@ -41,13 +44,18 @@ def expand(nodes: np.ndarray, connections: dict | None, node_time: float | None 
             line = line[np.concatenate([[True], np.abs(np.diff(line, axis=0)).max(axis=1) > 0])]  # repeats
             if len(line) < 2:  # node k + 1 is node k
                 line = np.vstack([w[k], w[k + 1]])
-            f = np.linspace(0.0, 1.0, SUBDIVISION + 1)[1:]
+            u = np.arange(1, SUBDIVISION + 1) / SUBDIVISION
+            f = 0.5 * (1.0 - np.cos(np.pi * u))  # the fraction of the line's length passed at time u
+            f[-1] = 1.0
             dense = np.vstack([a + f[:, None] * (b - a) for a, b in zip(line[:-1], line[1:], strict=True)])
             dense[SUBDIVISION - 1 :: SUBDIVISION] = line[1:]  # the corners and node k + 1 exactly
-            steps = np.linalg.norm(np.diff(np.vstack([w[k], dense]), axis=0), axis=1)
-            share = np.cumsum(steps) / steps.sum() if steps.sum() > 0 else np.linspace(0.0, 1.0, len(dense) + 1)[1:]
+            root = np.sqrt(np.abs(np.diff(line, axis=0)).max(axis=1))
+            share = root / root.sum() if root.sum() > 0 else np.full(len(root), 1.0 / len(root))
+            start = np.concatenate([[0.0], np.cumsum(share)[:-1]])
+            times = (start[:, None] + share[:, None] * u[None]).ravel()
+            times[-1] = 1.0
             points.extend(dense)
-            knots.extend(t0 + share * (node_time or 0.0))
+            knots.extend(t0 + times * (node_time or 0.0))
         else:
             points.append(w[k + 1])
             knots.append(t0 + (node_time or 0.0))
