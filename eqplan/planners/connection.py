@@ -8,7 +8,9 @@ OMPL's RRTConnect between the two, with the same certificate as the approach, th
 motion passes along it between the two nodes (:mod:`eqplan.motion.connections`), and the executed curve
 is certified again with it (:func:`connect_crossings`).  The task's node times are kept: a connection is
 a detour within one node interval, so the motion is usually slowed (status ``too_fast``, with the factor),
-never driven through the obstacle.
+never driven through the obstacle.  The planners connect only where nothing but the box and the clearance
+binds the motion between nodes: a connection's waypoints are not held to a tension limit (``max_tension``)
+or to a limit that couples consecutive nodes (``max_rate``), so with those a crossing stays ``collision``.
 """
 
 from __future__ import annotations

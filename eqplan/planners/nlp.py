@@ -449,7 +449,8 @@ def _seed_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed: Plan)
     only) or whose first node has no approach, replaced by the qp seed's nodes where their motion is
     certified and their first node approached (:func:`_check_path`)."""
     other = Plan(seed.active.copy(), Status.OK, "", info={})
-    _check_path(problem, opts, body, other, seed.approach, connect=True)
+    connect = TensionLimit.of(problem) is None and opts.max_rate is None  # as qp's (see there)
+    _check_path(problem, opts, body, other, seed.approach, connect)
     if other.status is not Status.OK:
         return
     why = plan.message.split(";")[0]

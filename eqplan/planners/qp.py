@@ -599,8 +599,11 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
     approach, crossing, no_approach, connections = None, [], "", {}
     if solver.clear is not None and with_path:
+        # connections only where nothing but the box and the clearance binds the motion between nodes (a
+        # connection's waypoints are not held to a tension limit or a coupling of consecutive nodes)
+        connect = solver.tension is None and not solver.limits.couples
         checked = check_path(
-            problem, solver.clear.body, out, unreachable, solver.limits, solver, first_approach, connect=True
+            problem, solver.clear.body, out, unreachable, solver.limits, solver, first_approach, connect
         )
         approach, crossing, no_approach = checked.approach, checked.crossing, checked.no_approach
         connections = checked.connections
