@@ -76,6 +76,21 @@ def test_the_connections_waypoints_are_followed_on_their_lines():
         np.testing.assert_allclose(curve.at(np.array([1]), np.array([j / 3])), c[None], rtol=0, atol=1e-12)
 
 
+def test_a_connection_without_corners_is_the_straight_line():
+    """A connection with no corners (the straight line between the nodes is certified, the task curve
+    between them was not): between the two nodes the executed curve is that line, except within the parts
+    next to the nodes (where the slopes meet the neighbouring pieces'), to round-off (1e-12 rad)."""
+    rng = np.random.default_rng(5)
+    nodes = rng.uniform(-0.2, 0.2, (3, 4))
+    curve = ExecutedCurve(nodes, MotionSettings(), 0.1, None, {1: np.zeros((0, 4))})
+    a, b = nodes[1], nodes[2]
+    f = np.linspace(1.0, SUBDIVISION - 1.0, 41) / SUBDIVISION
+    q = curve.at(np.ones(len(f), dtype=int), f)
+    s = (q - a) @ (b - a) / ((b - a) @ (b - a))
+    np.testing.assert_allclose(q, a + s[:, None] * (b - a), rtol=0, atol=1e-12)
+    assert (np.diff(s) > 0).all() and 0 < s[0] and s[-1] < 1
+
+
 def test_time_task_passes_the_nodes_at_their_times_with_a_connection():
     """With a connection the task timing still reaches node ``k`` at ``k * node_time * f`` (one common
     stretch ``f``), at the node's angles (1e-12 rad: round-off of the cubic at its knots)."""

@@ -439,7 +439,7 @@ def check_path(
     not reached (their lines are not judged); solver: the node solver, for
     the retraction (:func:`plan_approach`); approach: the first node's :class:`Approach` when the
     planner already has it; connect: the crossings left get certified connections where some exist
-    (:func:`.connection.connect_crossings`).
+    (:func:`.connection.connect_crossings`), when every node was reached.
     """
     nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
     info: dict = {}
@@ -457,7 +457,7 @@ def check_path(
     executed = ExecutedCurve(nodes, problem.motion, problem.node_time, problem.arm.joint_limit)
     crossing = [k for k in failing_pieces(clear, executed) if k not in missed and k + 1 not in missed]
     connections: dict = {}
-    if connect and crossing:
+    if connect and crossing and not missed:  # a plan with a node missed fails anyway: no time spent on it
         from .connection import connect_crossings
 
         connections, crossing, info["connections"] = connect_crossings(problem, clear, nodes, crossing, missed, limits)

@@ -494,7 +494,7 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
         given = _quick_approach(problem, body, solver, plan.active[0].reshape(-1), seed_approach)
     checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver, given, connect)
     plan.approach = checked.approach
-    plan.connections = {k: v.reshape(len(v), -1, 2) for k, v in checked.connections.items()}
+    plan.connections = {k: v.reshape(len(v), problem.arm.segments, 2) for k, v in checked.connections.items()}
     plan.info.update(checked.info)
     if checked.no_approach:
         plan.unreachable_nodes = sorted({0, *plan.unreachable_nodes})

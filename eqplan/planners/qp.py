@@ -663,7 +663,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             **info,
         },
         approach=approach,
-        connections={k: v.reshape(len(v), -1, 2) for k, v in connections.items()},
+        connections={k: v.reshape(len(v), problem.arm.segments, 2) for k, v in connections.items()},
     )
 
 
