@@ -62,8 +62,9 @@ class Plan:
     """(K, N, 2) waypoints [rad] of the collision-free path from the start to the first node
     (straight lines between them), or None: the straight line (no scene to avoid)."""
     connections: dict[int, np.ndarray] = field(default_factory=dict)
-    """``{k: (V, 2N)}`` [rad]: waypoints of a certified connection that the task motion passes between
-    node ``k`` and node ``k + 1`` (:mod:`eqplan.motion.connections`); empty for most plans."""
+    """``{k: (V, N, 2)}`` [rad]: the corners of a certified connection that the task motion passes between
+    node ``k`` and node ``k + 1`` (:mod:`eqplan.motion.connections`; V = 0: the straight line); empty for
+    most plans."""
 
 
 @dataclass
