@@ -245,7 +245,7 @@ def plan_approach(
     every path is certified before it is returned.  ``sampling=False`` stops
     before OMPL (a quick test of a candidate node).
     """
-    from .insertion import retraction, shortcut, to_start
+    from .insertion import retraction, to_start
 
     start = problem.start.reshape(-1).astype(float)
     goal = np.asarray(goal, dtype=float).reshape(-1)
@@ -266,16 +266,28 @@ def plan_approach(
         info["retraction_stations"] = len(stations)
     if not sampling:
         return Approach(line.reshape(2, -1, 2), "retraction", False, info)
-    cushioned = clear.with_margin(clear.margin + CUSHION)
-    for mode, resolution in ATTEMPTS:
-        path, stats = _rrt_connect(clear, cushioned, start, stations, limits, resolution, mode == "certified")
-        info["attempts"].append(stats)
-        if path is not None and path_free(clear, path):
-            path = shortcut(clear, path)
-            info["waypoints"] = len(path)
-            return Approach(path.reshape(len(path), -1, 2), "RRTConnect", True, info)
+    path, info["attempts"] = sampled_path(clear, start, stations, limits)
+    if path is not None:
+        info["waypoints"] = len(path)
+        return Approach(path.reshape(len(path), -1, 2), "RRTConnect", True, info)
     log.info("no collision-free approach found: %s", info)
     return Approach(line.reshape(2, -1, 2), "RRTConnect", False, info)
+
+
+def sampled_path(clear, start, goals, limits, attempts=ATTEMPTS) -> tuple[np.ndarray | None, list]:
+    """OMPL's RRTConnect from ``start`` to any of ``goals`` (G, 2N) (see :func:`_rrt_connect`), in the
+    ``attempts`` in turn (motion checks, resolution; default :data:`ATTEMPTS`): the first path whose lines
+    are all certified, shortcut (:func:`.insertion.shortcut`), or None; and each attempt's statistics."""
+    from .insertion import shortcut
+
+    cushioned = clear.with_margin(clear.margin + CUSHION)
+    stats = []
+    for mode, resolution in attempts:
+        path, done = _rrt_connect(clear, cushioned, start, goals, limits, resolution, mode == "certified")
+        stats.append(done)
+        if path is not None and path_free(clear, path):
+            return shortcut(clear, path), stats
+    return None, stats
 
 
 def _validators():

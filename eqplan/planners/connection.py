@@ -19,7 +19,7 @@ import logging
 
 import numpy as np
 
-from .approach import CUSHION, _rrt_connect, failing_lines, failing_pieces
+from .approach import failing_lines, failing_pieces, sampled_path
 
 log = logging.getLogger(__name__)
 
@@ -33,19 +33,11 @@ ATTEMPTS = (("cushioned", 0.01), ("certified", 0.01))
 def join(clear, qa: np.ndarray, qb: np.ndarray, limits) -> tuple[np.ndarray | None, dict]:
     """A path (K, 2N) from ``qa`` to ``qb`` whose straight lines are certified to keep the margin, or None;
     and what was tried.  ``limits``: the planner's (``lb``, ``ub``, ``project``)."""
-    from .insertion import shortcut
-
     qa, qb = np.ravel(qa).astype(float), np.ravel(qb).astype(float)
     if not failing_lines(clear, np.stack([qa, qb])):
         return np.stack([qa, qb]), {"method": "straight"}
-    cushioned = clear.with_margin(clear.margin + CUSHION)
-    attempts = []
-    for mode, resolution in ATTEMPTS:
-        path, stats = _rrt_connect(clear, cushioned, qa, qb[None], limits, resolution, mode == "certified")
-        attempts.append(stats)
-        if path is not None and not failing_lines(clear, path):
-            return shortcut(clear, path), {"method": "RRTConnect", "attempts": attempts}
-    return None, {"method": "RRTConnect", "attempts": attempts}
+    path, attempts = sampled_path(clear, qa, qb[None], limits, ATTEMPTS)
+    return path, {"method": "RRTConnect", "attempts": attempts}
 
 
 def connect_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], missed, limits):
