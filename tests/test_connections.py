@@ -162,3 +162,47 @@ def test_the_planners_connect_nodes_that_no_curve_in_the_task_timing_joins(plann
     assert s["max_pos_err_m"] <= 1e-12 and s["max_dir_err_deg"] <= 1e-10 and s["max_limit_violation_deg"] == 0
     assert traj.motion.clearance_m.min() >= MARGIN and s["min_clearance_m"] >= MARGIN
     assert traj.motion.slowdown > 1 and s["motion"]["slowdown_factor"] == traj.motion.slowdown
+
+
+def _held_problem():
+    """:func:`_crossing_problem` with a target between its two: a tip point at the sphere's centre, which no
+    configuration reaches without its last link inside the sphere."""
+    problem, nodes = _crossing_problem()
+    frames = problem.arm.fk_chain(nodes.reshape(2, 3, 2))
+    task = {
+        "kind": "waypoints",
+        "points": [frames[0, :3, 3].tolist(), [0.0, 0.0, 0.5], frames[1, :3, 3].tolist()],
+        "directions": [frames[0, :3, 2].tolist(), [0.0, 0.0, 1.0], frames[1, :3, 2].tolist()],
+        "node_time": 0.1,
+    }
+    arm = {"segments": 3, "joints_per_segment": 2, "link_length": 0.1, "joint_limit_deg": 15.0, "link_radius": 0.015}
+    scene = {"margin": MARGIN, "obstacles": [{"kind": "sphere", "center": [0.0, 0.0, 0.5], "radius": 0.04}]}
+    data = {
+        "arm": arm,
+        "start": {"active_deg": np.degrees(nodes[0]).reshape(3, 2).tolist()},
+        "task": task,
+        "scene": scene,
+        "motion": {"control_period": 0.002},
+    }
+    return problem_from_dict(data, name="held")
+
+
+@pytest.mark.parametrize("planner", ["qp", "nlp"])
+def test_an_unreachable_node_is_held_and_the_motion_keeps_the_margin(planner):
+    """A plan that misses a node still writes a motion the arm can run: the node is held at the last
+    configuration reached (exactly), the motion waits there and then goes on to the next node, through a
+    certified connection where the curve would cross; every row of the dense motion keeps the margin
+    (measured on the chain).  Where the search for the node ended stays in ``Plan.misses``, and the message
+    names the closest pair there (the sphere)."""
+    import eqplan
+
+    problem = _held_problem()
+    traj = eqplan.solve(problem, planner)
+    assert traj.status is eqplan.Status.UNREACHABLE
+    assert traj.plan.unreachable_nodes == [1]
+    np.testing.assert_array_equal(traj.active[1], traj.active[0])
+    assert "scene.obstacles[0]" in traj.plan.message
+    if planner == "qp":
+        assert not np.array_equal(traj.plan.misses[1], traj.active[1])
+    assert traj.measured.pos_err_m[[0, 2]].max() <= 1e-12
+    assert traj.motion.clearance_m.min() >= MARGIN

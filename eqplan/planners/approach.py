@@ -448,10 +448,11 @@ def check_path(
     the curve that the task motion executes (:class:`eqplan.motion.timing.ExecutedCurve`), certified.
 
     nodes: the planned configurations (nodes, 2N); unreachable: the nodes
-    not reached (their lines are not judged); solver: the node solver, for
+    not reached (no approach is planned to node 0 when it is one; the curve is judged everywhere: it is
+    what the motion executes); solver: the node solver, for
     the retraction (:func:`plan_approach`); approach: the first node's :class:`Approach` when the
     planner already has it; connect: the crossings left get certified connections where some exist
-    (:func:`.connection.connect_crossings`), when every node was reached.
+    (:func:`.connection.connect_crossings`).
     """
     nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
     info: dict = {}
@@ -463,15 +464,14 @@ def check_path(
         info["approach"] = {"method": app.method, "waypoints": len(app.waypoints), **app.info}
         if not app.ok:
             why = f"no collision-free approach from the start found ({app.method})"
-    missed = set(unreachable)
     from ..motion.timing import ExecutedCurve  # here: toppra loads with the first plan, not with the CLI
 
     executed = ExecutedCurve(nodes, problem.motion, problem.node_time, problem.arm.joint_limit)
-    crossing = [k for k in failing_pieces(clear, executed) if k not in missed and k + 1 not in missed]
+    crossing = failing_pieces(clear, executed)
     connections: dict = {}
-    if connect and crossing and not missed:  # a plan with a node missed fails anyway: no time spent on it
+    if connect and crossing:
         from .connection import connect_crossings
 
-        connections, crossing, info["connections"] = connect_crossings(problem, clear, nodes, crossing, missed, limits)
+        connections, crossing, info["connections"] = connect_crossings(problem, clear, nodes, crossing, limits)
     info["node_lines_below_margin"] = crossing
     return PathCheck(approach, crossing, info, why, connections)

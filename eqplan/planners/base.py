@@ -65,6 +65,9 @@ class Plan:
     """``{k: (V, N, 2)}`` [rad]: the corners of a certified connection that the task motion passes between
     node ``k`` and node ``k + 1`` (:mod:`eqplan.motion.connections`; V = 0: the straight line); empty for
     most plans."""
+    misses: dict[int, np.ndarray] = field(default_factory=dict)
+    """``{k: (N, 2)}`` [rad]: where the search for each unreachable node ``k`` ended, when ``active`` holds
+    another configuration there (``qp`` in a scene holds such a node at the last one reached)."""
 
 
 @dataclass

@@ -40,29 +40,35 @@ def join(clear, qa: np.ndarray, qb: np.ndarray, limits) -> tuple[np.ndarray | No
     return path, {"method": "RRTConnect", "attempts": attempts}
 
 
-def connect_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], missed, limits):
+def connect_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], limits):
     """Connections for the crossings of ``nodes`` (M+1, 2N): ``(connections {k: (V, 2N)}, the crossings
     left, info)``.
 
-    crossing: the nodes ``k`` whose executed curve to node ``k + 1`` is not certified; missed: the nodes not
-    reached (their pieces are not judged).  Each crossing in turn (at most :data:`MAX_CONNECTIONS`) gets a
-    path (:func:`join`); it is kept where the executed curve through it is certified (a connection also
-    changes the curve's slopes at its two nodes: every piece is judged again, and a neighbour it breaks is
-    a crossing of its own)."""
+    crossing: the nodes ``k`` whose executed curve to node ``k + 1`` is not certified.  Each crossing in
+    turn whose two nodes keep the margin (at most :data:`MAX_CONNECTIONS`) gets a path (:func:`join`); it is
+    kept where the executed curve through it is certified (a connection also changes the curve's slopes at
+    its two nodes: every piece is judged again, and a neighbour it breaks is a crossing of its own)."""
     from ..motion.timing import ExecutedCurve
 
     nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
     box = problem.arm.joint_limit
 
     def failing(connections: dict) -> list[int]:
-        curve = ExecutedCurve(nodes, problem.motion, problem.node_time, box, connections)
-        return [k for k in failing_pieces(clear, curve) if k not in missed and k + 1 not in missed]
+        return failing_pieces(clear, ExecutedCurve(nodes, problem.motion, problem.node_time, box, connections))
+
+    free: dict[int, bool] = {}  # whether node k keeps the margin (an unreachable node's may not)
+
+    def ends_free(k: int) -> bool:
+        for j in (k, k + 1):
+            if j not in free:
+                free[j] = bool(clear.free(nodes[j]))
+        return free[k] and free[k + 1]
 
     connections: dict[int, np.ndarray] = {}
     tried: dict[int, dict] = {}
     left = list(crossing)
     while len(tried) < MAX_CONNECTIONS:
-        todo = [k for k in left if k not in tried]
+        todo = [k for k in left if k not in tried and ends_free(k)]
         if not todo:
             break
         k = todo[0]

@@ -393,7 +393,8 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         why = refused.get(first, f"the {tried} seed{'s' if retries else ''} found no configuration within the limits")
         body = _scene_body(problem, opts)
         if first not in refused and body is not None and seed is not None:
-            near = body.minimum(seed.active[first].reshape(-1))  # where the seed's search ended
+            ended = seed.misses.get(first, seed.active[first])  # where the seed's search ended
+            near = body.minimum(np.asarray(ended).reshape(-1))
             why += f"; closest pair there: link {near.link} and {near.other}, {near.clearance:.4g} m"
         plan.unreachable_nodes = missed
         prefix = f"{len(missed)} node(s) unreachable: {missed[:10]}; node {first}: {why}"
@@ -421,7 +422,10 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
             return plan
     if body is not None and plan.status in (Status.OK, Status.UNREACHABLE):
         answered = plan.status is Status.OK
-        _check_path(problem, opts, body, plan, None if seed is None else seed.approach)
+        # an ok plan that crosses falls back to the seed's (below) before any connection; an unreachable
+        # plan's motion gets them (as qp's, where nothing but the box and the clearance binds it)
+        connect = not answered and TensionLimit.of(problem) is None and opts.max_rate is None
+        _check_path(problem, opts, body, plan, None if seed is None else seed.approach, connect)
         # IPOPT's nodes, each on target and clear, whose motion breaks the margin or whose first node has
         # no approach (IPOPT's least motion can end pressed against an obstacle, where no approach is
         # found): the qp seed's plan where it is whole

@@ -491,6 +491,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     )
     resume, stopped = 0, -1  # the compiled loop did the nodes before ``resume`` and could not do ``stopped``
     compiled_nodes = 0
+    misses: dict[int, np.ndarray] = {}  # where the search for each unreachable node ended (held in a scene)
     insertions = 0  # nodes neither the search nor an insertion reached (at most INSERTION_TRIES tried)
     for k in range(tg.nodes):
         if k < resume:
@@ -590,6 +591,12 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         else:
             unreachable.append(k)
             log.info("node %d unreachable: %.3g m, %.3g deg short", k, ep, math.degrees(ed))
+            misses[k] = q1
+            if solver.clear is not None:
+                # in a scene the node is held at the last configuration reached (the start before any), as a
+                # refused node is: the motion waits there, clear, instead of swinging through the obstacles
+                # to where the search ended (``Plan.misses``)
+                out[k] = q
     info: dict = {}
     if solver.clear is not None and not unreachable and solver.tension is None and not solver.limits.couples:
         out, first_approach, backward = _one_homotopy(problem, solver, out, first_approach, opts, tol, crossed)
@@ -626,7 +633,8 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         why = refused.get(first, "no configuration found within the search budget")
         if first == 0 and no_approach:
             why = no_approach
-        near = solver.clear.nearest(out[first]) if first not in refused and solver.clear is not None else None
+        at = misses.get(first, out[first])
+        near = solver.clear.nearest(at) if first not in refused and solver.clear is not None else None
         if near is not None:
             why += f"; closest pair there: link {near.link} and {near.other}, {near.clearance:.4g} m"
         msg = (
@@ -664,6 +672,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         },
         approach=approach,
         connections={k: v.reshape(len(v), problem.arm.segments, 2) for k, v in connections.items()},
+        misses={k: v.reshape(-1, 2) for k, v in misses.items()},
     )
 
 
