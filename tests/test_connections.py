@@ -91,6 +91,26 @@ def test_a_connection_without_corners_is_the_straight_line():
     assert (np.diff(s) > 0).all() and 0 < s[0] and s[-1] < 1
 
 
+def test_a_connection_that_rests_at_its_nodes_follows_its_lines_from_them():
+    """A connection whose corners begin and end with its nodes: the task curve comes to rest at both nodes
+    (velocity 0 at their times, to round-off) and follows the first and last lines from and to them
+    exactly (1e-12 rad), the parts next to the nodes included, whatever the neighbouring pieces do."""
+    rng = np.random.default_rng(6)
+    nodes = rng.uniform(-0.2, 0.2, (4, 4))
+    corner = rng.uniform(-0.2, 0.2, (1, 4))
+    connection = {1: np.vstack([nodes[1], corner, nodes[2]])}
+    timed = time_task(nodes, 0.1, MotionSettings(), None, connection)
+    np.testing.assert_allclose(timed.evaluate(timed.passes[[1, 2]])[1], 0.0, rtol=0, atol=1e-12)
+    curve = ExecutedCurve(nodes, MotionSettings(), 0.1, None, connection)
+    span = 2 * SUBDIVISION + 2  # the rest at each node, and the two lines' parts
+    for a, b, first in ((nodes[1], corner[0], 1), (corner[0], nodes[2], SUBDIVISION + 1)):
+        parts = range(first, first + SUBDIVISION - 1) if first == 1 else range(first + 1, first + SUBDIVISION)
+        f = np.concatenate([(j + np.linspace(0.0, 1.0, 5)) / span for j in parts])
+        q = curve.at(np.ones(len(f), dtype=int), f)
+        s = (q - a) @ (b - a) / ((b - a) @ (b - a))
+        np.testing.assert_allclose(q, a + s[:, None] * (b - a), rtol=0, atol=1e-12)
+
+
 def test_time_task_passes_the_nodes_at_their_times_with_a_connection():
     """With a connection the task timing still reaches node ``k`` at ``k * node_time * f`` (one common
     stretch ``f``), at the node's angles (1e-12 rad: round-off of the cubic at its knots)."""

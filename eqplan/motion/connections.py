@@ -23,6 +23,10 @@ import numpy as np
 
 #: Points of each line of a connection (see the module docstring).
 SUBDIVISION = 8
+#: A connection whose corners begin (end) with its node itself rests at that node for this share of the
+#: node interval: the node twice, so that the curve arrives at rest and the connection's first (last) line
+#: is followed from (to) rest exactly, whatever the neighbouring pieces' slopes.
+REST = 0.02
 
 
 def expand(nodes: np.ndarray, connections: dict | None, node_time: float | None = None):
@@ -40,6 +44,11 @@ def expand(nodes: np.ndarray, connections: dict | None, node_time: float | None 
         t0 = k * (node_time or 0.0)
         if k in connections:
             corners = np.asarray(connections[k], dtype=float).reshape(-1, w.shape[1])
+            # a connection that starts (ends) with its node rests there: the node again, REST later (earlier)
+            rests = (
+                len(corners) > 0 and np.array_equal(corners[0], w[k]),
+                len(corners) > 0 and np.array_equal(corners[-1], w[k + 1]),
+            )
             line = np.vstack([w[k], corners, w[k + 1]])
             line = line[np.concatenate([[True], np.abs(np.diff(line, axis=0)).max(axis=1) > 0])]  # repeats
             if len(line) < 2:  # node k + 1 is node k
@@ -54,8 +63,16 @@ def expand(nodes: np.ndarray, connections: dict | None, node_time: float | None 
             start = np.concatenate([[0.0], np.cumsum(share)[:-1]])
             times = (start[:, None] + share[:, None] * u[None]).ravel()
             times[-1] = 1.0
+            lo, hi = REST * rests[0], 1.0 - REST * rests[1]
+            times = lo + times * (hi - lo)
+            if rests[0]:
+                points.append(w[k])
+                knots.append(t0 + lo * (node_time or 0.0))
             points.extend(dense)
             knots.extend(t0 + times * (node_time or 0.0))
+            if rests[1]:
+                points.append(w[k + 1])
+                knots.append(t0 + (node_time or 0.0))
         else:
             points.append(w[k + 1])
             knots.append(t0 + (node_time or 0.0))

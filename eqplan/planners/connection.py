@@ -76,12 +76,16 @@ def connect_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], li
         if path is None:
             log.info("nodes %d and %d: no certified connection found", k, k + 1)
             continue
-        trial = {**connections, k: path[1:-1]}
-        now = failing(trial)
+        for rest in (False, True):  # then at rest at both nodes (see motion.connections.REST)
+            corners = np.vstack([path[:1], path[1:-1], path[-1:]]) if rest else path[1:-1]
+            trial = {**connections, k: corners}
+            now = failing(trial)
+            if k not in now:
+                break
         if k in now:
-            tried[k]["kept"] = False  # the executed curve through the path cuts one of its corners
+            tried[k]["kept"] = False  # the executed curve through the path, even from rest, is not certified
             continue
         connections, left = trial, now
-        tried[k].update(kept=True, waypoints=len(path))
+        tried[k].update(kept=True, waypoints=len(path), rests=rest)
     info = {str(k): v for k, v in tried.items()}
     return connections, left, info
