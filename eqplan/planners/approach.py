@@ -438,7 +438,8 @@ class PathCheck:
     no_approach: str = ""
     """Why the first node has no collision-free approach, or ''."""
     connections: dict = field(default_factory=dict)
-    """``{k: (V, 2N)}``: certified connections from node ``k`` to node ``k + 1`` (:mod:`.connection`)."""
+    """``{k: (V, N, 2)}``: certified connections from node ``k`` to node ``k + 1`` (:mod:`.connection`), as
+    :attr:`.base.Plan.connections` holds them."""
 
 
 def check_path(
@@ -474,4 +475,5 @@ def check_path(
 
         connections, crossing, info["connections"] = connect_crossings(problem, clear, nodes, crossing, limits)
     info["node_lines_below_margin"] = crossing
-    return PathCheck(approach, crossing, info, why, connections)
+    corners = {k: v.reshape(len(v), problem.arm.segments, 2) for k, v in connections.items()}  # as Plan's
+    return PathCheck(approach, crossing, info, why, corners)

@@ -424,7 +424,7 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         answered = plan.status is Status.OK
         # an ok plan that crosses falls back to the seed's (below) before any connection; an unreachable
         # plan's motion gets them (as qp's, where nothing but the box and the clearance binds it)
-        connect = not answered and TensionLimit.of(problem) is None and opts.max_rate is None
+        connect = not answered and _connects(problem, opts)
         _check_path(problem, opts, body, plan, None if seed is None else seed.approach, connect)
         # IPOPT's nodes, each on target and clear, whose motion breaks the margin or whose first node has
         # no approach (IPOPT's least motion can end pressed against an obstacle, where no approach is
@@ -448,13 +448,18 @@ def _seed_plan(problem: Problem, opts: NLPOptions, body, plan: Plan, seed: Plan)
     return True
 
 
+def _connects(problem: Problem, opts: NLPOptions) -> bool:
+    """Whether a crossing may get a certified connection (:mod:`.connection`): as qp's, only where nothing
+    but the box and the clearance binds the motion between nodes (no tension limit, no ``max_rate``)."""
+    return TensionLimit.of(problem) is None and opts.max_rate is None
+
+
 def _seed_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed: Plan) -> None:
     """``plan``, whose motion between two nodes breaks the margin (IPOPT's clearance rows hold at the nodes
     only) or whose first node has no approach, replaced by the qp seed's nodes where their motion is
     certified and their first node approached (:func:`_check_path`)."""
     other = Plan(seed.active.copy(), Status.OK, "", info={})
-    connect = TensionLimit.of(problem) is None and opts.max_rate is None  # as qp's (see there)
-    _check_path(problem, opts, body, other, seed.approach, connect)
+    _check_path(problem, opts, body, other, seed.approach, _connects(problem, opts))
     if other.status is not Status.OK:
         return
     why = plan.message.split(";")[0]
@@ -498,7 +503,7 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
         given = _quick_approach(problem, body, solver, plan.active[0].reshape(-1), seed_approach)
     checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver, given, connect)
     plan.approach = checked.approach
-    plan.connections = {k: v.reshape(len(v), problem.arm.segments, 2) for k, v in checked.connections.items()}
+    plan.connections = checked.connections
     plan.info.update(checked.info)
     if checked.no_approach:
         plan.unreachable_nodes = sorted({0, *plan.unreachable_nodes})

@@ -671,7 +671,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             **info,
         },
         approach=approach,
-        connections={k: v.reshape(len(v), problem.arm.segments, 2) for k, v in connections.items()},
+        connections=connections,
         misses={k: v.reshape(-1, 2) for k, v in misses.items()},
     )
 
