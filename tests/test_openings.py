@@ -22,7 +22,7 @@ from eqplan.planners.insertion import retraction, standoff
 from eqplan.planners.node_solver import NodeSolver
 from eqplan.planners.qp import QPOptions
 from eqplan.scene import clearance, joint_centres
-from eqplan.verify import body_clearances
+from eqplan.verify import body_clearances, measure
 
 from .conftest import ROOT
 
@@ -102,6 +102,36 @@ def test_a_sealed_box_is_unreachable_and_named(tmp_path, capsys):
     # nlp tried its other qp seed (the posture pull) before giving up on the node
     retries = json.loads((tmp_path / "nlp" / "summary.json").read_text())["seed_retries"]
     assert [r["seed"] for r in retries] == ["qp-posture"] and retries[0]["missed"] == [0]
+
+
+@pytest.mark.parametrize("planner", ["qp", "nlp"])
+def test_without_an_approach_every_node_waits_at_the_start(tmp_path, monkeypatch, planner):
+    """Three targets behind the window, with no approach found to the first node (the retraction and
+    OMPL forced to find none, as when OMPL's time runs out): no node is known to be reachable from the
+    start, so every node is held there and the motion waits, clear (before, it ran the straight line
+    through the wall: rows at -0.015 m, inside a plate).  The nodes reached stay in ``Plan.misses``,
+    each on its target (1e-12 m, 1e-10 deg: the planner's tolerance)."""
+    import eqplan.planners.approach as approach
+
+    monkeypatch.setattr(approach, "RETRACTIONS", ())
+    monkeypatch.setattr(approach, "sampled_path", lambda *args, **kwargs: (None, []))
+    text = (ROOT / "problems" / "window.toml").read_text()
+    p0 = "[1.5264263, -0.9110489, 1.158402051]"
+    three = f"{p0}, [1.5264263, -0.9010489, 1.158402051], [1.5264263, -0.8910489, 1.158402051]"
+    assert p0 in text
+    path = tmp_path / "window3.toml"
+    path.write_text(text.replace(f"points = [{p0}]", f"points = [{three}]"))
+    problem = eqplan.load_problem(path)
+    traj = eqplan.solve(problem, planner)
+    assert traj.status is eqplan.Status.UNREACHABLE
+    assert "no collision-free approach from the start found" in traj.plan.message
+    assert traj.plan.unreachable_nodes == [0, 1, 2] and traj.plan.approach is None
+    start = problem.start.reshape(1, -1, 2)
+    np.testing.assert_array_equal(traj.motion.active, np.broadcast_to(start, traj.motion.active.shape))
+    assert traj.motion.clearance_m.min() >= problem.scene.margin
+    reached = measure(problem.arm, np.stack([traj.plan.misses[k] for k in range(3)]), problem.targets, problem.scene)
+    assert reached.pos_err_m.max() <= 1e-12 and reached.dir_err_deg.max() <= 1e-10
+    assert reached.clearance_m.min() >= problem.scene.margin
 
 
 def _solver(kind: str, seed: int):

@@ -440,6 +440,9 @@ class PathCheck:
     connections: dict = field(default_factory=dict)
     """``{k: (V, N, 2)}``: certified connections from node ``k`` to node ``k + 1`` (:mod:`.connection`), as
     :attr:`.base.Plan.connections` holds them."""
+    held: np.ndarray | None = None
+    """(M+1, 2N): when the first node has no approach, the nodes the motion holds instead: every node at
+    the start (no node is known to be reachable from it without breaking the margin)."""
 
 
 def check_path(
@@ -454,6 +457,10 @@ def check_path(
     the retraction (:func:`plan_approach`); approach: the first node's :class:`Approach` when the
     planner already has it; connect: the crossings left get certified connections where some exist
     (:func:`.connection.connect_crossings`).
+
+    When node 0 is reached but no approach to it is found, no node is known to be reachable from the start
+    (the others were reached from node 0): the result's ``held`` keeps every node at the start, so that
+    the motion waits there instead of running the approach's failed line through the obstacles.
     """
     nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
     info: dict = {}
@@ -465,6 +472,9 @@ def check_path(
         info["approach"] = {"method": app.method, "waypoints": len(app.waypoints), **app.info}
         if not app.ok:
             why = f"no collision-free approach from the start found ({app.method})"
+            held = np.repeat(problem.start.reshape(1, -1).astype(float), len(nodes), axis=0)
+            info["node_lines_below_margin"] = []
+            return PathCheck(None, [], info, why, {}, held)
     from ..motion.timing import ExecutedCurve  # here: toppra loads with the first plan, not with the CLI
 
     executed = ExecutedCurve(nodes, problem.motion, problem.node_time, problem.arm.joint_limit)

@@ -505,10 +505,12 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
     plan.approach = checked.approach
     plan.connections = checked.connections
     plan.info.update(checked.info)
-    if checked.no_approach:
-        plan.unreachable_nodes = sorted({0, *plan.unreachable_nodes})
+    if checked.no_approach:  # every node waits at the start (check_path's ``held``)
+        plan.misses = {k: q.reshape(-1, 2).copy() for k, q in enumerate(plan.active)} | plan.misses
+        plan.active = checked.held.reshape(plan.active.shape)
+        plan.unreachable_nodes = list(range(len(plan.active)))
         plan.status = Status.UNREACHABLE
-        plan.message = f"node 0: {checked.no_approach}; " + plan.message
+        plan.message = f"node 0: {checked.no_approach}, so every node is held at the start; " + plan.message
     elif checked.crossing and plan.status is Status.OK:
         plan.status = Status.COLLISION
         plan.message = f"the line from node {checked.crossing[0]} to the next breaks the margin; " + plan.message

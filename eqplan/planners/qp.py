@@ -615,8 +615,9 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         approach, crossing, no_approach = checked.approach, checked.crossing, checked.no_approach
         connections = checked.connections
         info.update(checked.info)
-        if no_approach:
-            unreachable.insert(0, 0)
+        if checked.held is not None:  # no approach to node 0: every node waits at the start
+            misses = {k: out[k].copy() for k in range(tg.nodes)} | misses
+            unreachable, out = list(range(tg.nodes)), checked.held
     if not with_path and first_approach is not None:
         approach = first_approach.waypoints  # for the caller (nlp's seed): the first node's quick approach
     status = Status.UNREACHABLE if unreachable else Status.COLLISION if crossing else Status.OK
@@ -632,7 +633,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         first = unreachable[0]
         why = refused.get(first, "no configuration found within the search budget")
         if first == 0 and no_approach:
-            why = no_approach
+            why = f"{no_approach}, so every node is held at the start"
         at = misses.get(first, out[first])
         near = solver.clear.nearest(at) if first not in refused and solver.clear is not None else None
         if near is not None:
