@@ -226,3 +226,46 @@ def test_an_unreachable_node_is_held_and_the_motion_keeps_the_margin(planner):
         assert not np.array_equal(traj.plan.misses[1], traj.active[1])
     assert traj.measured.pos_err_m[[0, 2]].max() <= 1e-12
     assert traj.motion.clearance_m.min() >= MARGIN
+
+
+def test_a_crossing_left_in_a_plan_that_misses_nodes_holds_the_nodes_after_it():
+    """A plan that misses a node (here node 2, a copy of node 1) and whose crossing from node 0 gets no
+    connection (none tried): node 1 is held at node 0, then node 2 too (the line from node 0 to it
+    crosses as well); the executed curve through the held nodes is certified everywhere, the held nodes
+    are exactly the configuration before them and no other node changes.  With a connection tried, the
+    crossing is joined instead and nothing is held."""
+    problem, nodes = _crossing_problem()
+    clear = BodyClearance(problem)
+    clear.prepare()
+    limits = Limits(problem, QPOptions())
+    three = np.vstack([nodes, nodes[1:]])
+    checked = check_path(problem, clear, three, [2], limits)
+    assert checked.held_nodes == [1, 2] and checked.crossing == [] and not checked.connections
+    np.testing.assert_array_equal(checked.held, np.repeat(three[:1], 3, axis=0))
+    curve = ExecutedCurve(checked.held, problem.motion, problem.node_time, problem.arm.joint_limit)
+    assert failing_pieces(clear, curve) == []
+    joined = check_path(problem, clear, three, [2], limits, connect=True)
+    assert joined.held is None and joined.held_nodes == [] and list(joined.connections) == [0]
+
+
+@pytest.mark.parametrize("planner", ["qp", "nlp"])
+def test_a_node_after_a_crossing_that_gets_no_connection_is_held(monkeypatch, planner):
+    """:func:`_held_problem` with no connection found (OMPL forced to find none): the node after the
+    unreachable one is held too (at the last configuration reached, exactly), so that every row of the
+    dense motion keeps the margin (measured on the chain); before, the motion ran from the held node
+    through the sphere (rows at -0.015 m).  The node reached stays in ``Plan.misses``, on its target
+    (1e-12 m: the planner's tolerance), and the message names it as held."""
+    import eqplan
+    import eqplan.planners.connection as connection
+
+    monkeypatch.setattr(connection, "sampled_path", lambda *args, **kwargs: (None, []))
+    problem = _held_problem()
+    traj = eqplan.solve(problem, planner)
+    assert traj.status is eqplan.Status.UNREACHABLE
+    assert traj.plan.unreachable_nodes == [1, 2] and traj.plan.info["held_nodes"] == [2]
+    assert "node(s) [2] held at the node before them" in traj.plan.message
+    np.testing.assert_array_equal(traj.active[2], traj.active[0])
+    np.testing.assert_array_equal(traj.active[1], traj.active[0])
+    assert traj.motion.clearance_m.min() >= MARGIN
+    tip = problem.arm.fk_chain(traj.plan.misses[2][None])[0, :3, 3]
+    assert np.linalg.norm(tip - problem.targets.positions[2]) <= 1e-12

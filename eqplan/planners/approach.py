@@ -441,8 +441,11 @@ class PathCheck:
     """``{k: (V, N, 2)}``: certified connections from node ``k`` to node ``k + 1`` (:mod:`.connection`), as
     :attr:`.base.Plan.connections` holds them."""
     held: np.ndarray | None = None
-    """(M+1, 2N): when the first node has no approach, the nodes the motion holds instead: every node at
-    the start (no node is known to be reachable from it without breaking the margin)."""
+    """(M+1, 2N): the nodes the motion executes instead of the planned ones, where some are held (see
+    :func:`check_path`), else None."""
+    held_nodes: list[int] = field(default_factory=list)
+    """The nodes that ``held`` holds at an earlier configuration (the planned ones stay the plan's
+    ``misses``)."""
 
 
 def check_path(
@@ -458,9 +461,15 @@ def check_path(
     planner already has it; connect: the crossings left get certified connections where some exist
     (:func:`.connection.connect_crossings`).
 
-    When node 0 is reached but no approach to it is found, no node is known to be reachable from the start
-    (the others were reached from node 0): the result's ``held`` keeps every node at the start, so that
-    the motion waits there instead of running the approach's failed line through the obstacles.
+    Held nodes (the result's ``held`` and ``held_nodes``), so that the motion waits where it cannot be
+    certified instead of running through the obstacles:
+
+    - when node 0 is reached but no approach to it is found, no node is known to be reachable from the
+      start (the others were reached from node 0): every node is held at the start;
+    - in a plan that misses nodes already (``unreachable``), the curve to a node that stays uncertified
+      (no connection found or tried) holds that node at the configuration before it, and so on until
+      every piece is certified (:func:`_hold_crossings`).  A plan that reaches every node keeps its
+      crossings: its status (``collision``) says so.
     """
     nodes = np.asarray(nodes, dtype=float).reshape(len(nodes), -1)
     info: dict = {}
@@ -474,7 +483,7 @@ def check_path(
             why = f"no collision-free approach from the start found ({app.method})"
             held = np.repeat(problem.start.reshape(1, -1).astype(float), len(nodes), axis=0)
             info["node_lines_below_margin"] = []
-            return PathCheck(None, [], info, why, {}, held)
+            return PathCheck(None, [], info, why, {}, held, list(range(len(nodes))))
     from ..motion.timing import ExecutedCurve  # here: toppra loads with the first plan, not with the CLI
 
     executed = ExecutedCurve(nodes, problem.motion, problem.node_time, problem.arm.joint_limit)
@@ -484,6 +493,59 @@ def check_path(
         from .connection import connect_crossings
 
         connections, crossing, info["connections"] = connect_crossings(problem, clear, nodes, crossing, limits)
+    held, held_nodes = None, []
+    if unreachable and crossing:
+        held, held_nodes, connections, crossing = _hold_crossings(problem, clear, nodes, crossing, connections)
+        info["held_nodes"] = held_nodes
     info["node_lines_below_margin"] = crossing
     corners = {k: v.reshape(len(v), problem.arm.segments, 2) for k, v in connections.items()}  # as Plan's
-    return PathCheck(approach, crossing, info, why, corners)
+    return PathCheck(approach, crossing, info, why, corners, held, held_nodes)
+
+
+def _hold_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], connections: dict):
+    """The nodes (M+1, 2N) with the node after each crossing held at the configuration before it, until no
+    piece of the executed curve is uncertified (or every one left starts at a held node): ``(nodes
+    executed, held nodes, connections kept, crossings left)``.
+
+    One node at a time, the first crossing's: a hold changes the curve's slopes at its neighbours, so
+    the pieces around it are judged again (with the task timing, whose slopes at a node depend on its
+    neighbours alone, the three pieces on each side, then the whole curve once at the end; with the
+    fastest timing's splines, the whole curve each time).  A held node's piece from the node before is
+    at rest (the same configuration twice), so each crossing left ends at a node not held yet, and the
+    loop ends within the plan's nodes.  The connections of pieces that touch a held node are dropped."""
+    from ..motion.timing import ExecutedCurve
+
+    held: set[int] = set()
+    executed, left, curve = nodes.copy(), set(crossing), None
+    local = problem.motion.timing == "task"
+    while True:
+        k = min((c for c in left if c + 1 not in held), default=None)
+        if k is None:
+            if not local or curve is None:
+                break
+            left, local = set(failing_pieces(clear, curve)), False  # the whole curve, once more
+            continue
+        held.add(k + 1)
+        for j in range(1, len(nodes)):  # each held node at the configuration of the node before it
+            executed[j] = executed[j - 1] if j in held else nodes[j]
+        connections = {i: v for i, v in connections.items() if i not in held and i + 1 not in held}
+        curve = ExecutedCurve(executed, problem.motion, problem.node_time, problem.arm.joint_limit, connections)
+        if local:
+            lo, hi = max(k - 3, 0), min(k + 4, curve.pieces)
+            judged = failing_pieces(clear, _Window(curve, lo, hi))
+            left = {c for c in left if not lo <= c < hi} | {lo + i for i in judged}
+        else:
+            left = set(failing_pieces(clear, curve))
+    if held:
+        log.info("node(s) %s held: the motion to them is not certified", sorted(held))
+    return executed, sorted(held), connections, sorted(left)
+
+
+class _Window:
+    """The pieces ``lo .. hi - 1`` of a curve, as a curve of their own (for :func:`failing_pieces`)."""
+
+    def __init__(self, curve, lo: int, hi: int):
+        self.curve, self.lo, self.pieces = curve, lo, hi - lo
+
+    def at(self, piece: np.ndarray, frac: np.ndarray) -> np.ndarray:
+        return self.curve.at(np.asarray(piece) + self.lo, frac)

@@ -67,8 +67,9 @@ class Plan:
     most plans."""
     misses: dict[int, np.ndarray] = field(default_factory=dict)
     """``{k: (N, 2)}`` [rad]: where the search for each unreachable node ``k`` ended, when ``active`` holds
-    another configuration there (``qp`` in a scene holds such a node at the last one reached; when the
-    first node has no approach, both planners hold every node at the start and keep the nodes here)."""
+    another configuration there (``qp`` in a scene holds such a node at the last one reached; the nodes that
+    :func:`eqplan.planners.approach.check_path` holds, listed as unreachable, keep their planned
+    configuration here)."""
 
 
 @dataclass

@@ -505,12 +505,16 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
     plan.approach = checked.approach
     plan.connections = checked.connections
     plan.info.update(checked.info)
-    if checked.no_approach:  # every node waits at the start (check_path's ``held``)
-        plan.misses = {k: q.reshape(-1, 2).copy() for k, q in enumerate(plan.active)} | plan.misses
+    held = [k for k in checked.held_nodes if k not in plan.unreachable_nodes]  # reached, but held
+    if checked.held is not None:  # nodes the motion holds (check_path): their planned ones are misses
+        plan.misses = {k: plan.active[k].reshape(-1, 2).copy() for k in checked.held_nodes} | plan.misses
         plan.active = checked.held.reshape(plan.active.shape)
-        plan.unreachable_nodes = list(range(len(plan.active)))
+        plan.unreachable_nodes = sorted({*plan.unreachable_nodes, *checked.held_nodes})
+    if checked.no_approach:
         plan.status = Status.UNREACHABLE
         plan.message = f"node 0: {checked.no_approach}, so every node is held at the start; " + plan.message
+    elif held:  # in a plan that missed nodes already (check_path holds only there)
+        plan.message += f"; node(s) {held[:10]} held at the node before them (no certified motion to them)"
     elif checked.crossing and plan.status is Status.OK:
         plan.status = Status.COLLISION
         plan.message = f"the line from node {checked.crossing[0]} to the next breaks the margin; " + plan.message

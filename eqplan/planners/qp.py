@@ -604,7 +604,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             info["backward"] = backward
         out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
-    approach, crossing, no_approach, connections = None, [], "", {}
+    approach, crossing, no_approach, connections, held = None, [], "", {}, []
     if solver.clear is not None and with_path:
         # connections only where nothing but the box and the clearance binds the motion between nodes (a
         # connection's waypoints are not held to a tension limit or a coupling of consecutive nodes)
@@ -615,9 +615,10 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         approach, crossing, no_approach = checked.approach, checked.crossing, checked.no_approach
         connections = checked.connections
         info.update(checked.info)
-        if checked.held is not None:  # no approach to node 0: every node waits at the start
-            misses = {k: out[k].copy() for k in range(tg.nodes)} | misses
-            unreachable, out = list(range(tg.nodes)), checked.held
+        if checked.held is not None:  # nodes the motion holds (check_path): their planned ones are misses
+            misses = {k: out[k].copy() for k in checked.held_nodes} | misses
+            held = [k for k in checked.held_nodes if k not in unreachable]  # reached, but held
+            unreachable, out = sorted({*unreachable, *checked.held_nodes}), checked.held
     if not with_path and first_approach is not None:
         approach = first_approach.waypoints  # for the caller (nlp's seed): the first node's quick approach
     status = Status.UNREACHABLE if unreachable else Status.COLLISION if crossing else Status.OK
@@ -642,6 +643,8 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             f"{len(unreachable)} node(s) not reached within the {opts.limits} limits: {unreachable[:10]}"
             f"; node {first}: {why}"
         )
+        if held and not no_approach:
+            msg += f"; node(s) {held[:10]} held at the node before them (no certified motion to them)"
     elif crossing:
         msg = f"every node converged, but the line from node {crossing[0]} to the next breaks the margin"
     elif connections:
