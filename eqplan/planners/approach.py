@@ -444,8 +444,18 @@ class PathCheck:
     """(M+1, 2N): the nodes the motion executes instead of the planned ones, where some are held (see
     :func:`check_path`), else None."""
     held_nodes: list[int] = field(default_factory=list)
-    """The nodes that ``held`` holds at an earlier configuration (the planned ones stay the plan's
-    ``misses``)."""
+    """The nodes that ``held`` holds at an earlier configuration."""
+
+    def hold(self, nodes: np.ndarray, unreachable, misses: dict):
+        """A plan's ``(nodes, unreachable, misses)`` with the holds applied, and the nodes held that had been
+        reached: ``nodes`` (in its shape) as the motion executes them, the held nodes listed as unreachable
+        and their planned configurations in ``misses`` (where the search for a node already unreachable
+        ended stays there)."""
+        if self.held is None:
+            return nodes, list(unreachable), misses, []
+        reached = [k for k in self.held_nodes if k not in unreachable]
+        misses = {k: nodes[k].copy() for k in self.held_nodes} | misses
+        return self.held.reshape(nodes.shape), sorted({*unreachable, *self.held_nodes}), misses, reached
 
 
 def check_path(

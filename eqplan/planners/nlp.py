@@ -505,11 +505,9 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
     plan.approach = checked.approach
     plan.connections = checked.connections
     plan.info.update(checked.info)
-    held = [k for k in checked.held_nodes if k not in plan.unreachable_nodes]  # reached, but held
-    if checked.held is not None:  # nodes the motion holds (check_path): their planned ones are misses
-        plan.misses = {k: plan.active[k].reshape(-1, 2).copy() for k in checked.held_nodes} | plan.misses
-        plan.active = checked.held.reshape(plan.active.shape)
-        plan.unreachable_nodes = sorted({*plan.unreachable_nodes, *checked.held_nodes})
+    plan.active, plan.unreachable_nodes, plan.misses, held = checked.hold(
+        plan.active, plan.unreachable_nodes, plan.misses
+    )  # the nodes the motion holds
     if checked.no_approach:
         plan.status = Status.UNREACHABLE
         plan.message = f"node 0: {checked.no_approach}, so every node is held at the start; " + plan.message

@@ -615,10 +615,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         approach, crossing, no_approach = checked.approach, checked.crossing, checked.no_approach
         connections = checked.connections
         info.update(checked.info)
-        if checked.held is not None:  # nodes the motion holds (check_path): their planned ones are misses
-            misses = {k: out[k].copy() for k in checked.held_nodes} | misses
-            held = [k for k in checked.held_nodes if k not in unreachable]  # reached, but held
-            unreachable, out = sorted({*unreachable, *checked.held_nodes}), checked.held
+        out, unreachable, misses, held = checked.hold(out, unreachable, misses)  # nodes the motion holds
     if not with_path and first_approach is not None:
         approach = first_approach.waypoints  # for the caller (nlp's seed): the first node's quick approach
     status = Status.UNREACHABLE if unreachable else Status.COLLISION if crossing else Status.OK
