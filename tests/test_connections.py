@@ -228,24 +228,27 @@ def test_an_unreachable_node_is_held_and_the_motion_keeps_the_margin(planner):
     assert traj.motion.clearance_m.min() >= MARGIN
 
 
-def test_a_crossing_left_in_a_plan_that_misses_nodes_holds_the_nodes_after_it():
-    """A plan that misses a node (here node 2, a copy of node 1) and whose crossing from node 0 gets no
-    connection (none tried): node 1 is held at node 0, then node 2 too (the line from node 0 to it
-    crosses as well); the executed curve through the held nodes is certified everywhere, the held nodes
-    are exactly the configuration before them and no other node changes.  With a connection tried, the
-    crossing is joined instead and nothing is held."""
+@pytest.mark.parametrize("timing", ["task", "fastest"])
+def test_a_crossing_left_in_a_plan_that_misses_nodes_holds_the_nodes_after_it(timing):
+    """A plan that misses a node (here node 5, a copy of node 4) and whose crossing from node 3 gets no
+    connection (none tried; nodes 0-3 are the first node, 4 and 5 the second): node 4 is held at node 3,
+    then node 5 too (the line from node 3 to it crosses as well); the executed curve through the held
+    nodes is certified everywhere, the held nodes are exactly the configuration before them and no other
+    node changes.  With a connection tried, the crossing is joined instead and nothing is held.  Both
+    timings: the task curve's pieces are judged around each hold, the fastest timing's splines whole."""
     problem, nodes = _crossing_problem()
+    problem = dataclasses.replace(problem, motion=dataclasses.replace(problem.motion, timing=timing))
     clear = BodyClearance(problem)
     clear.prepare()
     limits = Limits(problem, QPOptions())
-    three = np.vstack([nodes, nodes[1:]])
-    checked = check_path(problem, clear, three, [2], limits)
-    assert checked.held_nodes == [1, 2] and checked.crossing == [] and not checked.connections
-    np.testing.assert_array_equal(checked.held, np.repeat(three[:1], 3, axis=0))
+    six = np.repeat(nodes, [4, 2], axis=0)
+    checked = check_path(problem, clear, six, [5], limits)
+    assert checked.held_nodes == [4, 5] and checked.crossing == [] and not checked.connections
+    np.testing.assert_array_equal(checked.held, np.repeat(six[:1], 6, axis=0))
     curve = ExecutedCurve(checked.held, problem.motion, problem.node_time, problem.arm.joint_limit)
     assert failing_pieces(clear, curve) == []
-    joined = check_path(problem, clear, three, [2], limits, connect=True)
-    assert joined.held is None and joined.held_nodes == [] and list(joined.connections) == [0]
+    joined = check_path(problem, clear, six, [5], limits, connect=True)
+    assert joined.held is None and joined.held_nodes == [] and list(joined.connections) == [3]
 
 
 @pytest.mark.parametrize("planner", ["qp", "nlp"])
