@@ -36,10 +36,16 @@ _kernels: dict[str, PairCurvature] = {}
 _lock = threading.Lock()
 
 
+#: Pairs per call of a compiled :class:`PairCurvature` map.  A map computes all its columns, and a
+#: kernel's Hessian is costly (segment-box about 15 us a pair): ``nlp``'s rows are often a dozen pairs
+#: a kernel, where 8 columns cost 4.3x less than 64 (segment-box, 12 pairs: 243 us against 1039 us a
+#: call; segment-segment 54 us against 176 us) and 100 pairs the same (1934 us against 1904 us).
+PAIR_COLUMNS = 8
+
+
 class PairCurvature:
     """A kernel's distance, gradient and Hessian in its points, compiled and mapped over
-    :data:`~eqplan.constraints.distance.COLUMNS` pairs (a :class:`~eqplan.constraints.distance.ColumnMap`).
-    Thread-safe."""
+    :data:`PAIR_COLUMNS` pairs (a :class:`~eqplan.constraints.distance.ColumnMap`).  Thread-safe."""
 
     def __init__(self, name: str):
         build, self.points, params = KERNELS[name]
@@ -48,7 +54,8 @@ class PairCurvature:
         pts = x[: 3 * self.points]
         hess = ca.densify(ca.hessian(d, pts)[0])
         self._map = ColumnMap(
-            ca.Function(name + "_curvature", [x], [ca.vertcat(d, ca.densify(ca.gradient(d, pts)), ca.vec(hess))])
+            ca.Function(name + "_curvature", [x], [ca.vertcat(d, ca.densify(ca.gradient(d, pts)), ca.vec(hess))]),
+            PAIR_COLUMNS,
         )
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
