@@ -144,6 +144,12 @@ CLEAR_ROUNDS = 3
 #: Weight of the tensions' sum of squares (relative to the cap) in the objective: tiny, it only makes
 #: each node's distribution unique.
 TENSION_REGULARISATION = 1e-9
+#: IPOPT's successive iterations in its restoration phase at most (``max_resto_iter``; IPOPT's default
+#: is 3e6).  A restoration that stalls takes steps of 1e-12 after 40 backtracks each, every one an
+#: evaluation of the clearance rows, until ``max_iter``: on an unseen box of the threading benchmark
+#: (``box_opening`` seed 5007) both ``qp`` guesses spent 500 iterations so (15 s each) before the start
+#: guess solved in 13; with this bound each ends after 83 and the plan, the same, takes 3.4 s.
+RESTORATION_ITERATIONS = 50
 
 _solvers: dict[tuple, tuple[ca.Function, dict, dict]] = {}
 #: Builds of NLPs are serialised; each built solver has its own lock (see :func:`_build`).
@@ -192,6 +198,7 @@ def _ipopt_options(opts: NLPOptions) -> dict:
         "ipopt.tol": opts.ipopt_tol,
         "ipopt.constr_viol_tol": opts.pos_tol * 0.1,
         "ipopt.max_iter": opts.max_iter,
+        "ipopt.max_resto_iter": RESTORATION_ITERATIONS,
         "ipopt.mu_strategy": "adaptive",
         "ipopt.bound_relax_factor": 0.0,  # bounds are hard: IPOPT must not relax them
         "ipopt.honor_original_bounds": "yes",
