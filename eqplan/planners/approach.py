@@ -457,6 +457,11 @@ class PathCheck:
         misses = {k: nodes[k].copy() for k in self.held_nodes} | misses
         return self.held.reshape(nodes.shape), sorted({*unreachable, *self.held_nodes}), misses, reached
 
+    @staticmethod
+    def held_words(reached: list[int]) -> str:
+        """The plan message's words for the reached nodes that a crossing holds (:meth:`hold`)."""
+        return f"node(s) {reached[:10]} held at the node before them (no certified motion to them)"
+
 
 def check_path(
     problem, clear, nodes: np.ndarray, unreachable, limits, solver=None, approach=None, connect: bool = False
@@ -514,7 +519,7 @@ def check_path(
 
 def _hold_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], connections: dict):
     """The nodes (M+1, 2N) with the node after each crossing held at the configuration before it, until no
-    piece of the executed curve is uncertified (or every one left starts at a held node): ``(nodes
+    piece of the executed curve is uncertified (or every one left ends at a held node: at rest): ``(nodes
     executed, held nodes, connections kept, crossings left)``.
 
     One node at a time, the first crossing's: a hold changes the curve's slopes at its neighbours, so

@@ -148,7 +148,7 @@ TENSION_REGULARISATION = 1e-9
 #: is 3e6).  A restoration that stalls takes steps of 1e-12 after 40 backtracks each, every one an
 #: evaluation of the clearance rows, until ``max_iter``: on an unseen box of the threading benchmark
 #: (``box_opening`` seed 5007) both ``qp`` guesses spent 500 iterations so (15 s each) before the start
-#: guess solved in 13; with this bound each ends after 83 and the plan, the same, takes 3.4 s.
+#: guess solved in 13; with this bound each ends after 83 and the plan, the same, takes 1.3-3.4 s.
 RESTORATION_ITERATIONS = 50
 
 _solvers: dict[tuple, tuple[ca.Function, dict, dict]] = {}
@@ -519,7 +519,7 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
         plan.status = Status.UNREACHABLE
         plan.message = f"node 0: {checked.no_approach}, so every node is held at the start; " + plan.message
     elif held:  # in a plan that missed nodes already (check_path holds only there)
-        plan.message += f"; node(s) {held[:10]} held at the node before them (no certified motion to them)"
+        plan.message += "; " + checked.held_words(held)
     elif checked.crossing and plan.status is Status.OK:
         plan.status = Status.COLLISION
         plan.message = f"the line from node {checked.crossing[0]} to the next breaks the margin; " + plan.message

@@ -641,7 +641,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             f"; node {first}: {why}"
         )
         if held and not no_approach:
-            msg += f"; node(s) {held[:10]} held at the node before them (no certified motion to them)"
+            msg += "; " + checked.held_words(held)
     elif crossing:
         msg = f"every node converged, but the line from node {crossing[0]} to the next breaks the margin"
     elif connections:
