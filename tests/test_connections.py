@@ -251,6 +251,21 @@ def test_a_crossing_left_in_a_plan_that_misses_nodes_holds_the_nodes_after_it(ti
     assert joined.held is None and joined.held_nodes == [] and list(joined.connections) == [3]
 
 
+def test_a_crossing_from_a_configuration_below_the_margin_holds_nothing_after_it():
+    """Node 0 (missed, held at a start inside the sphere: the straight arm) below the margin, then the two
+    nodes of :func:`_crossing_problem`: the crossing from node 0 is left as it is (holding node 1 there
+    would keep the whole motion inside the sphere), and the one from node 1 holds node 2 at node 1."""
+    problem, nodes = _crossing_problem()
+    clear = BodyClearance(problem)
+    clear.prepare()
+    inside = np.zeros((1, 6))
+    assert not clear.free(inside[0])
+    three = np.vstack([inside, nodes])
+    checked = check_path(problem, clear, three, [0], Limits(problem, QPOptions()))
+    assert checked.held_nodes == [2] and checked.crossing == [0]
+    np.testing.assert_array_equal(checked.held, np.vstack([inside, nodes[:1], nodes[:1]]))
+
+
 @pytest.mark.parametrize("planner", ["qp", "nlp"])
 def test_a_node_after_a_crossing_that_gets_no_connection_is_held(monkeypatch, planner):
     """:func:`_held_problem` with no connection found (OMPL forced to find none): the node after the

@@ -519,8 +519,9 @@ def check_path(
 
 def _hold_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], connections: dict):
     """The nodes (M+1, 2N) with the node after each crossing held at the configuration before it, until no
-    piece of the executed curve is uncertified (or every one left ends at a held node: at rest): ``(nodes
-    executed, held nodes, connections kept, crossings left)``.
+    piece of the executed curve is uncertified: ``(nodes executed, held nodes, connections kept, crossings
+    left)``.  A crossing is left where it ends at a held node (at rest) or starts from a configuration
+    below the margin (where a hold would not help).
 
     One node at a time, the first crossing's: a hold changes the curve's slopes at its neighbours, so
     the pieces around it are judged again (with the task timing, whose slopes at a node depend on its
@@ -533,8 +534,19 @@ def _hold_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], conn
     held: set[int] = set()
     executed, left, curve = nodes.copy(), set(crossing), None
     local = problem.motion.timing == "task"
+    source = list(range(len(nodes)))  # the planned node whose configuration each node executes
+    free: dict[int, bool] = {}
+
+    def holds_from(c: int) -> bool:
+        """Whether the crossing from node ``c`` can be held: its configuration keeps the margin (a start
+        in collision, say, would otherwise hold the whole plan there)."""
+        i = source[c]
+        if i not in free:
+            free[i] = bool(clear.free(nodes[i]))
+        return free[i]
+
     while True:
-        k = min((c for c in left if c + 1 not in held), default=None)
+        k = min((c for c in left if c + 1 not in held and holds_from(c)), default=None)
         if k is None:
             if not local or curve is None:
                 break
@@ -542,7 +554,8 @@ def _hold_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], conn
             continue
         held.add(k + 1)
         for j in range(1, len(nodes)):  # each held node at the configuration of the node before it
-            executed[j] = executed[j - 1] if j in held else nodes[j]
+            source[j] = source[j - 1] if j in held else j
+            executed[j] = nodes[source[j]]
         connections = {i: v for i, v in connections.items() if i not in held and i + 1 not in held}
         curve = ExecutedCurve(executed, problem.motion, problem.node_time, problem.arm.joint_limit, connections)
         if local:
