@@ -535,18 +535,11 @@ def _hold_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], conn
     executed, left, curve = nodes.copy(), set(crossing), None
     local = problem.motion.timing == "task"
     source = list(range(len(nodes)))  # the planned node whose configuration each node executes
-    free: dict[int, bool] = {}
-
-    def holds_from(c: int) -> bool:
-        """Whether the crossing from node ``c`` can be held: its configuration keeps the margin (a start
-        in collision, say, would otherwise hold the whole plan there)."""
-        i = source[c]
-        if i not in free:
-            free[i] = bool(clear.free(nodes[i]))
-        return free[i]
-
+    free = FreeNodes(clear, nodes)
     while True:
-        k = min((c for c in left if c + 1 not in held and holds_from(c)), default=None)
+        # a crossing is held only from a configuration that keeps the margin (a start in collision, say,
+        # would otherwise hold the whole plan there)
+        k = min((c for c in left if c + 1 not in held and free(source[c])), default=None)
         if k is None:
             if not local or curve is None:
                 break
@@ -567,6 +560,18 @@ def _hold_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], conn
     if held:
         log.info("node(s) %s held: the motion to them is not certified", sorted(held))
     return executed, sorted(held), connections, sorted(left)
+
+
+class FreeNodes:
+    """``free(k)``: whether node ``k`` of ``nodes`` (M+1, 2N) keeps the margin, each node checked once."""
+
+    def __init__(self, clear, nodes: np.ndarray):
+        self.clear, self.nodes, self._known = clear, nodes, {}
+
+    def __call__(self, k: int) -> bool:
+        if k not in self._known:
+            self._known[k] = bool(self.clear.free(self.nodes[k]))
+        return self._known[k]
 
 
 class _Window:

@@ -19,7 +19,7 @@ import logging
 
 import numpy as np
 
-from .approach import failing_lines, failing_pieces, sampled_path
+from .approach import FreeNodes, failing_lines, failing_pieces, sampled_path
 
 log = logging.getLogger(__name__)
 
@@ -56,19 +56,12 @@ def connect_crossings(problem, clear, nodes: np.ndarray, crossing: list[int], li
     def failing(connections: dict) -> list[int]:
         return failing_pieces(clear, ExecutedCurve(nodes, problem.motion, problem.node_time, box, connections))
 
-    free: dict[int, bool] = {}  # whether node k keeps the margin (an unreachable node's may not)
-
-    def ends_free(k: int) -> bool:
-        for j in (k, k + 1):
-            if j not in free:
-                free[j] = bool(clear.free(nodes[j]))
-        return free[k] and free[k + 1]
-
+    free = FreeNodes(clear, nodes)  # an unreachable node's configuration may not keep the margin
     connections: dict[int, np.ndarray] = {}
     tried: dict[int, dict] = {}
     left = list(crossing)
     while len(tried) < MAX_CONNECTIONS:
-        todo = [k for k in left if k not in tried and ends_free(k)]
+        todo = [k for k in left if k not in tried and free(k) and free(k + 1)]
         if not todo:
             break
         k = todo[0]
