@@ -96,6 +96,7 @@ from ..kinematics.directions import slerp
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from ..scene import checks_anything
+from . import marches
 from .approach import check_path, failing_lines, plan_approach
 from .base import Plan, Status, tip_model
 from .compiled_loop import LoopState, loop_of
@@ -603,6 +604,15 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         if backward is not None:
             info["backward"] = backward
         out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
+        if info["smoothing"]["slowdown_after"] > 1.0:
+            # another homotopy class may follow the task at its pace (:mod:`.marches`)
+            steps = np.abs(np.diff(out, axis=0)).max(axis=1)
+            limit = BACKWARD_JUMP * float(np.median(steps)) + BACKWARD_FLOOR if len(steps) else np.inf
+            smooth = lambda nodes, approach: _smooth(problem, solver, nodes, opts, approach)  # noqa: E731
+            slowdown = info["smoothing"]["slowdown_after"]
+            better, info["restarts"] = marches.restart(problem, solver, out, slowdown, opts, tol, limit, rng, smooth)
+            if better is not None:
+                out, info["smoothing"], first_approach = better
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
     approach, crossing, no_approach, connections, held = None, [], "", {}, []
     if solver.clear is not None and with_path:

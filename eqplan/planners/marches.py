@@ -1,0 +1,134 @@
+"""Whole-task restarts: in a scene, the nodes marched again from random configurations when the smoothed
+plan still needs its task timing slowed.
+
+``qp`` marches its nodes forward from the start, each node converged from the one before it, and
+``nlp`` starts from that march.  The first node's homotopy class (the branch of the inverse kinematics
+that the march follows) is therefore the one nearest the start.  In clutter that class can fail the
+task even though another class follows it at the task's own pace:
+
+* it can end at an obstacle, and the search then finds the later nodes in another class (a jump);
+  :func:`.qp._one_homotopy`'s backward pass cannot remove the jump when the later class does not reach
+  back to node 0 either;
+* it can have to move faster than the rate limits where it passes an obstacle, and the smoothing
+  (:mod:`.smoothing`) moves the nodes within their class only.
+
+When the smoothed plan still needs slowing, :func:`restart` tries up to :data:`MARCHES` other marches.
+Each starts from a random configuration in the box that keeps the margin, reaches node 0 from there by
+the node search, and converges each next node from the one before it.  A march is complete when:
+
+* every node is reached (with the clearance rows, as in the plan);
+* no step between nodes is a jump (the same limit as the backward pass);
+* the first node has a quick approach from the start (:func:`.approach.plan_approach` without sampling).
+
+The complete march whose timing needs the least slowing is smoothed too.  It replaces the plan when it
+then needs less slowing than the plan, with every straight line between its nodes certified
+(:func:`.approach.failing_lines`).  The restarts stop at the first complete march that needs no
+slowing.  Everything after the smoothing is unchanged: the repair of the pieces between nodes, and the
+certificate of the executed motion (:func:`.approach.check_path`).
+
+Measured on the cluttered problems of ``scripts/bench_dense_motion.py --seed 313`` (other arms,
+``control_period = 0.002``): a 4x5 detour that needed 12.7x slowing (qp) and 13.5x (nlp), a 3x6 path
+that needed 6.0x (qp), and a 6x4 arc that needed 1.66x (qp, where nlp needed none) all need none after
+the restarts.  A plan that needs no slowing after the smoothing never gets here: it is unchanged to the
+bit.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+import numpy as np
+
+from .approach import failing_lines, plan_approach
+
+log = logging.getLogger(__name__)
+
+#: Random configurations drawn at most, each the start of one march when it keeps the margin.
+MARCHES = 16
+
+
+def march(solver, targets, q: np.ndarray, opts, tol: dict, limit: float, rng) -> tuple[np.ndarray | None, int]:
+    """The nodes of ``targets`` reached in turn from ``q``: node 0 by the node search from ``q`` (the
+    plain iteration, the homotopy from the tip's pose at ``q``, the restarts; a random configuration is
+    seldom within the plain iteration's steps of the target), each next node converged from the one
+    before it, and searched for from there where that iteration stops short (as the plan's own march).
+    None when a node is not reached or its step from the node before is more than ``limit`` [rad] in
+    some angle.  Returns ``(nodes, the first node not reached)``."""
+    bounds = (solver.limits.lb, solver.limits.ub)
+    out = np.empty((targets.nodes, len(q)))
+    for k in range(targets.nodes):
+        p_t, a_t = targets.positions[k], targets.directions[k]
+        if k == 0:
+            q1, ok = solver.search(q, p_t, a_t, bounds, rng)[:2]
+        else:
+            q1, ok, _, ep, ed = solver.converge(q, p_t, a_t, bounds, posture=False, max_iter=opts.max_iter, **tol)
+            if not ok:  # as the plan's own march: the search goes on from where the iteration ended
+                q1, ok = solver.search(q, p_t, a_t, bounds, rng, (q1, ep, ed))[:2]
+        if not ok or (k > 0 and np.abs(q1 - q).max() > limit):
+            return None, k
+        out[k] = q = q1
+    return out, targets.nodes
+
+
+def restart(
+    problem,
+    solver,
+    nodes: np.ndarray,
+    slowdown: float,
+    opts,
+    tol: dict,
+    limit: float,
+    rng,
+    smooth: Callable,
+) -> tuple[tuple | None, dict]:
+    """Marches from random configurations for the plan ``nodes``, whose smoothed timing needs ``slowdown``
+    (> 1), as the module says.
+
+    tol: the node tolerances of the plan's own marches; limit: the largest step between nodes [rad];
+    rng: the plan's random generator; smooth: ``smooth(nodes, approach) -> (nodes, info, approach)``,
+    the plan's smoothing.  Returns ``(replacement, info)``: the replacement is
+    ``(nodes, smoothing info, approach of the first node)``, or None when no march does better.
+    """
+    from ..motion.timing import time_task
+
+    tg, body = problem.targets, solver.clear.body
+    target = (tg.positions[0], tg.directions[0])
+    info: dict = {"slowdown_before": slowdown, "marches": 0, "complete": 0}
+    best = None
+    for draw in range(MARCHES):
+        q0 = rng.uniform(solver.limits.lb, solver.limits.ub)
+        if not solver.clear.free(q0):
+            continue
+        info["marches"] += 1
+        new, reached = march(solver, tg, q0, opts, tol, limit, rng)
+        if new is None:
+            log.debug("restart %d: the march ends at node %d", draw, reached)
+            continue
+        quick = plan_approach(problem, body, new[0], solver.limits, solver, target, sampling=False)
+        if not quick.ok:
+            continue
+        info["complete"] += 1
+        need = time_task(new, problem.node_time, problem.motion).slowdown
+        log.debug("restart %d: a complete march that needs %.3gx slowing", draw, need)
+        if best is None or need < best[0]:
+            best = (need, draw, new, quick)
+        if need <= 1.0:
+            break
+    if best is None:
+        info["accepted"] = False
+        return None, info
+    need, draw, new, quick = best
+    out, smoothing, approach = smooth(new, quick)
+    info.update(draw=draw, march_slowdown=need, slowdown_after=smoothing["slowdown_after"])
+    # the smoothing pushes the pieces between nodes off the obstacles; what it leaves is not taken
+    info["accepted"] = smoothing["slowdown_after"] < slowdown and not failing_lines(body, out)
+    if not info["accepted"]:
+        return None, info
+    log.info(
+        "the nodes marched again from restart %d: the timing needs %.3gx slowing, %.3gx before",
+        draw,
+        smoothing["slowdown_after"],
+        slowdown,
+    )
+    return (out, smoothing, approach), info
