@@ -20,8 +20,9 @@ the node search, and converges each next node from the one before it.  A march i
 * no step between nodes is a jump (the same limit as the backward pass);
 * the first node has a quick approach from the start (:func:`.approach.plan_approach` without sampling).
 
-The complete march whose timing needs the least slowing is smoothed too.  It replaces the plan when it
-then needs less slowing than the plan, with every straight line between its nodes certified
+The complete march whose timing needs the least slowing is smoothed too, when it needs no more than the
+smoothed plan already (a smoothing costs seconds on a long task).  It replaces the plan when it then needs
+less slowing than the plan, with every straight line between its nodes certified
 (:func:`.approach.failing_lines`).  The restarts stop at the first complete march that needs no
 slowing.  Everything after the smoothing is unchanged: the repair of the pieces between nodes, and the
 certificate of the executed motion (:func:`.approach.check_path`).
@@ -119,8 +120,14 @@ def restart(
         info["accepted"] = False
         return None, info
     need, draw, new, quick = best
+    info.update(draw=draw, march_slowdown=need)
+    if need > slowdown:
+        # the smoothing lowers a march's slowing, at the cost of seconds on a long task: only a march that
+        # needs no more than the smoothed plan already is smoothed
+        info["accepted"] = False
+        return None, info
     out, smoothing, approach = smooth(new, quick)
-    info.update(draw=draw, march_slowdown=need, slowdown_after=smoothing["slowdown_after"])
+    info["slowdown_after"] = smoothing["slowdown_after"]
     # the smoothing pushes the pieces between nodes off the obstacles; what it leaves is not taken
     info["accepted"] = smoothing["slowdown_after"] < slowdown and not failing_lines(body, out)
     if not info["accepted"]:
