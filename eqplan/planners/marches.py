@@ -21,8 +21,8 @@ the node search, and converges each next node from the one before it.  A march i
 * the first node has a quick approach from the start (:func:`.approach.plan_approach` without sampling).
 
 The complete march whose timing needs the least slowing is smoothed too, when it needs no more than the
-smoothed plan already (a smoothing costs seconds on a long task).  It replaces the plan when it then needs
-less slowing than the plan, with every straight line between its nodes certified
+plan needed before its own smoothing (a smoothing costs seconds on a long task).  It replaces the plan
+when it then needs less slowing than the plan, with every straight line between its nodes certified
 (:func:`.approach.failing_lines`).  The restarts stop at the first complete march that needs no
 slowing.  Everything after the smoothing is unchanged: the repair of the pieces between nodes, and the
 certificate of the executed motion (:func:`.approach.check_path`).
@@ -30,8 +30,10 @@ certificate of the executed motion (:func:`.approach.check_path`).
 Measured on the cluttered problems of ``scripts/bench_dense_motion.py --seed 313`` (other arms,
 ``control_period = 0.002``): a 4x5 detour that needed 12.7x slowing (qp) and 13.5x (nlp), a 3x6 path
 that needed 6.0x (qp), and a 6x4 arc that needed 1.66x (qp, where nlp needed none) all need none after
-the restarts.  A plan that needs no slowing after the smoothing never gets here: it is unchanged to the
-bit.
+the restarts; so does a 3x6 path of ``--seed 211`` (1.011x for both before, its best march 1.28x
+unsmoothed, as the plan was).  Where no march does better, the restarts cost up to one more smoothing: 8
+s on a 5x6 arc of ``--seed 41`` (101 nodes), which stays at 1.27x.  A plan that needs no slowing after the
+smoothing never gets here: it is unchanged to the bit.
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ def restart(
     solver,
     nodes: np.ndarray,
     slowdown: float,
+    unsmoothed: float,
     opts,
     tol: dict,
     limit: float,
@@ -84,7 +87,7 @@ def restart(
     smooth: Callable,
 ) -> tuple[tuple | None, dict]:
     """Marches from random configurations for the plan ``nodes``, whose smoothed timing needs ``slowdown``
-    (> 1), as the module says.
+    (> 1) and needed ``unsmoothed`` before its smoothing, as the module says.
 
     tol: the node tolerances of the plan's own marches; limit: the largest step between nodes [rad];
     rng: the plan's random generator; smooth: ``smooth(nodes, approach) -> (nodes, info, approach)``,
@@ -121,9 +124,9 @@ def restart(
         return None, info
     need, draw, new, quick = best
     info.update(draw=draw, march_slowdown=need)
-    if need > slowdown:
-        # the smoothing lowers a march's slowing, at the cost of seconds on a long task: only a march that
-        # needs no more than the smoothed plan already is smoothed
+    if need > max(slowdown, unsmoothed):
+        # the smoothing costs seconds on a long task: a march is smoothed when it needs no more slowing than
+        # the plan needed before its own smoothing (or after it)
         info["accepted"] = False
         return None, info
     out, smoothing, approach = smooth(new, quick)

@@ -609,8 +609,8 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             steps = np.abs(np.diff(out, axis=0)).max(axis=1)
             limit = BACKWARD_JUMP * float(np.median(steps)) + BACKWARD_FLOOR if len(steps) else np.inf
             smooth = lambda nodes, approach: _smooth(problem, solver, nodes, opts, approach)  # noqa: E731
-            slowdown = info["smoothing"]["slowdown_after"]
-            better, info["restarts"] = marches.restart(problem, solver, out, slowdown, opts, tol, limit, rng, smooth)
+            slowdown = (info["smoothing"]["slowdown_after"], info["smoothing"]["slowdown_before"])
+            better, info["restarts"] = marches.restart(problem, solver, out, *slowdown, opts, tol, limit, rng, smooth)
             if better is not None:
                 out, info["smoothing"], first_approach = better
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
