@@ -77,7 +77,6 @@ def march(solver, targets, q: np.ndarray, opts, tol: dict, limit: float, rng) ->
 def restart(
     problem,
     solver,
-    nodes: np.ndarray,
     slowdown: float,
     unsmoothed: float,
     opts,
@@ -86,8 +85,8 @@ def restart(
     rng,
     smooth: Callable,
 ) -> tuple[tuple | None, dict]:
-    """Marches from random configurations for the plan ``nodes``, whose smoothed timing needs ``slowdown``
-    (> 1) and needed ``unsmoothed`` before its smoothing, as the module says.
+    """Marches from random configurations for a plan whose smoothed timing needs ``slowdown`` (> 1) and
+    needed ``unsmoothed`` before its smoothing, as the module says.
 
     tol: the node tolerances of the plan's own marches; limit: the largest step between nodes [rad];
     rng: the plan's random generator; smooth: ``smooth(nodes, approach) -> (nodes, info, approach)``,

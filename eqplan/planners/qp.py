@@ -66,7 +66,9 @@ node in another) is planned away backwards where the later homotopy reaches
 back to the first node (:func:`_one_homotopy`); after the nodes, the whole path is smoothed
 at once (:mod:`.smoothing`: every node moves in one sparse QP per iteration,
 so that a dodge starts early and consecutive nodes stay on one side of an
-obstacle), then come the approach from the start and the certificate of the
+obstacle); a plan whose smoothed timing still needs slowing has its nodes
+marched again from random starts, in other homotopy classes (:mod:`.marches`);
+then come the approach from the start and the certificate of the
 executed motion between nodes (:mod:`.approach`).
 
 Convergence at singular solutions (the straight arm's tip, a pose at full
@@ -610,7 +612,7 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             limit = BACKWARD_JUMP * float(np.median(steps)) + BACKWARD_FLOOR if len(steps) else np.inf
             smooth = lambda nodes, approach: _smooth(problem, solver, nodes, opts, approach)  # noqa: E731
             slowdown = (info["smoothing"]["slowdown_after"], info["smoothing"]["slowdown_before"])
-            better, info["restarts"] = marches.restart(problem, solver, out, *slowdown, opts, tol, limit, rng, smooth)
+            better, info["restarts"] = marches.restart(problem, solver, *slowdown, opts, tol, limit, rng, smooth)
             if better is not None:
                 out, info["smoothing"], first_approach = better
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
