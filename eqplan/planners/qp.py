@@ -251,6 +251,13 @@ BACKWARD_JUMP = 10.0
 BACKWARD_FLOOR = 0.05
 
 
+def _jump_limit(nodes: np.ndarray) -> tuple[np.ndarray, float]:
+    """The largest step of each angle between consecutive ``nodes``, and the step above which it is a jump
+    [rad]: :data:`BACKWARD_JUMP` median steps plus :data:`BACKWARD_FLOOR` (``inf`` for a single node)."""
+    steps = np.abs(np.diff(nodes, axis=0)).max(axis=1)
+    return steps, (BACKWARD_JUMP * float(np.median(steps)) + BACKWARD_FLOOR if len(steps) else np.inf)
+
+
 def _one_homotopy(problem, solver, out: np.ndarray, approach, opts: QPOptions, tol: dict, crossed=()):
     """The nodes before a jump planned again backwards from the node after it, so that every node is in
     the jump's later homotopy class.  Returns ``(nodes, approach of the first node or None, info)``.
@@ -268,10 +275,9 @@ def _one_homotopy(problem, solver, out: np.ndarray, approach, opts: QPOptions, t
     sampling) or the old plan's jump was not certified anyway (its approach is then sampled).  The
     latest jump is tried first (one backward pass removes every jump before it too).
     """
-    steps = np.abs(np.diff(out, axis=0)).max(axis=1)
+    steps, limit = _jump_limit(out)
     if not len(steps):
         return out, approach, None
-    limit = BACKWARD_JUMP * float(np.median(steps)) + BACKWARD_FLOOR
     jumps = sorted({int(i) + 1 for i in np.flatnonzero(steps > limit)} | set(crossed))
     if not jumps:
         return out, approach, None
@@ -608,11 +614,10 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
         if info["smoothing"]["slowdown_after"] > 1.0:
             # another homotopy class may follow the task at its pace (:mod:`.marches`)
-            steps = np.abs(np.diff(out, axis=0)).max(axis=1)
-            limit = BACKWARD_JUMP * float(np.median(steps)) + BACKWARD_FLOOR if len(steps) else np.inf
+            limit = _jump_limit(out)[1]
             smooth = lambda nodes, approach: _smooth(problem, solver, nodes, opts, approach)  # noqa: E731
-            slowdown = (info["smoothing"]["slowdown_after"], info["smoothing"]["slowdown_before"])
-            better, info["restarts"] = marches.restart(problem, solver, *slowdown, opts, tol, limit, rng, smooth)
+            after, before = info["smoothing"]["slowdown_after"], info["smoothing"]["slowdown_before"]
+            better, info["restarts"] = marches.restart(problem, solver, after, before, opts, tol, limit, rng, smooth)
             if better is not None:
                 out, info["smoothing"], first_approach = better
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
