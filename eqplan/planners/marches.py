@@ -30,8 +30,9 @@ certificate of the executed motion (:func:`.approach.check_path`).
 Measured on the cluttered problems of ``scripts/bench_dense_motion.py --seed 313`` (other arms,
 ``control_period = 0.002``): a 4x5 detour that needed 12.7x slowing (qp) and 13.5x (nlp), a 3x6 path
 that needed 6.0x (qp), and a 6x4 arc that needed 1.66x (qp, where nlp needed none) all need none after
-the restarts; so does a 3x6 path of ``--seed 211`` (1.011x for both before, its best march 1.28x
-unsmoothed, as the plan was).  Where no march does better, the restarts cost up to one more smoothing: 8
+the restarts; so do a 3x6 path of ``--seed 211`` (1.011x for both before, its best march 1.28x
+unsmoothed, as the plan was) and a 4x5 arc of it (29.4x for qp before, with a certified connection
+between two nodes in different classes).  Where no march does better, the restarts cost up to one more smoothing: 8
 s on a 5x6 arc of ``--seed 41`` (101 nodes), which stays at 1.27x.  A plan that needs no slowing after the
 smoothing never gets here: it is unchanged to the bit.
 """
