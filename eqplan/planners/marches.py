@@ -21,19 +21,21 @@ the node search, and converges each next node from the one before it.  A march i
 * the first node has a quick approach from the start (:func:`.approach.plan_approach` without sampling).
 
 The complete march whose timing needs the least slowing is smoothed too, when it needs no more than the
-plan needed before its own smoothing (a smoothing costs seconds on a long task).  It replaces the plan
-when it then needs less slowing than the plan, with every straight line between its nodes certified
-(:func:`.approach.failing_lines`).  The restarts stop at the first complete march that needs no
+smoothed plan already (a smoothing costs seconds on a long task, and nlp's two qp seeds each pay it).  It
+replaces the plan when it then needs less slowing than the plan, with every straight line between its
+nodes certified (:func:`.approach.failing_lines`).  The restarts stop at the first complete march that needs no
 slowing.  Everything after the smoothing is unchanged: the repair of the pieces between nodes, and the
 certificate of the executed motion (:func:`.approach.check_path`).
 
 Measured on the cluttered problems of ``scripts/bench_dense_motion.py --seed 313`` (other arms,
 ``control_period = 0.002``): a 4x5 detour that needed 12.7x slowing (qp) and 13.5x (nlp), a 3x6 path
 that needed 6.0x (qp), and a 6x4 arc that needed 1.66x (qp, where nlp needed none) all need none after
-the restarts; so do a 3x6 path of ``--seed 211`` (1.011x for both before, its best march 1.28x
-unsmoothed, as the plan was) and a 4x5 arc of it (29.4x for qp before, with a certified connection
-between two nodes in different classes).  Where no march does better, the restarts cost up to one more smoothing: 8
-s on a 5x6 arc of ``--seed 41`` (101 nodes), which stays at 1.27x.  A plan that needs no slowing after the
+the restarts; so does a 4x5 arc of ``--seed 211`` (29.4x for qp before, with a certified connection
+between two nodes in different classes).  Where no march does better, the restarts cost the marches: 0.9
+s of qp's 8.2 s on a 5x6 arc of ``--seed 41`` (101 nodes; its best march needs 2.57x against the smoothed
+plan's 1.27x, where it stays).  Smoothing such a march as well (tried: whenever it needs no more than the
+plan did before its own smoothing) also took ``--seed 211``'s 3x6 path from 1.011x to none, but cost 8 s
+more there and 38 s more for nlp.  A plan that needs no slowing after the
 smoothing never gets here: it is unchanged to the bit.
 """
 
@@ -79,15 +81,14 @@ def restart(
     problem,
     solver,
     slowdown: float,
-    unsmoothed: float,
     opts,
     tol: dict,
     limit: float,
     rng,
     smooth: Callable,
 ) -> tuple[tuple | None, dict]:
-    """Marches from random configurations for a plan whose smoothed timing needs ``slowdown`` (> 1) and
-    needed ``unsmoothed`` before its smoothing, as the module says.
+    """Marches from random configurations for a plan whose smoothed timing needs ``slowdown`` (> 1), as the
+    module says.
 
     tol: the node tolerances of the plan's own marches; limit: the largest step between nodes [rad];
     rng: the plan's random generator; smooth: ``smooth(nodes, approach) -> (nodes, info, approach)``,
@@ -124,9 +125,9 @@ def restart(
         return None, info
     need, draw, new, quick = best
     info.update(draw=draw, march_slowdown=need)
-    if need > max(slowdown, unsmoothed):
-        # the smoothing costs seconds on a long task: a march is smoothed when it needs no more slowing than
-        # the plan needed before its own smoothing (or after it)
+    if need > slowdown:
+        # the smoothing costs seconds on a long task (and nlp's two qp seeds each pay it): a march is smoothed
+        # only when it needs no more slowing than the smoothed plan already
         info["accepted"] = False
         return None, info
     out, smoothing, approach = smooth(new, quick)

@@ -616,8 +616,8 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             # another homotopy class may follow the task at its pace (:mod:`.marches`)
             limit = _jump_limit(out)[1]
             smooth = lambda nodes, approach: _smooth(problem, solver, nodes, opts, approach)  # noqa: E731
-            after, before = info["smoothing"]["slowdown_after"], info["smoothing"]["slowdown_before"]
-            better, info["restarts"] = marches.restart(problem, solver, after, before, opts, tol, limit, rng, smooth)
+            slowdown = info["smoothing"]["slowdown_after"]
+            better, info["restarts"] = marches.restart(problem, solver, slowdown, opts, tol, limit, rng, smooth)
             if better is not None:
                 out, info["smoothing"], first_approach = better
         out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
