@@ -21,22 +21,22 @@ the node search, and converges each next node from the one before it.  A march i
 * the first node has a quick approach from the start (:func:`.approach.plan_approach` without sampling).
 
 The complete march whose timing needs the least slowing is smoothed too, when it needs no more than the
-smoothed plan already (a smoothing costs seconds on a long task, and nlp's two qp seeds each pay it).  It
-replaces the plan when it then needs less slowing than the plan, with every straight line between its
-nodes certified (:func:`.approach.failing_lines`).  The restarts stop at the first complete march that needs no
-slowing.  Everything after the smoothing is unchanged: the repair of the pieces between nodes, and the
-certificate of the executed motion (:func:`.approach.check_path`).
+smoothed plan already (a smoothing costs seconds on a long task, and nlp's two qp seeds each pay it).
+It replaces the plan when it then needs less slowing than the plan, with every straight line between
+its nodes certified (:func:`.approach.failing_lines`).  The restarts stop at the first complete march
+that needs no slowing.  Everything after the smoothing is unchanged: the repair of the pieces between
+nodes, and the certificate of the executed motion (:func:`.approach.check_path`).
 
 Measured on the cluttered problems of ``scripts/bench_dense_motion.py --seed 313`` (other arms,
 ``control_period = 0.002``): a 4x5 detour that needed 12.7x slowing (qp) and 13.5x (nlp), a 3x6 path
 that needed 6.0x (qp), and a 6x4 arc that needed 1.66x (qp, where nlp needed none) all need none after
 the restarts; so does a 4x5 arc of ``--seed 211`` (29.4x for qp before, with a certified connection
-between two nodes in different classes).  Where no march does better, the restarts cost the marches: 0.9
-s of qp's 8.2 s on a 5x6 arc of ``--seed 41`` (101 nodes; its best march needs 2.57x against the smoothed
-plan's 1.27x, where it stays).  Smoothing such a march as well (tried: whenever it needs no more than the
-plan did before its own smoothing) also took ``--seed 211``'s 3x6 path from 1.011x to none, but cost 8 s
-more there and 38 s more for nlp.  A plan that needs no slowing after the
-smoothing never gets here: it is unchanged to the bit.
+between two nodes in different classes).  Where no march does better, the restarts cost the marches:
+0.9 s of qp's 8.2 s on a 5x6 arc of ``--seed 41`` (101 nodes; its best march needs 2.57x against the
+smoothed plan's 1.27x, where it stays), and nlp takes 54 s there against 45 s.  Smoothing such a march
+as well (tried: whenever it needs no more than the plan did before its own smoothing) also took
+``--seed 211``'s 3x6 path from 1.011x to none, but cost 8 s more for qp there and 29 s more for nlp.
+A plan that needs no slowing after the smoothing never gets here: it is unchanged to the bit.
 """
 
 from __future__ import annotations
