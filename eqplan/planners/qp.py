@@ -612,11 +612,11 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
         if backward is not None:
             info["backward"] = backward
         out, info["smoothing"], first_approach = _smooth(problem, solver, out, opts, first_approach)
-        if info["smoothing"]["slowdown_after"] > 1.0:
+        slowdown = info["smoothing"]["slowdown_after"]
+        if slowdown > 1.0:
             # another homotopy class may follow the task at its pace (:mod:`.marches`)
             limit = _jump_limit(out)[1]
             smooth = lambda nodes, approach: _smooth(problem, solver, nodes, opts, approach)  # noqa: E731
-            slowdown = info["smoothing"]["slowdown_after"]
             better, info["restarts"] = marches.restart(problem, solver, slowdown, opts, tol, limit, rng, smooth)
             if better is not None:
                 out, info["smoothing"], first_approach = better
