@@ -88,6 +88,24 @@ def test_rows_values_gradients_and_hessians_are_casadis(scene_problem):
     assert at == rows.count
 
 
+def test_values_alone_are_the_curvatures_values_to_the_bit(scene_problem):
+    """The values alone (IPOPT's ``g``: the distance kernels without their Hessians) are the values that
+    the Jacobian's and Hessian's evaluation gives, bit for bit, on every kernel: the same expressions
+    and the same joint centres; and a values-only call at a point the curvature was kept for reads it."""
+    body = BodyClearance(scene_problem)
+    x = _configurations(scene_problem, 11)
+    near = _every_pair(body, x)
+    alone = PairRows(body, near).evaluate(x, gradients=False)
+    assert alone[1] is None and alone[2] is None
+    rows = PairRows(body, near)
+    values = rows.evaluate(x, np.ones(rows.count))[0]
+    assert {g[0] for g in rows.groups} == {"segment_segment", "segment_box", "segment_halfspace"}
+    assert np.array_equal(alone[0], values)
+    assert np.array_equal(rows.evaluate(x, gradients=False)[0], values)
+    other = rows.evaluate(x + 1e-3, gradients=False)[0]  # a new point: not the kept curvature's values
+    assert np.abs(other - values).max() > 1e-6
+
+
 def test_rows_derivatives_are_the_finite_differences(scene_problem):
     """Central differences (step 1e-6 rad) of the rows give their gradients, and of ``lam . gradients`` the
     Hessians, to 1e-6 of the largest entry: truncation ~h^2 and round-off ~1e-16/h, far below it; a kink

@@ -13,6 +13,10 @@ chain rule through functions built once per arm and kernel:
 * the second derivative of a weighted sum of joint centres, ``d^2 (W . c(q)) / dq^2``
   (:class:`CentresCurvature`).
 
+The values alone (IPOPT's ``g`` at each trial point of its line search, about twice per iteration) come
+from the distance kernels without their Hessians (:func:`~.distance.pair_kernel`, the same expressions:
+the same values to the bit), 5-8x cheaper than the curvature that the Jacobian and the Hessian need.
+
 A row is ``r_i(q) = d_i(P_i(q)) - offset_i`` with ``P_i`` the joint centres of its link ends (and of
 the other link's, for a pair of links).  Its gradient is ``J_P^T grad d``, and the Hessian of
 ``sum_i lambda_i r_i`` at one node is ``sum_i lambda_i J_P^T (d^2 d_i) J_P + d^2 (W . c) / dq^2``,
@@ -30,7 +34,7 @@ import numpy as np
 from ..kinematics.arm import shared
 from ..kinematics.body import body_model, centres_sym
 from .clearance import BodyClearance, Pairs, moving_ends
-from .distance import KERNELS, ColumnMap
+from .distance import KERNELS, ColumnMap, pair_kernel
 
 _kernels: dict[str, PairCurvature] = {}
 _lock = threading.Lock()
@@ -108,9 +112,11 @@ def centres_curvature(arm) -> CentresCurvature:
 
 def prepare(body: BodyClearance) -> None:
     """Build (and compile) what the rows of ``body``'s scene need, once per process: the curvature of
-    each kernel its pairs use and of the arm's joint centres."""
+    each kernel its pairs use (and the kernel without it, for the values alone) and of the arm's joint
+    centres."""
     for kernel in body.kernels:
         pair_curvature(kernel)
+        pair_kernel(kernel)
     centres_curvature(body.arm)
 
 
@@ -162,6 +168,18 @@ class PairRows:
         """The nodes that have rows."""
         self._last: tuple[bytes, tuple] | None = None
 
+    def _inputs(self, centres: np.ndarray) -> list[np.ndarray]:
+        """Per group the kernel's input rows (the pairs' points and parameters) at the joint centres
+        ``centres`` (nodes, K, 3)."""
+        out = []
+        for _, _, node, index, fixed, _ in self.groups:
+            inputs = fixed.copy()
+            for m in range(index.shape[1]):
+                on = index[:, m] >= 0
+                inputs[on, 3 * m : 3 * m + 3] = centres[node[on], index[on, m]]
+            out.append(inputs)
+        return out
+
     def _kernels(self, x: np.ndarray):
         """Per node with rows its joint centres' Jacobian, and per group the kernels' distances, gradients
         and Hessians in the points, at ``x`` (the last ``x``'s kept)."""
@@ -173,20 +191,31 @@ class PairRows:
         jac = np.zeros((self.nodes, count, 3, self.arm.dof))
         for k in self.busy:  # the body model qp compiles (a map of it would be one more compilation)
             centres[k], jac[k] = self.model(x[k])
-        out = []
-        for kernel, _, node, index, fixed, _ in self.groups:
-            inputs = fixed.copy()
-            for m in range(index.shape[1]):
-                on = index[:, m] >= 0
-                inputs[on, 3 * m : 3 * m + 3] = centres[node[on], index[on, m]]
-            out.append(pair_curvature(kernel)(inputs))
+        out = [pair_curvature(g[0])(inputs) for g, inputs in zip(self.groups, self._inputs(centres), strict=True)]
         self._last = (key, (jac, out))
         return jac, out
+
+    def _values(self, x: np.ndarray) -> np.ndarray:
+        """The rows' values at ``x``: from the curvature kept for ``x`` if there is one, else from the
+        distance kernels alone (the same joint centres and distances, to the bit)."""
+        values = np.zeros(self.count)
+        if self._last is not None and self._last[0] == x.tobytes():
+            for (_, rows, _, _, _, offset), (d, _, _) in zip(self.groups, self._last[1][1], strict=True):
+                values[rows] = d - offset
+            return values
+        centres = np.zeros((self.nodes, self.model.count, 3))
+        for k in self.busy:  # the same model as _kernels: the same centres to the bit
+            centres[k] = self.model(x[k])[0]
+        for (kernel, rows, _, _, _, offset), inputs in zip(self.groups, self._inputs(centres), strict=True):
+            values[rows] = pair_kernel(kernel)(inputs)[:, 0] - offset
+        return values
 
     def evaluate(self, x, lam=None, gradients: bool = True):
         """``(values (R,), gradients (R, 2N) or None, node Hessians (nodes, 2N, 2N) of sum lam_i r_i or
         None)`` at the flat configurations ``x`` (nodes, 2N)."""
         x = np.ascontiguousarray(x, dtype=float).reshape(self.nodes, -1)
+        if not gradients and lam is None:
+            return self._values(x), None, None
         jac, kernels = self._kernels(x)
         dof = self.arm.dof
         values = np.zeros(self.count)
