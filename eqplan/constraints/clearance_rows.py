@@ -15,7 +15,9 @@ chain rule through functions built once per arm and kernel:
 
 The values alone (IPOPT's ``g`` at each trial point of its line search, about twice per iteration) come
 from the distance kernels without their Hessians (:func:`~.distance.pair_kernel`, the same expressions:
-the same values to the bit), 5-8x cheaper than the curvature that the Jacobian and the Hessian need.
+the same values to the bit): 1.8 ms against 7.5 ms with the curvature that the Jacobian and the
+Hessian need, for 1,147 rows on 101 nodes, and 1.7 ms against 3.2 ms for 233 (the joint centres, one
+body-model call per node, are most of the rest).
 
 A row is ``r_i(q) = d_i(P_i(q)) - offset_i`` with ``P_i`` the joint centres of its link ends (and of
 the other link's, for a pair of links).  Its gradient is ``J_P^T grad d``, and the Hessian of
