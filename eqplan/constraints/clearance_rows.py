@@ -197,20 +197,23 @@ class PairRows:
         self._last = (key, (jac, out))
         return jac, out
 
+    def _rows_of(self, distances: list[np.ndarray]) -> np.ndarray:
+        """The rows' values (R,) from each group's distances: ``d - offset``, in row order."""
+        values = np.zeros(self.count)
+        for (_, rows, _, _, _, offset), d in zip(self.groups, distances, strict=True):
+            values[rows] = d - offset
+        return values
+
     def _values(self, x: np.ndarray) -> np.ndarray:
         """The rows' values at ``x``: from the curvature kept for ``x`` if there is one, else from the
         distance kernels alone (the same joint centres and distances, to the bit)."""
-        values = np.zeros(self.count)
         if self._last is not None and self._last[0] == x.tobytes():
-            for (_, rows, _, _, _, offset), (d, _, _) in zip(self.groups, self._last[1][1], strict=True):
-                values[rows] = d - offset
-            return values
+            return self._rows_of([d for d, _, _ in self._last[1][1]])
         centres = np.zeros((self.nodes, self.model.count, 3))
         for k in self.busy:  # the same model as _kernels: the same centres to the bit
             centres[k] = self.model(x[k])[0]
-        for (kernel, rows, _, _, _, offset), inputs in zip(self.groups, self._inputs(centres), strict=True):
-            values[rows] = pair_kernel(kernel)(inputs)[:, 0] - offset
-        return values
+        inputs = self._inputs(centres)
+        return self._rows_of([pair_kernel(g[0])(i)[:, 0] for g, i in zip(self.groups, inputs, strict=True)])
 
     def evaluate(self, x, lam=None, gradients: bool = True):
         """``(values (R,), gradients (R, 2N) or None, node Hessians (nodes, 2N, 2N) of sum lam_i r_i or
@@ -220,14 +223,11 @@ class PairRows:
             return self._values(x), None, None
         jac, kernels = self._kernels(x)
         dof = self.arm.dof
-        values = np.zeros(self.count)
-        grads = np.zeros((self.count, dof)) if gradients or lam is not None else None
+        values = self._rows_of([d for d, _, _ in kernels])
+        grads = np.zeros((self.count, dof))
         hess = None if lam is None else np.zeros((self.nodes, dof, dof))
         weights = None if lam is None else np.zeros((self.nodes, self.model.count, 3))
-        for (_, rows, node, index, _, offset), (d, g, h) in zip(self.groups, kernels, strict=True):
-            values[rows] = d - offset
-            if grads is None:
-                continue
+        for (_, rows, node, index, _, _), (_, g, h) in zip(self.groups, kernels, strict=True):
             points = index.shape[1]
             jp = np.zeros((len(rows), 3 * points, dof))  # the points' Jacobian (fixed points: 0)
             for m in range(points):
