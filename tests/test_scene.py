@@ -416,6 +416,20 @@ def _wall_beside(x, tang, tip, clear):
 
 
 @pytest.mark.parametrize("kind", list(KINDS))
+def test_a_points_distance_is_a_links_of_no_length(kind):
+    """:meth:`~eqplan.obstacles.ObstacleKind.point_distance` (the flood fill's, its own formula for a box
+    and a capsule) against the link distance compared with coal above, at points near and inside random
+    obstacles (1e-12 m: round-off of distances of about 1 m)."""
+    rng = np.random.default_rng({"sphere": 21, "capsule": 22, "box": 23, "halfspace": 24}[kind])
+    spec = KINDS[kind]
+    for _ in range(20):
+        ob = random_obstacle(rng, kind)
+        corners = np.asarray(spec.points(ob), dtype=float)  # and their middle: inside a bounded kind
+        x = np.vstack([corners, corners.mean(axis=0) + rng.uniform(-0.6, 0.6, (300, 3)), corners.mean(axis=0)])
+        assert spec.point_distance(x, ob) == pytest.approx(spec.distance(x, x, ob), abs=1e-12)
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
 def test_qp_keeps_the_margin_from_each_kind_of_obstacle(kind):
     rng = np.random.default_rng({"sphere": 11, "capsule": 12, "box": 13, "halfspace": 14}[kind])
     for _ in range(2):
@@ -432,14 +446,15 @@ def measure_clearance(problem, active) -> float:
 
 
 def test_no_way_through_is_unreachable_naming_the_closest_pair(tmp_path, capsys):
-    """A target inside a sphere's shadow: the plan misses, exit 1, the message names the closest pair."""
+    """A target inside a sphere: refused at once (:mod:`eqplan.enclosure`), exit 1, the message names the
+    sphere."""
     text = CLUTTER.read_text().replace("nodes = 101", "nodes = 3")
     # a huge sphere around the arc's middle: the tip cannot get there
     text = text.replace("center = [-0.9161, 0.0817, 1.4035]\nradius = 0.07", "center = [0.35, 0.1, 1.45]\nradius = 0.2")
     (tmp_path / "p.toml").write_text(text)
     assert main(["solve", str(tmp_path / "p.toml"), "--out", str(tmp_path / "out")]) == 1
     out = capsys.readouterr().out
-    assert "unreachable" in out and "closest pair there: link" in out and "scene.obstacles[2]" in out
+    assert "unreachable" in out and "the target is closer to scene.obstacles[2] than" in out
     assert (tmp_path / "out" / "summary.json").is_file()
 
 

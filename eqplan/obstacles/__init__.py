@@ -71,6 +71,11 @@ class ObstacleKind:
         signed, negative inside, for an unbounded kind)."""
         raise NotImplementedError
 
+    def point_distance(self, x: np.ndarray, ob: Obstacle) -> np.ndarray:
+        """(P,) exact distances [m] between points ``x`` (P, 3) and the obstacle, as :meth:`distance` (a
+        point is a link of no length); a kind may give a quicker formula."""
+        return self.distance(x, x, ob)
+
     def kernel_params(self, ob: Obstacle) -> tuple[np.ndarray, float]:
         """The kernel's parameters after the link's points, and the radius [m] that the clearance
         subtracts from the kernel's distance."""

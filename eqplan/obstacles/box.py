@@ -73,6 +73,11 @@ class Box(ObstacleKind):
         pts = la[:, None, :] + ts[..., None] * ld[:, None, :]
         return np.linalg.norm(pts - np.clip(pts, -h, h), axis=-1).min(axis=-1)
 
+    def point_distance(self, x, ob):
+        h = 0.5 * np.asarray(ob.size)
+        local = (x - np.asarray(ob.center)) @ np.asarray(ob.rotation, dtype=float)
+        return np.linalg.norm(local - np.clip(local, -h, h), axis=-1)
+
     def kernel_params(self, ob):
         rot = np.asarray(ob.rotation, dtype=float)
         return np.concatenate([ob.center, rot.reshape(-1, order="F"), 0.5 * np.asarray(ob.size)]).astype(float), 0.0

@@ -6,7 +6,7 @@ import numpy as np
 
 from ..schema import Table, number, vector
 from . import Obstacle, ObstacleKind, register
-from .geometry import GREY, segment_segment, unit_sphere_grid
+from .geometry import GREY, point_segment, segment_segment, unit_sphere_grid
 
 
 class CapsuleTable(Table):
@@ -27,6 +27,10 @@ class Capsule(ObstacleKind):
     def distance(self, a, b, ob):
         pa, pb = np.broadcast_to(np.asarray(ob.a), a.shape), np.broadcast_to(np.asarray(ob.b), a.shape)
         return np.maximum(segment_segment(a, b, pa, pb) - ob.radius, 0.0)
+
+    def point_distance(self, x, ob):
+        a, b = np.asarray(ob.a, dtype=float), np.asarray(ob.b, dtype=float)
+        return np.maximum(point_segment(x, a, b) - ob.radius, 0.0)
 
     def kernel_params(self, ob):
         return np.concatenate([ob.a, ob.b]).astype(float), ob.radius
