@@ -207,23 +207,32 @@ def _held_problem():
     return problem_from_dict(data, name="held")
 
 
+@pytest.mark.parametrize("searched", [False, True], ids=["refused", "searched"])
 @pytest.mark.parametrize("planner", ["qp", "nlp"])
-def test_an_unreachable_node_is_held_and_the_motion_keeps_the_margin(planner):
+def test_an_unreachable_node_is_held_and_the_motion_keeps_the_margin(planner, searched, monkeypatch):
     """A plan that misses a node still writes a motion the arm can run: the node is held at the last
     configuration reached (exactly), the motion waits there and then goes on to the next node, through a
     certified connection where the curve would cross; every row of the dense motion keeps the margin
-    (measured on the chain).  Where the search for the node ended stays in ``Plan.misses``, and the message
-    names the closest pair there (the sphere)."""
+    (measured on the chain).  The target is inside the sphere, so it is refused at once, the message
+    naming the sphere (:mod:`eqplan.enclosure`); with that test made to prove nothing (as where a gap
+    too narrow for the body is too wide for its grid) the node is searched for, where the search ended
+    stays in ``Plan.misses``, and the message names the closest pair there (the sphere)."""
     import eqplan
+    from eqplan.enclosure import Enclosures
 
+    if searched:
+        monkeypatch.setattr(Enclosures, "why", lambda self, target, pos_tol=0.0: None)
     problem = _held_problem()
     traj = eqplan.solve(problem, planner)
     assert traj.status is eqplan.Status.UNREACHABLE
     assert traj.plan.unreachable_nodes == [1]
     np.testing.assert_array_equal(traj.active[1], traj.active[0])
     assert "scene.obstacles[0]" in traj.plan.message
+    assert ("closest pair there" in traj.plan.message) == searched
     if planner == "qp":
-        assert not np.array_equal(traj.plan.misses[1], traj.active[1])
+        assert (1 in traj.plan.misses) == searched
+        if searched:
+            assert not np.array_equal(traj.plan.misses[1], traj.active[1])
     assert traj.measured.pos_err_m[[0, 2]].max() <= 1e-12
     assert traj.motion.clearance_m.min() >= MARGIN
 

@@ -83,9 +83,10 @@ def test_qp_inserts_the_tip_into_a_box_its_search_cannot_enter():
 
 
 def test_a_sealed_box_is_unreachable_and_named(tmp_path, capsys):
-    """The box's opening closed: qp and nlp report ``unreachable`` with exit code 1, and qp names the
-    closest pair (an obstacle of the box).  The CLI's own entry point, in this process (a subprocess
-    would only add its imports)."""
+    """The box's opening closed: qp and nlp report ``unreachable`` with exit code 1, the target refused as
+    closed in (:mod:`eqplan.enclosure`), naming the box's walls, with no search after the direct
+    iteration (nlp takes the refusal from its qp seed and tries no other).  The CLI's own entry point, in
+    this process (a subprocess would only add its imports)."""
     from eqplan.cli import main
 
     table = openings.generate("box_opening", 3, sealed=True)
@@ -98,10 +99,15 @@ def test_a_sealed_box_is_unreachable_and_named(tmp_path, capsys):
         assert "Traceback" not in err
         summary = (tmp_path / planner / "summary.json").read_text()
         assert '"status": "unreachable"' in summary
-    assert "scene.obstacles[" in (tmp_path / "qp" / "summary.json").read_text()
-    # nlp tried its other qp seed (the posture pull) before giving up on the node
-    retries = json.loads((tmp_path / "nlp" / "summary.json").read_text())["seed_retries"]
-    assert [r["seed"] for r in retries] == ["qp-posture"] and retries[0]["missed"] == [0]
+    walls = [f"scene.obstacles[{i}]" for i in range(len(table["scene"]["obstacles"]))]
+    reasons = {}
+    for planner in ("qp", "nlp"):
+        info = json.loads((tmp_path / planner / "summary.json").read_text())
+        reasons[planner] = info["refused_nodes"]["0"]
+        assert reasons[planner].startswith("closed in") and all(w in reasons[planner] for w in walls)
+        assert "seed_retries" not in info
+    assert reasons["qp"] == reasons["nlp"]
+    assert json.loads((tmp_path / "qp" / "summary.json").read_text())["node_strategies"]["search"] == 0
 
 
 @pytest.mark.parametrize("planner", ["qp", "nlp"])

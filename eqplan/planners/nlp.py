@@ -355,6 +355,10 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
     if seeds[0] != "start":  # the first seed also tells which nodes no local search reached
         seed = _qp_seed(problem, opts, seeds[0])
         guesses[seeds[0]] = seed.active.reshape(nodes, -1)
+        # the seed refuses what the reach bounds refuse, and the targets no clear body reaches
+        # (:mod:`eqplan.enclosure`): refused here too, with the seed's reason, and not searched again
+        refused.update({int(k): why for k, why in seed.info.get("refused_nodes", {}).items()})
+        out_of_reach = set(refused)
         missed = set(seed.unreachable_nodes) - set(refused)
         # a seed that misses nodes the reach bounds allow: the other qp seeds in turn (another search,
         # with the posture pull), IPOPT then from the one that reaches the most

@@ -94,6 +94,7 @@ import qpsolvers
 from scipy.linalg.lapack import dgesv
 
 from ..constraints.tension import TensionLimit, plan_within_margins
+from ..enclosure import Enclosures
 from ..kinematics.directions import slerp
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
@@ -481,7 +482,9 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
     tg = problem.targets
     rng = _LazyGenerator(opts.seed)
     q = solver.limits.project(problem.start.reshape(-1).astype(float))
-    refused = ReachBounds.of(problem.arm).refusals(tg.positions, tg.directions, opts.pos_tol, solver.dir_tol)
+    reach_bounds = ReachBounds.of(problem.arm)
+    refused = reach_bounds.refusals(tg.positions, tg.directions, opts.pos_tol, solver.dir_tol)
+    closed_in = Enclosures(problem.scene, reach_bounds.length) if solver.clear is not None else None
     out = np.zeros((tg.nodes, problem.arm.dof))
     node_it = np.zeros(tg.nodes, dtype=int)
     history: list = []
@@ -559,6 +562,16 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
                 if ok2 and np.abs(q2 - q).max() < np.abs(q1 - q).max():
                     q1 = q2
             plain = guess is q and not posture  # that was already the plain iteration from q
+        if not ok and closed_in is not None and (why := closed_in.why(p_t, opts.pos_tol)):
+            # no body keeping the margin reaches the target from the base (:mod:`eqplan.enclosure`): refused
+            # now, not after a search and the insertions that cannot succeed
+            refused[k] = why
+            out[k] = q
+            node_it[k] = it
+            unreachable.append(k)
+            strategies["refused"] += 1
+            log.info("node %d refused: %s", k, why)
+            continue
         if ok:
             strategies["direct"] += 1
         else:
