@@ -88,6 +88,54 @@ def test_rows_values_gradients_and_hessians_are_casadis(scene_problem):
     assert at == rows.count
 
 
+def test_one_call_for_the_nodes_bodies_is_the_models_calls_to_the_bit(scene_problem):
+    """The busy nodes' joint centres and Jacobians in one compiled call (the clearance library calls the
+    body model's own build per node) are :class:`~eqplan.kinematics.body.BodyModel`'s calls one by one,
+    bit for bit; and the rows, gradients and Hessians with it are those of the Python loop over the
+    nodes (the fallback without a compiler)."""
+    from eqplan.constraints.compiled_clearance import library_of
+    from eqplan.kinematics.body import body_model
+
+    body = BodyClearance(scene_problem)
+    x = _configurations(scene_problem, 12)
+    model = body_model(scene_problem.arm)
+    v = library_of(scene_problem.arm).bodies(x)
+    n3 = 3 * model.count
+    for k, q in enumerate(x):
+        centres, jac = model(q)
+        assert np.array_equal(v[k, :n3].reshape(model.count, 3), centres)
+        assert np.array_equal(v[k, n3:].reshape(model.dof, n3).T.reshape(model.count, 3, model.dof), jac)
+    near = _every_pair(body, x)
+    rows, loop = PairRows(body, near), PairRows(body, near)
+    loop._library = None
+    lam = np.random.default_rng(3).uniform(-1, 1, rows.count)
+    for a, b in zip(rows.evaluate(x, lam), loop.evaluate(x, lam), strict=True):
+        assert np.array_equal(a, b)
+    assert np.array_equal(rows.evaluate(x + 1e-3, gradients=False)[0], loop.evaluate(x + 1e-3, gradients=False)[0])
+
+
+@pytest.mark.parametrize("rows", [1, 8, 13, 130])
+def test_a_column_maps_chunks_in_one_call_are_its_python_loops_to_the_bit(rows):
+    """:class:`~eqplan.constraints.distance.ColumnMap` through :c:func:`eq_map_rows` (whole chunks, the
+    last padded with zeros) against its loop over the chunks from Python, for each kernel's curvature
+    (8 columns) and distance (64): the same compiled map, so the same values to the bit."""
+    from eqplan.constraints.clearance_rows import pair_curvature
+    from eqplan.constraints.distance import KERNELS, pair_kernel
+
+    rng = np.random.default_rng(rows)
+    for name in KERNELS:
+        for m in (pair_curvature(name)._map, pair_kernel(name)._map):
+            assert m._rows is not None
+            x = rng.uniform(-1, 1, (rows, m.width))
+            one = m(x)
+            rows_call, m._rows = m._rows, None
+            try:
+                loop = m(x)
+            finally:
+                m._rows = rows_call
+            assert one.shape == (rows, m.out) and np.array_equal(one, loop)
+
+
 def test_values_alone_are_the_curvatures_values_to_the_bit(scene_problem):
     """The values alone (IPOPT's ``g``: the distance kernels without their Hessians) are the values that
     the Jacobian's and Hessian's evaluation gives, bit for bit, on every kernel: the same expressions

@@ -16,6 +16,9 @@
  *   doubles: the link radius, then per obstacle (grouped by kernel, in BodyClearance.groups' order) its
  *            STRIDE values: the kernel's parameters (PARAMS, padded), the radius, the bounding centre (3)
  *            and the extent (3: the bounding radius first, or a halfspace's unit normal).
+ *
+ * Two loops for nlp's clearance rows follow (eq_bodies, eq_map_rows): generated functions called on many
+ * inputs, each the build that Python called one at a time before.
  */
 #include <math.h>
 #include <stdlib.h>
@@ -304,5 +307,50 @@ int eq_clearance_along(void *const *functions, int bodies, const double *centres
     for (int i = 0; i < bodies; i++)
         clearance(&s, centres + i * size, NULL, 0, within, LEAST, NULL, NULL, NULL, least + i, &sp);
     free(sp.mem);
+    return 0;
+}
+
+/* The body model at each of `bodies` flat configurations q (bodies x n): out (bodies x size, size the
+ * model's outputs: the joint centres, then their Jacobian column by column), one call of the model per
+ * configuration, the same calls as eqplan.kinematics.body.BodyModel's one by one (its library: the same
+ * values to the bit).  Returns 0, or -1 when memory runs out. */
+int eq_bodies(void *const *functions, int bodies, int n, const double *q, int size, double *out) {
+    Space sp;
+    if (!space_of(&sp, functions, 1)) return -1;
+    for (int i = 0; i < bodies; i++) {
+        const double *arg[1] = {q + (size_t)i * n};
+        double *res[1] = {out + (size_t)i * size};
+        sp.f.body(arg, res, sp.iw, sp.w, 0);
+    }
+    free(sp.mem);
+    return 0;
+}
+
+/* Rows through a CasADi-generated map over `columns` columns (the compiled library of a
+ * eqplan.constraints.distance.ColumnMap): x (rows x width) -> y (rows x out), the map called on whole
+ * chunks of `columns` rows, the last one padded with zeros, as ColumnMap's calls from Python make them
+ * (the same library: the same values to the bit).  Returns 0, or -1 when memory runs out. */
+int eq_map_rows(void *f, void *f_work, int columns, int width, int out, int rows, const double *x, double *y) {
+    Eval eval = (Eval)f;
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    ((Work)f_work)(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    size_t nin = (size_t)columns * width, nout = (size_t)columns * out;
+    double *mem = malloc(((size_t)sz_w + nin + nout) * sizeof(double) + (size_t)(sz_iw + 1) * sizeof(casadi_int) +
+                         (size_t)(sz_arg + sz_res + 2) * sizeof(double *));
+    if (!mem) return -1;
+    double *w = mem, *in = w + sz_w, *res0 = in + nin;
+    casadi_int *iw = (casadi_int *)(res0 + nout);
+    const double **arg = (const double **)(iw + sz_iw + 1);
+    double **res = (double **)(arg + sz_arg + 1);
+    for (int start = 0; start < rows; start += columns) {
+        int n = rows - start < columns ? rows - start : columns;
+        memcpy(in, x + (size_t)start * width, (size_t)n * width * sizeof(double));
+        if (n < columns) memset(in + (size_t)n * width, 0, (size_t)(columns - n) * width * sizeof(double));
+        arg[0] = in;
+        res[0] = res0;
+        eval(arg, res, iw, w, 0);
+        memcpy(y + (size_t)start * out, res0, (size_t)n * out * sizeof(double));
+    }
+    free(mem);
     return 0;
 }

@@ -16,8 +16,10 @@ chain rule through functions built once per arm and kernel:
 The values alone (IPOPT's ``g`` at each trial point of its line search, about twice per iteration) come
 from the distance kernels without their Hessians (:func:`~.distance.pair_kernel`, the same expressions:
 the same values to the bit): 1.8 ms against 7.5 ms with the curvature that the Jacobian and the
-Hessian need, for 1,147 rows on 101 nodes, and 1.7 ms against 3.2 ms for 233 (the joint centres, one
-body-model call per node, are most of the rest).
+Hessian need, for 1,147 rows on 101 nodes, and 1.7 ms against 3.2 ms for 233.  The joint centres and
+their Jacobian at every node with rows come from one compiled call
+(:meth:`~eqplan.constraints.compiled_clearance.ClearanceLibrary.bodies`: the body model's own build,
+called per node from C, the same values to the bit as the calls from Python, which stay the fallback).
 
 A row is ``r_i(q) = d_i(P_i(q)) - offset_i`` with ``P_i`` the joint centres of its link ends (and of
 the other link's, for a pair of links).  Its gradient is ``J_P^T grad d``, and the Hessian of
@@ -36,6 +38,7 @@ import numpy as np
 from ..kinematics.arm import shared
 from ..kinematics.body import body_model, centres_sym
 from .clearance import BodyClearance, Pairs, moving_ends
+from .compiled_clearance import library_of
 from .distance import KERNELS, ColumnMap, pair_kernel
 
 _kernels: dict[str, PairCurvature] = {}
@@ -169,6 +172,28 @@ class PairRows:
         self.busy = np.unique(self.row_nodes)
         """The nodes that have rows."""
         self._last: tuple[bytes, tuple] | None = None
+        self._library = library_of(self.arm)  # the body model of all busy nodes in one call (or None)
+
+    def _bodies(self, x: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The joint centres (nodes, K, 3) of the busy nodes at ``x`` (the others 0), and with ``jacobian``
+        their Jacobian (nodes, K, 3, 2N): the body model's calls, in one compiled call (the same library
+        as the calls one by one from Python, the fallback: the same values to the bit)."""
+        count, dof, busy = self.model.count, self.arm.dof, self.busy
+        centres = np.zeros((self.nodes, count, 3))
+        jac = np.zeros((self.nodes, count, 3, dof)) if jacobian else None
+        if self._library is None:
+            for k in busy:
+                c, j = self.model(x[k])
+                centres[k] = c
+                if jacobian:
+                    jac[k] = j
+            return centres, jac
+        v = self._library.bodies(x[busy])
+        n3 = 3 * count
+        centres[busy] = v[:, :n3].reshape(len(busy), count, 3)
+        if jacobian:  # each node's Jacobian column by column (as BodyModel.__call__ reads it)
+            jac[busy] = v[:, n3:].reshape(len(busy), dof, n3).transpose(0, 2, 1).reshape(len(busy), count, 3, dof)
+        return centres, jac
 
     def _inputs(self, centres: np.ndarray) -> list[np.ndarray]:
         """Per group the kernel's input rows (the pairs' points and parameters) at the joint centres
@@ -188,11 +213,7 @@ class PairRows:
         key = x.tobytes()
         if self._last is not None and self._last[0] == key:
             return self._last[1]
-        count = self.model.count
-        centres = np.zeros((self.nodes, count, 3))
-        jac = np.zeros((self.nodes, count, 3, self.arm.dof))
-        for k in self.busy:  # the body model qp compiles (a map of it would be one more compilation)
-            centres[k], jac[k] = self.model(x[k])
+        centres, jac = self._bodies(x, jacobian=True)
         out = [pair_curvature(g[0])(inputs) for g, inputs in zip(self.groups, self._inputs(centres), strict=True)]
         self._last = (key, (jac, out))
         return jac, out
@@ -209,10 +230,7 @@ class PairRows:
         distance kernels alone (the same joint centres and distances, to the bit)."""
         if self._last is not None and self._last[0] == x.tobytes():
             return self._rows_of([d for d, _, _ in self._last[1][1]])
-        centres = np.zeros((self.nodes, self.model.count, 3))
-        for k in self.busy:  # the same model as _kernels: the same centres to the bit
-            centres[k] = self.model(x[k])[0]
-        inputs = self._inputs(centres)
+        inputs = self._inputs(self._bodies(x, jacobian=False)[0])  # the same centres as _kernels
         return self._rows_of([pair_kernel(g[0])(i)[:, 0] for g, i in zip(self.groups, inputs, strict=True)])
 
     def evaluate(self, x, lam=None, gradients: bool = True):

@@ -8,8 +8,13 @@ pair kernels in their own compiled libraries (the same builds as the Python path
 once into two arrays.  The
 answers are the Python path's pair for pair, in the same order (tested).  The call releases the GIL.
 
+The same library gives ``nlp``'s clearance rows (:mod:`.clearance_rows`) two loops in C that Python
+drove one call at a time: the body model at every node with rows (:meth:`ClearanceLibrary.bodies`) and the
+chunks of a compiled kernel map (:class:`MapRows`, for :class:`~.distance.ColumnMap`), each calling the
+same build as the Python loop did, so with the same values to the bit.
+
 Without a compiler, with ``EQPLAN_NO_JIT`` set, or when the build fails (logged), :func:`library_of`
-returns None and :class:`BodyClearance` keeps its numpy path.
+returns None and :class:`BodyClearance` keeps its numpy path (and the rows their Python loops).
 """
 
 from __future__ import annotations
@@ -71,9 +76,23 @@ class ClearanceLibrary:
         f.restype, f.argtypes = ctypes.c_int, [_P, i, _P, _P, _P, d, i, _P, _P, _P, _P]
         g = self._lib.eq_clearance_along
         g.restype, g.argtypes = ctypes.c_int, [_P, i, _P, _P, _P, d, _P]
-        self._one, self._along = f, g
+        h = self._lib.eq_bodies
+        h.restype, h.argtypes = ctypes.c_int, [_P, i, i, _P, i, _P]
+        self._one, self._along, self._bodies = f, g, h
+        self._size = body_model(arm).function.nnz_out(0)
         self.address = ctypes.cast(self._lib.eq_clearance, ctypes.c_void_p).value
         """:c:func:`eq_clearance`'s address, for C code that calls it (the compiled node loop in a scene)."""
+
+    def bodies(self, q) -> np.ndarray:
+        """(S, size) the body model's outputs at each flat configuration ``q`` (S, 2N) in one call: the
+        joint centres then their Jacobian, column-major, as :class:`~eqplan.kinematics.body.BodyModel`'s
+        calls one by one give them (the same library: the same values to the bit)."""
+        q = np.ascontiguousarray(q, dtype=float).reshape(-1, self.dof)
+        out = np.empty((len(q), self._size))
+        at = checked_address(q, np.float64)
+        if self._bodies(self.functions, len(q), self.dof, at, self._size, out.ctypes.data):
+            raise MemoryError("the compiled clearance could not allocate its work space")
+        return out
 
 
 _kernel_libraries: dict[str, ctypes.CDLL] = {}
@@ -167,6 +186,43 @@ class PackedScene:
         if self.lib._along(self.lib.functions, len(centres), at, *self._scene, within, out.ctypes.data):
             raise MemoryError("the compiled clearance could not allocate its work space")
         return out
+
+
+class MapRows:
+    """:c:func:`eq_map_rows`: rows through a compiled map of a :class:`~.distance.ColumnMap`, its chunks in
+    one C call (thread-safe: the C code keeps no state between calls)."""
+
+    def __init__(self, mapped):
+        """mapped: the ColumnMap's map, a Function of one (width, columns) input."""
+        self.columns, self.width = mapped.size2_in(0), mapped.size1_in(0)
+        self._library = compiled_library(mapped)  # the build ColumnMap's compiled map loads (disk cache)
+        name = mapped.name()
+        self._f = [ctypes.cast(getattr(self._library, n), ctypes.c_void_p).value for n in (name, f"{name}_work")]
+        self._call = _driver().eq_map_rows
+        self._call.restype = ctypes.c_int
+        self._call.argtypes = [_P, _P] + [ctypes.c_int] * 4 + [_P, _P]
+
+    def __call__(self, x: np.ndarray, out: int) -> np.ndarray:
+        """(B, out) the map's outputs of the rows ``x`` (B, width), C-contiguous."""
+        y = np.empty((len(x), out))
+        at = checked_address(x, np.float64)
+        if self._call(*self._f, self.columns, self.width, out, len(x), at, y.ctypes.data):
+            raise MemoryError("the compiled map could not allocate its work space")
+        return y
+
+
+def map_rows(mapped) -> MapRows | None:
+    """The :class:`MapRows` of a ColumnMap's map, or None without a compiler (or with ``EQPLAN_NO_JIT``):
+    the ColumnMap then loops over its chunks in Python."""
+    import os
+
+    if os.environ.get("EQPLAN_NO_JIT"):
+        return None
+    try:
+        return MapRows(mapped)
+    except RuntimeError as exc:
+        log.warning("could not compile the rows of %s, mapping them from Python: %s", mapped.name(), exc)
+        return None
 
 
 def library_of(arm: Arm) -> ClearanceLibrary | None:

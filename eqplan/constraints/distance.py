@@ -137,16 +137,26 @@ COLUMNS = 64
 class ColumnMap:
     """A one-input CasADi Function of one row, compiled as a map over ``columns`` rows (default
     :data:`COLUMNS`); ``__call__(x)`` on (B, nnz_in) rows for any B (padded to whole maps), (B, nnz_out)
-    out.  Thread-safe (per-thread buffers, :class:`FastFunction`)."""
+    out.  Thread-safe (per-thread buffers, :class:`FastFunction`).
+
+    The chunks of a call go through the map in one C call (:c:func:`eq_map_rows` of
+    :mod:`.compiled_clearance`'s library, calling the map's own build: the same values to the bit),
+    not one Python iteration each (about 10 us a chunk); the loop in Python stays the fallback."""
 
     def __init__(self, f: ca.Function, columns: int = COLUMNS):
         self.width, self.out, self.columns = f.nnz_in(0), f.nnz_out(0), columns
         x = ca.MX.sym("x", self.width, columns)  # MX: the map stays a loop in C
         name = f.name() + ("_map" if columns == COLUMNS else f"_map{columns}")
-        self._fast = FastFunction(compiled(ca.Function(name, [x], [f.map(columns, "serial")(x)])))
+        mapped = ca.Function(name, [x], [f.map(columns, "serial")(x)])
+        self._fast = FastFunction(compiled(mapped))
+        from .compiled_clearance import map_rows  # (that module imports this one)
+
+        self._rows = map_rows(mapped)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         rows, columns = len(x), self.columns
+        if self._rows is not None and rows:
+            return self._rows(np.ascontiguousarray(x, dtype=float).reshape(rows, self.width), self.out)
         out = np.empty((rows, self.out))
         for start in range(0, rows, columns):
             stop = min(start + columns, rows)
