@@ -37,9 +37,10 @@ Sections, in the order of the code:
   when IPOPT fails from it (IPOPT is a local method: from a poor guess it can
   end in the restoration phase), the other guesses are tried in turn
   (``retry``), and the summary lists every attempt.  Nodes that the
-  reachability bounds refuse, or that no ``qp`` seed's search reaches (the
-  seeds ``qp`` and ``qp-posture`` in turn), make the plan ``unreachable``
-  without IPOPT: it returns the seed's nodes at once;
+  reachability bounds refuse, that the first ``qp`` seed refuses as closed in
+  (:mod:`eqplan.enclosure`; no other seed is tried for them), or that no ``qp``
+  seed's search reaches (the seeds ``qp`` and ``qp-posture`` in turn), make the
+  plan ``unreachable`` without IPOPT: it returns the seed's nodes at once;
 * solve: IPOPT with exact Hessians from CasADi; its status and iteration
   count go into the summary.
 

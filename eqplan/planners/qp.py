@@ -42,7 +42,9 @@ random configurations in the limits, all within a budget of Gauss-Newton
 steps per node (``search_budget``).  A node that none reaches is reported as
 unreachable with the best configuration found; a target that breaks a cheap
 necessary condition of reachability (:mod:`eqplan.kinematics.reach`) is
-refused at once, without a search.  Nodes are independent: the node after an
+refused at once, without a search, and so is one whose direct iteration misses
+in a scene where no clear body reaches it from the base (:mod:`eqplan.enclosure`:
+a target closed in, as in a sealed box).  Nodes are independent: the node after an
 unreachable one starts from the last node reached.
 
 Each node starts from a polynomial extrapolation of the last nodes reached
