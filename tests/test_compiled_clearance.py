@@ -27,6 +27,8 @@ SCENE = {
         {"kind": "box", "center": [0.3, 0.3, 0.8], "size": [0.2, 0.2, 0.2]},
         {"kind": "halfspace", "point": [0.45, 0.0, 0.0], "normal": [-1.0, 0.0, 0.2]},
         {"kind": "sphere", "center": [-0.2, 0.25, 1.45], "radius": 0.05},
+        # a wide thin plate: its bounding sphere holds every link, the box bound of clearance.c only those near
+        {"kind": "box", "center": [-0.45, 0.05, 1.0], "size": [0.02, 1.6, 1.6], "rpy_deg": [5.0, -8.0, 3.0]},
     ],
 }
 

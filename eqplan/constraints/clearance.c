@@ -63,7 +63,7 @@ static Functions functions_of(void *const *f) {
 /* what a call asks for */
 enum {
     ROWS = 0,    /* the pairs below `within`: their clearances and gradients (BodyClearance.linearise) */
-    LEAST = 1,   /* the least clearance over the pairs the broad phase keeps for `within` (BodyClearance.along) */
+    LEAST = 1,   /* the least clearance if it is at most `within`, else inf (BodyClearance.along) */
     MINIMUM = 2, /* the exact least clearance and its pair (BodyClearance.minimum) */
 };
 
@@ -143,6 +143,23 @@ static void gradient(const double *jac, int count, int n, const double *g, int k
     }
 }
 
+/* A lower bound of a link's clearance from a box (its parameters p: centre, axes column by column, half
+ * sizes): the distance from the link's midpoint m to the box, less `reach` (the link's radius and half
+ * length), less BOX_SLACK for round-off.  The bounding sphere of a wide thin plate keeps every link within
+ * its half diagonal; this keeps only the links near the plate itself, and it drops only pairs whose
+ * clearance is above the threshold (ROWS keeps the pairs below it, MINIMUM the least, LEAST the least up
+ * to it: the same answers). */
+#define BOX_SLACK 1e-9
+static double box_lower(const double *p, const double *m, double reach) {
+    double g[3] = {m[0] - p[0], m[1] - p[1], m[2] - p[2]}, out = 0.0;
+    for (int i = 0; i < 3; i++) {
+        double local = dot3(p + 3 + 3 * i, g);
+        double over = fabs(local) - p[12 + i];
+        if (over > 0) out += over * over;
+    }
+    return sqrt(out) - reach - BOX_SLACK;
+}
+
 /* what one call collects: the rows (ROWS) or the least pair (LEAST, MINIMUM) */
 typedef struct {
     int mode, n, count;
@@ -181,8 +198,8 @@ static void collect(Collect *cl, const double *out, double inner, double own, in
 }
 
 /* The pairs of one body with joint centres c ((links + 1) x 3) and, for ROWS, their Jacobian jac.
- * ROWS: fills values, grads (rows x n) and returns the row count; LEAST: *least = the least clearance of the
- * pairs the broad phase keeps (inf: none), returns 0; MINIMUM: *least and ids (self, link, other) of the
+ * ROWS: fills values, grads (rows x n) and returns the row count; LEAST: *least = the least clearance if it
+ * is at most `within` (else inf), returns 0; MINIMUM: *least and ids (self, link, other) of the
  * least pair, returns 1 (0: nothing to measure). */
 static int clearance(const Scene *s, const double *c, const double *jac, int n, double within, int mode,
                      double *values, double *grads, int *ids, double *least, Space *sp) {
@@ -248,6 +265,7 @@ static int clearance(const Scene *s, const double *c, const double *jac, int n, 
                 } else {
                     double g3[3] = {mid[3 * k] - centre[0], mid[3 * k + 1] - centre[1], mid[3 * k + 2] - centre[2]};
                     lower = sqrt(dot3(g3, g3)) - (radius + r) - half[k] - extent[0];
+                    if (kid == SEGMENT_BOX && lower <= limit) lower = box_lower(ob, mid + 3 * k, radius + r + half[k]);
                 }
                 if (!(lower <= limit)) continue;
                 memcpy(x, a, 3 * sizeof(double));
@@ -268,13 +286,14 @@ static int clearance(const Scene *s, const double *c, const double *jac, int n, 
         kernel(SEGMENT_SEGMENT, x, out, sp);
         collect(&cl, out, 2 * r - 2 * r, 2 * r, 1, k, k + 1, l, 1, k, l);
     }
-    if (least) *least = cl.best;
+    /* LEAST: only a clearance up to `within` is an answer (BodyClearance.along), whatever the broad phase */
+    if (least) *least = mode == LEAST && cl.best > within ? INFINITY : cl.best;
     return mode == ROWS ? cl.rows : (mode == MINIMUM ? 1 : 0);
 }
 
 /* The clearance of the flat configuration q (n angles), its joint centres from the body model.
  * mode ROWS: values and grads (at most links x obstacles + self pairs rows) of the pairs below `within`,
- * returns their count; LEAST: *least over the pairs the broad phase keeps for `within`; MINIMUM: the exact
+ * returns their count; LEAST: the least clearance in *least if it is at most `within` (else inf); MINIMUM: the exact
  * least clearance in *least and its pair in ids.  Returns -1 when memory runs out. */
 int eq_clearance(void *const *functions, int n, const double *q, const int *si, const double *sd, double within,
                  int mode, double *values, double *grads, int *ids, double *least) {

@@ -259,6 +259,7 @@ class BodyClearance:
         out = np.full(len(centres), np.inf)
         for p, c, _ in self.evaluate(centres, within):
             np.minimum.at(out, p.sample, c)
+        out[out > within] = np.inf  # the broad phase keeps some pairs above it: not an answer
         return out
 
     @property

@@ -165,7 +165,7 @@ class PackedScene:
         return values[:count], grads[:count]
 
     def least(self, q, within: float) -> float:
-        """The least clearance of ``q`` over the pairs the broad phase keeps for ``within`` (``inf``: none)."""
+        """The least clearance of ``q`` if it is at most ``within``, else ``inf``."""
         out = np.empty(1)
         self._call(q, within, LEAST, None, None, None, out)
         return float(out[0])
@@ -178,8 +178,8 @@ class PackedScene:
         return (float(out[0]), bool(ids[0]), int(ids[1]), int(ids[2])) if found else None
 
     def along(self, centres: np.ndarray, within: float) -> np.ndarray:
-        """:meth:`BodyClearance.along`: (S,) the least clearance of each body of joint centres (S, K, 3) over
-        the pairs the broad phase keeps for ``within``."""
+        """:meth:`BodyClearance.along`: (S,) the least clearance of each body of joint centres (S, K, 3) where
+        it is at most ``within`` (``inf`` elsewhere)."""
         centres = np.ascontiguousarray(centres, dtype=float).reshape(-1, self.links + 1, 3)
         out = np.empty(len(centres))
         at = checked_address(centres, np.float64)
