@@ -22,6 +22,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
+import os
 import threading
 from pathlib import Path
 
@@ -214,8 +215,6 @@ class MapRows:
 def map_rows(mapped) -> MapRows | None:
     """The :class:`MapRows` of a ColumnMap's map, or None without a compiler (or with ``EQPLAN_NO_JIT``):
     the ColumnMap then loops over its chunks in Python."""
-    import os
-
     if os.environ.get("EQPLAN_NO_JIT"):
         return None
     try:
