@@ -121,9 +121,10 @@ class Enclosures:
 
     def _clear(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(S,) whether each segment ``a b`` (S, 3) keeps ``R`` from every obstacle."""
+        a = np.ascontiguousarray(a)
         clear = np.ones(len(a), dtype=bool)
         for ob in self.scene.obstacles:
-            clear &= link_obstacle_distances(np.ascontiguousarray(a), b, ob) >= self.radius
+            clear &= link_obstacle_distances(a, b, ob) >= self.radius
         return clear
 
     def _away(self, x: np.ndarray) -> np.ndarray:
@@ -142,6 +143,11 @@ class Enclosures:
             return False
         nearest = centres[np.argmin(np.einsum("ij,ij->i", centres, centres))][None]
         return bool(self._away(centres).any() or self._clear(nearest, np.zeros((1, 3)))[0])
+
+    def _keep_open(self, opened: list[np.ndarray]) -> None:
+        """Remember the open cubes (keys) of a fill that did not close: a later target among them has the
+        same answer."""
+        self._open = np.union1d(self._open, np.concatenate([self._open[:0], *opened]))
 
     def fill(self, frontier: np.ndarray) -> tuple[str, str | None]:
         """The flood fill from the cubes ``frontier`` (K, 3) (integer coordinates: centres ``h`` times them),
@@ -164,7 +170,7 @@ class Enclosures:
             seen = np.insert(seen, at[~known], keys)
             base = not cubes.any(axis=1).all()
             if base or len(seen) > MOST_CUBES:
-                self._open = np.union1d(self._open, np.concatenate([self._open[:0], *opened]))
+                self._keep_open(opened)
                 return ("base" if base else "capped"), None
             centres = cubes * h
             d, which = phi(scene, centres)
@@ -175,7 +181,7 @@ class Enclosures:
             opened.append(keys[open_])
             waves += 1
             if waves % LOOK_OUT == 0 and self._got_out(centres[open_]):
-                self._open = np.union1d(self._open, np.concatenate(opened))
+                self._keep_open(opened)
                 return "out", None
             frontier = (cubes[open_][:, None, :] + _OFFSETS[None]).reshape(-1, 3)
         names = [scene.obstacles[i].name or f"scene.obstacles[{i}]" for i in np.flatnonzero(blocked)]
