@@ -533,6 +533,26 @@ def test_nlp_takes_the_qp_seeds_plan_where_ipopt_finds_none(monkeypatch, case):
         assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
 
 
+def test_nlp_solves_from_one_start_once():
+    """A one-node shelf (the generator's seed 12004) whose program IPOPT finds infeasible from the qp seed:
+    the qp-posture seed is the qp seed to the bit (qp's posture pull acts on the nodes after the first), so
+    the solve from it, which would repeat the first, is not run; the start guess then solves the node, on
+    target and clear (measured on the chain)."""
+    from eqplan.planners.nlp import NLPOptions, _qp_seed
+
+    problem = openings.problem(openings.generate("shelf", 12004))
+    opts = NLPOptions()
+    assert np.array_equal(_qp_seed(problem, opts, "qp").active, _qp_seed(problem, opts, "qp-posture").active)
+    traj = eqplan.solve(problem, "nlp", motion=False)
+    attempts = traj.plan.info["attempts"]
+    assert [a["init"] for a in attempts] == ["qp", "qp-posture", "start"]
+    assert attempts[0]["ipopt_status"] == "Infeasible_Problem_Detected"  # the case this test is about
+    assert attempts[1] == {**attempts[0], "init": "qp-posture", "same_start_as": "qp", "iterations": 0}
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert traj.measured.pos_err_m.max() <= 1e-12
+    assert traj.measured.clearance_m.min() >= problem.scene.margin
+
+
 def test_nlp_keeps_the_seeds_node_where_ipopts_answer_stays_below_the_margin(monkeypatch):
     """IPOPT's answer on target but with a link inside an obstacle (here forced: every solve answers
     ``q_bad``, a configuration on the target whose joint centre 17 is the centre of a 3 cm sphere), on
@@ -588,6 +608,8 @@ def test_nlp_keeps_the_seeds_node_where_ipopts_answer_stays_below_the_margin(mon
     traj = eqplan.solve(problem, "nlp")
     assert traj.status is eqplan.Status.OK, traj.plan.message
     assert traj.plan.info["seed_nodes"] == [0]
-    assert [a["init"] for a in traj.plan.info["attempts"]] == ["qp", "qp-posture", "start"]  # each tried first
+    # each tried first (the one node's qp-posture seed is its qp seed: that start is not solved twice)
+    assert [a["init"] for a in traj.plan.info["attempts"]] == ["qp", "qp-posture", "start"]
+    assert traj.plan.info["attempts"][1]["same_start_as"] == "qp"
     assert np.abs(traj.active[0].reshape(-1) - q_bad).max() > 1e-3
     assert traj.summary["min_clearance_nodes_m"] >= problem.scene.margin

@@ -36,7 +36,10 @@ Sections, in the order of the code:
   or the start configuration at every node (``init="start"``, from scratch);
   when IPOPT fails from it (IPOPT is a local method: from a poor guess it can
   end in the restoration phase), the other guesses are tried in turn
-  (``retry``), and the summary lists every attempt.  Nodes that the
+  (``retry``), and the summary lists every attempt (a guess whose start is an
+  earlier guess's, to the bit, is not solved again: the same program gives
+  the same answer; with one node the ``qp-posture`` seed is the ``qp`` seed,
+  :func:`_one_qp_seed`).  Nodes that the
   reachability bounds refuse, that the first ``qp`` seed refuses as closed in
   (:mod:`eqplan.enclosure`; no other seed is tried for them), or that no ``qp``
   seed's search reaches (the seeds ``qp`` and ``qp-posture`` in turn), make the
@@ -363,7 +366,11 @@ def _plan_nlp(problem: Problem, opts: NLPOptions, limit: TensionLimit | None) ->
         missed = set(seed.unreachable_nodes) - set(refused)
         # a seed that misses nodes the reach bounds allow: the other qp seeds in turn (another search,
         # with the posture pull), IPOPT then from the one that reaches the most
-        for other in [g for g in seeds[1:] if g != "start"] if missed else []:
+        others = [g for g in seeds[1:] if g != "start"]
+        if _one_qp_seed(problem):  # the other qp seed is this one: not planned again
+            guesses.update({g: guesses[seeds[0]] for g in others})
+            others = []
+        for other in others if missed else []:
             again = _qp_seed(problem, opts, other)
             guesses[other] = again.active.reshape(nodes, -1)
             still = set(again.unreachable_nodes) - set(refused)
@@ -579,11 +586,16 @@ def _plan_nodes(
     }
     model = tip_model(arm)
     total_iters, last, fallback = 0, None, None
+    tried: dict[str, tuple[np.ndarray, dict]] = {}  # each guess solved: its start and its attempt
     for guess in seeds:
         x0 = guesses.get(guess)
         if x0 is None:
             x0 = _initial_guess(problem, opts, guess)
         x0 = np.clip(x0, lbx, ubx)
+        same = next((g for g, (x, _) in tried.items() if np.array_equal(x, x0)), None)
+        if same is not None:  # the program is the same, and so is IPOPT's answer from the same start
+            info["attempts"].append({**tried[same][1], "init": guess, "same_start_as": same, "iterations": 0})
+            continue
         near = None if body is None else [body.near(x0[k], problem.scene.margin + INFLUENCE) for k in range(nodes)]
         wide = body is not None and nodes <= FEW_NODES  # a last round with the wider pairs is allowed
         rounds = CLEAR_ROUNDS + (1 if wide else 0) if body is not None else 1
@@ -622,6 +634,7 @@ def _plan_nodes(
                 near[k] = merge_pairs(near[k], body.near(x[k], problem.scene.margin + INFLUENCE))
         if sol is None:
             info["attempts"].append({"init": guess, "ipopt_status": stats["return_status"], "iterations": 0})
+            tried[guess] = (x0, info["attempts"][-1])
             continue
         if least_squares:
             x = _polish(problem, opts, x, bounds)
@@ -637,6 +650,7 @@ def _plan_nodes(
             attempt["unholdable_nodes"] = unheld
             bad = np.union1d(bad, unheld).astype(int)
         info["attempts"].append(attempt)
+        tried[guess] = (x0, attempt)
         last = (guess, x, bool(stats.get("success")), bad, status_text, iters, float(sol["f"]), [])
         if last[2] and len(bad) == 0:
             break
@@ -707,6 +721,14 @@ def _scene_body(problem: Problem, opts: NLPOptions) -> BodyClearance | None:
     else None."""
     limit = clearance_limit.of(problem, opts)
     return None if limit is None else limit.body
+
+
+def _one_qp_seed(problem: Problem) -> bool:
+    """Whether the ``qp`` and ``qp-posture`` seeds are one plan: qp's posture pull acts on the nodes after
+    the first only (:func:`eqplan.planners.qp.plan_qp`), so with one node it never acts.  (Without a scene
+    the ``qp`` seed is planned in the compiled loop, which the pull turns off: there the two are equal to
+    round-off, not to the bit.)"""
+    return problem.targets.nodes == 1
 
 
 def _qp_seed(problem: Problem, opts: NLPOptions, guess: str) -> Plan:
