@@ -333,6 +333,41 @@ print("certified", len(path))
     assert "leaked" not in run.stderr
 
 
+def test_a_sampled_line_that_dips_below_the_margin_is_mended(monkeypatch):
+    """OMPL checks its motions at a resolution, so a line of its path can dip below the margin between two
+    checks.  A straight line whose middle takes a link 5 mm into a sphere (its ends 17 cm clear) is mended
+    by waypoints pushed clear: the line's ends are kept, every line of the result is certified, and each
+    waypoint keeps the margin plus half the push's aim; ``sampled_path`` returns that mended path when
+    OMPL's answer is the line (monkeypatched: OMPL itself is not run)."""
+    from eqplan.planners import approach
+    from eqplan.planners.node_solver import Limits
+
+    t = openings._table([], None, None)
+    arm = openings.problem(t).arm
+    goal = np.zeros(arm.dof)
+    goal[[5, 7, 9]] = 0.25
+    ends = [joint_centres(arm, q.reshape(-1, 2)) for q in (np.zeros(arm.dof), 0.5 * goal, goal)]
+    j = 27  # a joint centre near the tip: the sphere beside its sweep, off the plane of its motion
+    side = np.cross(ends[2][j] - ends[0][j], ends[1][j] - ends[1][j - 1])
+    centre = ends[1][j] + 0.06 * side / np.linalg.norm(side)
+    t["scene"] = {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}
+    p = openings.problem(t)
+    clear, limits = BodyClearance(p), Limits(p, QPOptions())
+    line = np.stack([np.zeros(arm.dof), goal])
+    assert clear.minimum(0.5 * goal).clearance < 0  # the middle of the line is inside the sphere
+    assert failing_lines(clear, line) == [0]
+    done: dict = {}
+    mended = approach._repaired(clear, line, [0], limits, done)
+    assert done == {"repaired_lines": 1, "repaired": True}
+    assert len(mended) >= 3 and np.array_equal(mended[[0, -1]], line)
+    assert failing_lines(clear, mended) == []
+    assert min(clear.minimum(q).clearance for q in mended[1:-1]) >= 0.01 + 0.5 * approach.PUSH_AIM - 1e-12
+    monkeypatch.setattr(approach, "_rrt_connect", lambda *args: (line.copy(), {"status": "Exact solution"}))
+    path, stats = approach.sampled_path(clear, line[0], line[1:], limits)
+    assert path is not None and failing_lines(clear, path) == [] and stats[0]["repaired"]
+    assert len(stats) == 1  # the first attempt's path, mended: no other attempt
+
+
 def test_an_approach_sampled_by_ompl_depends_on_its_problem_alone():
     """OMPL's random stream is process-wide; each attempt re-seeds it, so the same attempt gives the same
     path (to the bit) whatever the process sampled before it, here another attempt on another goal."""

@@ -8,8 +8,10 @@ along its own axis from the node until a straight line from the start
 reaches a station (:mod:`.insertion`); OMPL's ``RRTConnect`` in the
 2N-dimensional box from the start to any station of the retraction (a goal
 set), its states 3 mm over the margin, OMPL's simplifier, and as the last
-attempt eqplan's dense certificate as OMPL's motion validator.  Every line
-of the result is certified (:func:`failing_lines`) before it is used.
+attempt eqplan's dense certificate as OMPL's motion validator; the few lines
+of a sampled path that the certificate does not pass are mended by waypoints
+pushed clear along the clearance's gradient.  Every line of the result is certified
+(:func:`failing_lines`) before it is used.
 
 The same certificate checks any curve given as pieces
 (:func:`failing_pieces`): :func:`check_path` certifies the curve that the
@@ -66,6 +68,19 @@ PLAN_TIME = 4.0
 ATTEMPTS = (("cushioned", 0.01), ("cushioned", 0.0025), ("certified", 0.01))
 #: Clearance over the margin [m] that OMPL's states keep (the start and goals excepted).
 CUSHION = 0.003
+#: A path of an attempt whose lines are not all certified (OMPL checks its motions at a resolution, and a
+#: body can dip below the margin between two checks) is repaired when at most this many lines fail: the
+#: worst of :data:`REPAIR_SAMPLES` points of each such line is pushed clear (:func:`_pushed`) and becomes
+#: a waypoint, recursively on the halves that still fail (:data:`REPAIR_DEPTH` levels at most).
+REPAIRS = 3
+REPAIR_SAMPLES = 33
+REPAIR_DEPTH = 4
+#: Clearance over the margin [m] that a pushed waypoint aims for (its linearised pairs), and the pairs'
+#: reach beyond that aim that join the push.
+PUSH_AIM = 0.008
+PUSH_NEAR = 0.05
+#: Linearised pushes of one waypoint at most.
+PUSH_STEPS = 5
 #: The planner's range [rad] with the certified motion validator (short motions are cheap to certify).
 CERTIFIED_RANGE = 0.1
 #: OMPL's seed.  OMPL's random stream is process-wide (every planner and sampler seeds itself from
@@ -277,7 +292,8 @@ def plan_approach(
 def sampled_path(clear, start, goals, limits, attempts=ATTEMPTS) -> tuple[np.ndarray | None, list]:
     """OMPL's RRTConnect from ``start`` to any of ``goals`` (G, 2N) (see :func:`_rrt_connect`), in the
     ``attempts`` in turn (motion checks, resolution; default :data:`ATTEMPTS`): the first path whose lines
-    are all certified, shortcut (:func:`.insertion.shortcut`), or None; and each attempt's statistics."""
+    are all certified, shortcut (:func:`.insertion.shortcut`), or None; and each attempt's statistics.  A
+    path with a few lines that are not is repaired first (:func:`_repaired`)."""
     from .insertion import shortcut
 
     cushioned = clear.with_margin(clear.margin + CUSHION)
@@ -285,9 +301,74 @@ def sampled_path(clear, start, goals, limits, attempts=ATTEMPTS) -> tuple[np.nda
     for mode, resolution in attempts:
         path, done = _rrt_connect(clear, cushioned, start, goals, limits, resolution, mode == "certified")
         stats.append(done)
-        if path is not None and path_free(clear, path):
+        bad = [] if path is None else failing_lines(clear, path)
+        if bad:
+            path = _repaired(clear, path, bad, limits, done)
+        if path is not None and (not bad or path_free(clear, path)):  # a repaired path certified again, whole
             return shortcut(clear, path), stats
     return None, stats
+
+
+def _repaired(clear, path: np.ndarray, bad: list[int], limits, done: dict) -> np.ndarray | None:
+    """``path`` (K, 2N) with each of its lines ``bad`` (at most :data:`REPAIRS`) repaired (:func:`_mended`);
+    None when there are more or one is not.  Notes the repair in ``done`` (the attempt's statistics)."""
+    done["repaired_lines"] = len(bad)
+    done["repaired"] = False
+    if len(bad) > REPAIRS:
+        return None
+    parts, last = [], 0
+    for i in bad:
+        mid = _mended(clear, path[i], path[i + 1], limits, REPAIR_DEPTH)
+        if mid is None:
+            return None
+        parts += [path[last : i + 1], mid]
+        last = i + 1
+    parts.append(path[last:])
+    done["repaired"] = True
+    return np.vstack(parts)
+
+
+def _mended(clear, a: np.ndarray, b: np.ndarray, limits, depth: int) -> np.ndarray | None:
+    """Waypoints (M, 2N) strictly between ``a`` and ``b`` whose lines from ``a`` to ``b`` are all certified
+    (none when the line itself is), or None: the worst of :data:`REPAIR_SAMPLES` points of the line,
+    pushed clear, then the same on each half that fails, ``depth`` levels at most."""
+    if not failing_lines(clear, np.stack([a, b])):
+        return np.zeros((0, len(a)))
+    if depth == 0:
+        return None
+    t = np.linspace(0.0, 1.0, REPAIR_SAMPLES)[1:-1]
+    line = a[None] + t[:, None] * (b - a)[None]
+    worst = line[int(np.argmin([clear.minimum(q).clearance for q in line]))]
+    m = _pushed(clear, worst, limits)
+    if m is None:
+        return None
+    left = _mended(clear, a, m, limits, depth - 1)
+    right = None if left is None else _mended(clear, m, b, limits, depth - 1)
+    return None if right is None else np.vstack([left, m[None], right])
+
+
+def _pushed(clear, q: np.ndarray, limits) -> np.ndarray | None:
+    """``q`` moved the least, within the limits, until its clearance is at least the margin plus half
+    :data:`PUSH_AIM`: each step a QP (DAQP) that lifts the linearised clearance of every pair within
+    :data:`PUSH_NEAR` of the aim to the margin plus :data:`PUSH_AIM` (the half left to round-off and to
+    the linearisation), :data:`PUSH_STEPS` steps at most; None when it does not get there."""
+    import qpsolvers
+
+    aim, enough = clear.margin + PUSH_AIM, clear.margin + 0.5 * PUSH_AIM
+    n = len(q)
+    for _ in range(PUSH_STEPS):
+        values, grads = clear.linearise(q, aim + PUSH_NEAR)
+        if not len(values) or values.min() >= enough:
+            return q
+        x = qpsolvers.solve_qp(
+            np.eye(n), np.zeros(n), -grads, values - aim, lb=limits.lb - q, ub=limits.ub - q, solver="daqp"
+        )
+        if x is None:
+            return None
+        q = np.clip(q + x, limits.lb, limits.ub)
+        if not np.array_equal(limits.project(q), q):  # outside a relaxed limit: no push
+            return None
+    return q if clear.minimum(q).clearance >= enough else None
 
 
 def _validators():
