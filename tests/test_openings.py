@@ -395,6 +395,32 @@ def test_an_approach_sampled_by_ompl_depends_on_its_problem_alone():
     np.testing.assert_array_equal(attempt(goal), first)
 
 
+def test_an_ompl_attempt_ends_at_its_budget_of_checks(monkeypatch):
+    """An attempt's work is a count of state checks, not a time (so that the machine's speed does not change
+    its path): round the sphere it finds its path within the default budget; with a budget of one check it
+    ends after that check (the start state's) with no path, far within the time bound."""
+    import time
+
+    from eqplan.planners import approach
+    from eqplan.planners.node_solver import Limits
+
+    t = openings._table([], None, None)
+    goal = np.zeros(openings.problem(t).arm.dof)
+    goal[[5, 7, 9]] = 0.25
+    centre = joint_centres(openings.problem(t).arm, (0.5 * goal).reshape(-1, 2))[27]
+    t["scene"] = {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}
+    p = openings.problem(t)
+    clear = BodyClearance(p)
+    args = (clear, clear.with_margin(0.013), np.zeros(p.arm.dof), goal[None], Limits(p, QPOptions()), 0.01, False)
+    path, stats = approach._rrt_connect(*args)
+    assert path is not None and 1 < stats["validity_checks"] < approach.CHECKS
+    monkeypatch.setattr(approach, "CHECKS", 1)
+    t0 = time.perf_counter()
+    path, stats = approach._rrt_connect(*args)
+    assert time.perf_counter() - t0 < 0.1 * approach.PLAN_TIME
+    assert path is None and stats["status"] != "Exact solution" and stats["validity_checks"] == 1
+
+
 @pytest.mark.parametrize("variant", [False, True])
 def test_the_generator_builds_what_it_promises(variant):
     """Each kind's instance (and its variant's: tilted openings, other plates, slides and starts): the known

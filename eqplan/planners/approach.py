@@ -61,11 +61,19 @@ RETRACTIONS = ((None, 0.0), (None, 0.1))
 #: Intervals at most that wait to be halved at once (beyond it, their pieces fail: a curve that runs
 #: along the margin for a stretch cannot be certified, and halving it would never end).
 MAX_PENDING = 4_000
-#: OMPL's planning time per attempt [s], and the attempts: OMPL's own motion checks at a resolution
-#: (a fraction of the box's extent) with the cushioned margin, then the dense certificate as OMPL's
-#: motion validator.  Every path is certified before it is used.
-PLAN_TIME = 4.0
+#: The attempts: OMPL's own motion checks at a resolution (a fraction of the box's extent) with the
+#: cushioned margin, then the dense certificate as OMPL's motion validator.  Every path is certified
+#: before it is used.
 ATTEMPTS = (("cushioned", 0.01), ("cushioned", 0.0025), ("certified", 0.01))
+#: OMPL's work per attempt: the planner stops after this many state validity checks (a motion that the
+#: certificate checks counts as :data:`MOTION_WEIGHT` of them, about its cost), and its simplifier after
+#: :data:`SIMPLIFY_CHECKS` more, so that an attempt's path depends on its problem alone, not on the
+#: machine's speed or load (80,000 checks take 3-6 s on this machine).  :data:`PLAN_TIME` [s] bounds the
+#: planner as well (a fifth of it the simplifier), far beyond that: a safety for a very slow machine.
+CHECKS = 80_000
+SIMPLIFY_CHECKS = 20_000
+MOTION_WEIGHT = 50
+PLAN_TIME = 20.0
 #: Clearance over the margin [m] that OMPL's states keep (the start and goals excepted).
 CUSHION = 0.003
 #: A path of an attempt whose lines are not all certified (OMPL checks its motions at a resolution, and a
@@ -473,12 +481,21 @@ def _rrt_connect_seeded(ob, og, clear, cushioned, start, goals, limits, resoluti
     if certified:
         planner.setRange(CERTIFIED_RANGE)
     setup.setPlanner(planner)
+
+    def spent(motions=validator) -> int:  # the attempt's work so far, in validity checks
+        return checks[0] + (0 if motions is None else MOTION_WEIGHT * motions.calls)
+
+    limit = [CHECKS]
+    budget = ob.PlannerTerminationCondition(lambda: spent() >= limit[0])
     try:
-        solved = setup.solve(PLAN_TIME)
+        solved = setup.solve(ob.plannerOrTerminationCondition(budget, ob.timedPlannerTerminationCondition(PLAN_TIME)))
         exact = bool(solved) and str(solved) == "Exact solution"
         path = None
         if exact:
-            setup.simplifySolution(PLAN_TIME / 5)
+            limit[0] = spent() + SIMPLIFY_CHECKS
+            setup.simplifySolution(
+                ob.plannerOrTerminationCondition(budget, ob.timedPlannerTerminationCondition(PLAN_TIME / 5))
+            )
             p = setup.getSolutionPath()
             path = np.array([[p.getState(k)[i] for i in range(dof)] for k in range(p.getStateCount())])
             path[0] = start
@@ -497,7 +514,7 @@ def _rrt_connect_seeded(ob, og, clear, cushioned, start, goals, limits, resoluti
         if validator is not None:
             spare = ob.RealVectorStateSpace(dof)
             si.setMotionValidator(free(ob.SpaceInformation(spare)))
-        del setup, si, space, bounds, s, goal_set, states, validator, planner
+        del setup, si, space, bounds, s, goal_set, states, validator, planner, budget
         gc.collect()
     return path, stats
 

@@ -23,8 +23,8 @@ from .approach import FreeNodes, failing_lines, failing_pieces, sampled_path
 
 log = logging.getLogger(__name__)
 
-#: Crossings of one plan that get a connection search at most (each costs up to
-#: ``len(ATTEMPTS) * PLAN_TIME`` when no connection exists).
+#: Crossings of one plan that get a connection search at most (each costs ``len(ATTEMPTS)`` of OMPL's
+#: attempts, :data:`.approach.CHECKS` each, when no connection exists).
 MAX_CONNECTIONS = 3
 #: OMPL's attempts per connection: (motion checks, resolution), as :data:`.approach.ATTEMPTS`.
 ATTEMPTS = (("cushioned", 0.01), ("certified", 0.01))
