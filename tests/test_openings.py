@@ -333,6 +333,22 @@ print("certified", len(path))
     assert "leaked" not in run.stderr
 
 
+def _sphere_on_the_line(offset: float = 0.0):
+    """The paper arm's straight line from the straight start to ``goal`` (pitches 3 to 5 at 0.25 rad), and a
+    5 cm sphere at joint centre 27 of the line's middle, moved ``offset`` [m] sideways (normal to that
+    centre's chord and to its link, off the plane of its motion): ``(problem, goal)``, margin 1 cm."""
+    t = openings._table([], None, None)
+    arm = openings.problem(t).arm
+    goal = np.zeros(arm.dof)
+    goal[[5, 7, 9]] = 0.25
+    ends = [joint_centres(arm, q.reshape(-1, 2)) for q in (np.zeros(arm.dof), 0.5 * goal, goal)]
+    j = 27
+    side = np.cross(ends[2][j] - ends[0][j], ends[1][j] - ends[1][j - 1])
+    centre = ends[1][j] + offset * side / np.linalg.norm(side)
+    t["scene"] = {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}
+    return openings.problem(t), goal
+
+
 def test_a_sampled_line_that_dips_below_the_margin_is_mended(monkeypatch):
     """OMPL checks its motions at a resolution, so a line of its path can dip below the margin between two
     checks.  A straight line whose middle takes a link 5 mm into a sphere (its ends 17 cm clear) is mended
@@ -342,18 +358,9 @@ def test_a_sampled_line_that_dips_below_the_margin_is_mended(monkeypatch):
     from eqplan.planners import approach
     from eqplan.planners.node_solver import Limits
 
-    t = openings._table([], None, None)
-    arm = openings.problem(t).arm
-    goal = np.zeros(arm.dof)
-    goal[[5, 7, 9]] = 0.25
-    ends = [joint_centres(arm, q.reshape(-1, 2)) for q in (np.zeros(arm.dof), 0.5 * goal, goal)]
-    j = 27  # a joint centre near the tip: the sphere beside its sweep, off the plane of its motion
-    side = np.cross(ends[2][j] - ends[0][j], ends[1][j] - ends[1][j - 1])
-    centre = ends[1][j] + 0.06 * side / np.linalg.norm(side)
-    t["scene"] = {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}
-    p = openings.problem(t)
+    p, goal = _sphere_on_the_line(0.06)
     clear, limits = BodyClearance(p), Limits(p, QPOptions())
-    line = np.stack([np.zeros(arm.dof), goal])
+    line = np.stack([np.zeros(p.arm.dof), goal])
     assert clear.minimum(0.5 * goal).clearance < 0  # the middle of the line is inside the sphere
     assert failing_lines(clear, line) == [0]
     done: dict = {}
@@ -361,6 +368,8 @@ def test_a_sampled_line_that_dips_below_the_margin_is_mended(monkeypatch):
     assert done == {"repaired_lines": 1, "repaired": True}
     assert len(mended) >= 3 and np.array_equal(mended[[0, -1]], line)
     assert failing_lines(clear, mended) == []
+    # 1e-12 m: the push accepts a waypoint on its pairs' rows, whose values may differ from the minimum's
+    # in the last bits
     assert min(clear.minimum(q).clearance for q in mended[1:-1]) >= 0.01 + 0.5 * approach.PUSH_AIM - 1e-12
     monkeypatch.setattr(approach, "_rrt_connect", lambda *args: (line.copy(), {"status": "Exact solution"}))
     path, stats = approach.sampled_path(clear, line[0], line[1:], limits)
@@ -374,13 +383,7 @@ def test_an_approach_sampled_by_ompl_depends_on_its_problem_alone():
     from eqplan.planners.approach import _rrt_connect
     from eqplan.planners.node_solver import Limits
 
-    t = openings._table([], None, None)
-    base = openings.problem(t)
-    goal = np.zeros(base.arm.dof)
-    goal[[5, 7, 9]] = 0.25
-    centre = joint_centres(base.arm, (0.5 * goal).reshape(-1, 2))[27]
-    t["scene"] = {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}
-    p = openings.problem(t)
+    p, goal = _sphere_on_the_line()
     clear = BodyClearance(p)
     limits, start = Limits(p, QPOptions()), np.zeros(p.arm.dof)
 
@@ -404,12 +407,7 @@ def test_an_ompl_attempt_ends_at_its_budget_of_checks(monkeypatch):
     from eqplan.planners import approach
     from eqplan.planners.node_solver import Limits
 
-    t = openings._table([], None, None)
-    goal = np.zeros(openings.problem(t).arm.dof)
-    goal[[5, 7, 9]] = 0.25
-    centre = joint_centres(openings.problem(t).arm, (0.5 * goal).reshape(-1, 2))[27]
-    t["scene"] = {"margin": 0.01, "obstacles": [{"kind": "sphere", "center": centre.tolist(), "radius": 0.05}]}
-    p = openings.problem(t)
+    p, goal = _sphere_on_the_line()
     clear = BodyClearance(p)
     args = (clear, clear.with_margin(0.013), np.zeros(p.arm.dof), goal[None], Limits(p, QPOptions()), 0.01, False)
     path, stats = approach._rrt_connect(*args)
