@@ -346,7 +346,7 @@ def _mended(clear, a: np.ndarray, b: np.ndarray, limits, depth: int) -> np.ndarr
         return None
     t = np.linspace(0.0, 1.0, REPAIR_SAMPLES)[1:-1]
     line = a[None] + t[:, None] * (b - a)[None]
-    worst = line[int(np.argmin([clear.minimum(q).clearance for q in line]))]
+    worst = line[int(np.argmin(clear.along(clear.body.centres(line), np.inf)))]
     m = _pushed(clear, worst, limits)
     if m is None:
         return None
