@@ -79,6 +79,15 @@ def test_checks_minimum_and_dense_checks_are_the_numpy_paths(bodies):
         np.testing.assert_array_equal(compiled.along(centres, within), numpy_path.along(centres, within))
 
 
+@pytest.mark.parametrize("size", [1, 7, 64, 65, 300])
+def test_joint_centres_of_a_batch_are_the_body_models(bodies, size):
+    """BodyClearance.centres takes a small batch through the compiled body model's C loop and a large
+    one through the body model's map: the same values to the bit as the body model's own (its virtual
+    machine row by row up to 64 rows, its map beyond), so no plan depends on which path ran."""
+    compiled, _, qs = bodies
+    np.testing.assert_array_equal(compiled.centres(qs[:size]), compiled.body.centres(qs[:size]))
+
+
 def test_no_scene_pairs_measure_nothing():
     """An arm too short to meet itself, with no obstacles: no rows, no minimum, nothing below any threshold."""
     arm = {"segments": 1, "joints_per_segment": 3, "link_length": 0.1, "joint_limit_deg": 20.0}

@@ -47,6 +47,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..kinematics.body import body_model
+from ..kinematics.evaluate import SMALL_BATCH
 from ..obstacles import kind_of
 from ..scene import SELF_GAP, Nearest, checks_anything, self_pairs
 from . import Constraint, Kind, builder
@@ -118,6 +119,7 @@ class BodyClearance:
                 self.groups.append((kernel, index.astype(int), par, radius, centre, extent))
         self.self_pairs = self_pairs(self.links) if self.scene.self_collision and self.links > SELF_GAP else None
         library = library_of(self.arm)
+        self._library = library
         self.compiled = None if library is None else PackedScene(library, self)
         """The same clearance in one C call per configuration (:mod:`.compiled_clearance`), or None (no
         compiler): then through numpy."""
@@ -144,6 +146,20 @@ class BodyClearance:
             pair_kernel(kernel)
         self.body.centres(np.zeros((MANY, self.arm.dof)))  # compiles the map of the dense checks
         library_of(self.arm)
+
+    def centres(self, q) -> np.ndarray:
+        """(S, K, 3) joint centres [m] of the flat configurations ``q`` (S, 2N): the body model's
+        :meth:`~eqplan.kinematics.body.BodyModel.centres`, except that a small batch (at most
+        :data:`~eqplan.kinematics.evaluate.SMALL_BATCH`, which the body model evaluates row by row in
+        CasADi's virtual machine, about 23 us a row) is one call of the compiled body model that the
+        clearance already loads (:meth:`.compiled_clearance.ClearanceLibrary.bodies`, about 11 us a row
+        with the Jacobian it also computes).  Both evaluate the same expressions without fused
+        multiply-adds: the same values to the bit (tested)."""
+        q = np.asarray(q, dtype=float).reshape(-1, self.arm.dof)
+        if self._library is None or len(q) > SMALL_BATCH:
+            return self.body.centres(q)
+        count = self.body.count
+        return self._library.bodies(q)[:, : 3 * count].reshape(len(q), count, 3)
 
     # ---------------------------------------------------------------- pairs
     def pairs(self, centres: np.ndarray, within: float | None) -> list[Pairs]:

@@ -154,7 +154,7 @@ def failing_pieces(clear, curve) -> list[int]:
     if count < 1:
         return []
     step = check_step(clear.margin)
-    centres = clear.body.centres
+    centres = clear.centres
     need = np.full(count, 4)
     hit = np.zeros(count, dtype=bool)  # pieces with a probe sample below the margin
     beyond = np.zeros(count, dtype=bool)  # pieces that would need more than MAX_SAMPLES checks: not certified
@@ -227,7 +227,7 @@ def _certify(clear, curve, frac, c, line, moved, step, skip) -> list[int]:
         if len(lines) > MAX_PENDING:  # a stretch that stays at the margin: not certifiable
             break
         fm = 0.5 * (fa + fb)
-        cm = clear.body.centres(curve.at(lines, fm))
+        cm = clear.centres(curve.at(lines, fm))
         vm = np.minimum(clear.along(cm, cap), cap)
         bad[lines[vm < margin]] = True
         d1 = np.linalg.norm(cm - ca, axis=2).max(axis=1)
@@ -346,7 +346,7 @@ def _mended(clear, a: np.ndarray, b: np.ndarray, limits, depth: int) -> np.ndarr
         return None
     t = np.linspace(0.0, 1.0, REPAIR_SAMPLES)[1:-1]
     line = a[None] + t[:, None] * (b - a)[None]
-    worst = line[int(np.argmin(clear.along(clear.body.centres(line), np.inf)))]
+    worst = line[int(np.argmin(clear.along(clear.centres(line), np.inf)))]
     m = _pushed(clear, worst, limits)
     if m is None:
         return None

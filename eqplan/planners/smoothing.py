@@ -236,7 +236,7 @@ class _Path:
     def _depths(self, q: np.ndarray) -> np.ndarray:
         """How far each sample of :meth:`_samples` is below the margin itself [m] (0: not)."""
         body = self.solver.clear.body
-        c = body.along(body.body.centres(self._samples(q)[0]), body.margin)
+        c = body.along(body.centres(self._samples(q)[0]), body.margin)
         return np.where(np.isfinite(c), np.maximum(body.margin - c, 0.0), 0.0)
 
     def merit(self, q: np.ndarray) -> tuple[float, bool]:
