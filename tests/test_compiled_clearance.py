@@ -79,6 +79,23 @@ def test_checks_minimum_and_dense_checks_are_the_numpy_paths(bodies):
         np.testing.assert_array_equal(compiled.along(centres, within), numpy_path.along(centres, within))
 
 
+def test_batched_rows_are_each_configurations_rows(bodies):
+    """linearise_many computes rows only where a batch's least clearance is near the threshold: every
+    configuration still gets exactly its own rows (the 400 random bodies have rows at some and none at
+    others, so both branches run)."""
+    compiled, _, qs = bodies
+    within = compiled.margin + INFLUENCE
+    batch = compiled.linearise_many(qs, within)
+    counts = []
+    for q, (c, g) in zip(qs, batch, strict=True):
+        c1, g1 = compiled.linearise(q, within)
+        np.testing.assert_array_equal(c, c1)
+        np.testing.assert_array_equal(g, g1)
+        assert g.shape == (len(c), len(q))
+        counts.append(len(c))
+    assert 0 in counts and max(counts) > 0
+
+
 @pytest.mark.parametrize("size", [1, 7, 64, 65, 300])
 def test_joint_centres_of_a_batch_are_the_body_models(bodies, size):
     """BodyClearance.centres takes a small batch through the compiled body model's C loop and a large

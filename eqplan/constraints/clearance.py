@@ -60,6 +60,10 @@ MANY = 65
 INFLUENCE = 0.1
 #: Fraction of the gap to the margin that one step may close.
 DAMPER = 0.3
+#: How far above its threshold [m] a body's least clearance in a batch still has its rows computed
+#: (:meth:`BodyClearance.linearise_many`): far more than the last bits (about 1e-15 m) by which the
+#: joint centres of a large batch (a compiled map) may differ from those of one configuration.
+PREFILTER_SLACK = 1e-9
 
 
 @dataclass
@@ -308,13 +312,19 @@ class BodyClearance:
         return np.concatenate(values), np.vstack(grads)
 
     def linearise_many(self, qs, within: float) -> list[tuple[np.ndarray, np.ndarray]]:
-        """:meth:`linearise` of each flat configuration of ``qs`` (S, 2N): one broad phase and one call of
-        each kernel for all of them (bit for bit the single configuration's answers: the same joint
-        centres, kernels and order of rows)."""
+        """:meth:`linearise` of each flat configuration of ``qs`` (S, 2N), bit for bit the single
+        configuration's answers.  Compiled: one C call per configuration that has a pair near ``within``
+        (found by one :meth:`along` of the batch's joint centres), none for the others; else one broad phase
+        and one call of each kernel for all of them (the same joint centres, kernels and order of rows)."""
         qs = np.asarray(qs, dtype=float).reshape(-1, self.arm.dof)
         if self.compiled is not None:
             self.checks += len(qs)
-            return [self.compiled.rows(q, within) for q in qs]
+            # the rows (and the Jacobian they need) only of the bodies with a pair near ``within``: one
+            # batch of joint centres and least clearances finds them (the slack covers the last bits by
+            # which the batch's centres may differ from the rows' own: the same rows)
+            near = np.isfinite(self.compiled.along(self.centres(qs), within + PREFILTER_SLACK))
+            empty = (np.zeros(0), np.zeros((0, self.arm.dof)))
+            return [self.compiled.rows(q, within) if n else empty for q, n in zip(qs, near, strict=True)]
         bodies = [self.body(q) for q in qs]
         centres = np.stack([c for c, _ in bodies])
         jac = np.stack([j for _, j in bodies])  # (S, K, 3, 2N)
