@@ -100,7 +100,10 @@ def test_batched_rows_are_each_configurations_rows(bodies):
 def test_joint_centres_of_a_batch_are_the_body_models(bodies, size):
     """BodyClearance.centres takes a small batch through the compiled body model's C loop and a large
     one through the body model's map: the same values to the bit as the body model's own (its virtual
-    machine row by row up to 64 rows, its map beyond), so no plan depends on which path ran."""
+    machine row by row up to 64 rows, its map beyond), as IEEE arithmetic in the order the expressions
+    state must (the single-configuration build has no -ffast-math and no FMA without -march; the map's
+    -march=native build may fuse, which is why a large batch stays on the map), so no plan depends on
+    which path ran."""
     compiled, _, qs = bodies
     np.testing.assert_array_equal(compiled.centres(qs[:size]), compiled.body.centres(qs[:size]))
 
