@@ -236,7 +236,7 @@ def test_the_exact_line_profile_is_toppras_limit():
         exact = timing.time_line(a, b, s.max_velocity, s.max_acceleration).duration
         path = HermitePath(np.vstack([a, b]))
         grid = np.linspace(0.0, path.curve.x[-1], 4001)
-        solver = algo.TOPPRA(timing._constraints(10, s, None), path, gridpoints=grid)
+        solver = algo.TOPPRA(timing._constraints(10, s, None).toppra(), path, gridpoints=grid)
         solver.compute_parameterization(0.0, 0.0)
         sd = np.maximum(solver.problem_data.sd_vec, 0.0)
         grid_duration = float(np.sum(2 * np.diff(grid) / (sd[:-1] + sd[1:])))

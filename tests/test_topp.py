@@ -53,6 +53,43 @@ def test_the_compiled_passes_give_toppras_profile_to_the_bit(seed):
         np.testing.assert_array_equal(topp.parametrise(constraints, path, grid, compiled=False), data.sd_vec)
 
 
+def test_the_limits_as_arrays_give_toppras_profile_to_the_bit():
+    """JointLimits (what the timing passes, so that toppra need not be imported) gives the profile of
+    toppra's two constraint objects built from the same arrays, compiled and through toppra's loops."""
+    rng = np.random.default_rng(21)
+    for dof, pieces, smooth, symmetric in [(4, 3, False, False), (12, 8, True, True)]:
+        constraints, path, grid = _case(rng, dof, pieces, smooth, symmetric)
+        limits = topp.JointLimits(constraints[0].vlim, constraints[1].alim)
+        expected = _toppra(constraints, path, grid).sd_vec
+        np.testing.assert_array_equal(topp.parametrise(limits, path, grid), expected)
+        np.testing.assert_array_equal(topp.parametrise(limits, path, grid, compiled=False), expected)
+
+
+def test_planning_and_timing_import_neither_toppra_nor_matplotlib():
+    """toppra's package imports matplotlib.pyplot and scipy.interpolate (seconds of a process's start);
+    a plan and its task and fastest timings need none of them while the compiled passes are there (three
+    waypoints: the fastest timing's task part is two pieces, which TOPP-RA times, not one straight line)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import math, sys, numpy as np, eqplan\n"
+        "from eqplan.problem import problem_from_dict\n"
+        "arm = {'segments': 2, 'joints_per_segment': 3, 'link_length': 0.1, 'joint_limit_deg': 20.0}\n"
+        "frames = eqplan.Arm(2, 3, (0.1, 0.1), math.radians(20)).fk_chain(np.radians(\n"
+        "    [[[5, -3], [4, 6]], [[8, 2], [-3, 7]], [[2, 9], [-6, 1]]]))\n"
+        "task = {'kind': 'waypoints', 'points': frames[:, :3, 3].tolist(),\n"
+        "        'directions': frames[:, :3, 2].tolist(), 'node_time': 2.0}\n"
+        "traj = eqplan.solve(problem_from_dict({'arm': arm, 'task': task}), 'qp')\n"
+        "assert traj.summary['status'] == 'ok', traj.summary['status']\n"
+        "eqplan.retime(traj, timing='fastest')\n"
+        "print(sorted(m for m in ('toppra', 'matplotlib', 'scipy.interpolate') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
+
+
 def test_no_parametrisation_is_toppras_failure():
     """An acceleration that must stay positive cannot bring the path to rest: toppra reports the path
     uncontrollable, and so do the C passes, with toppra's code."""

@@ -20,7 +20,6 @@ acceleration constraints bound the cables too.
 from __future__ import annotations
 
 import numpy as np
-from toppra.interpolator import AbstractGeometricPath
 
 from ..errors import InputError
 
@@ -251,7 +250,7 @@ class SplineCurve:
         return float(np.max(cand))
 
 
-class HermitePath(AbstractGeometricPath):
+class HermitePath:
     """The curve through configurations (M+1, 2N) at their chord lengths ``s``, for toppra; optionally with cables.
 
     Its end slopes are the end secants, so that ``q'(s)`` vanishes only at
@@ -309,3 +308,18 @@ class HermitePath(AbstractGeometricPath):
     @property
     def path_interval(self) -> np.ndarray:
         return np.array([0.0, float(self.curve.x[-1])])
+
+    # the rest of toppra's AbstractGeometricPath, which toppra's code calls (duck-typed: toppra is not
+    # imported for the path)
+    @property
+    def waypoints(self):
+        return None
+
+    def eval(self, s):
+        return self(s, 0)
+
+    def evald(self, s):
+        return self(s, 1)
+
+    def evaldd(self, s):
+        return self(s, 2)

@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import toppra.constraint as constraint
 
 from ..errors import EqplanError
 from . import topp
@@ -103,20 +102,11 @@ def _rest(q: np.ndarray, n: int):
     return np.repeat(q[None], n, 0), np.zeros((n, len(q))), np.zeros((n, len(q)))
 
 
-_CONSTRAINTS: dict[tuple, list] = {}
-
-
-def _constraints(dof: int, settings, cables) -> list:
-    """toppra's joint velocity and acceleration constraints for these limits (built once: their
-    checks format the limit arrays, a millisecond each)."""
-    key = (dof, settings.max_velocity, settings.max_acceleration, None if cables is None else cables.cables)
-    if key not in _CONSTRAINTS:
-        vel, acc = _limits(dof, settings, cables)
-        _CONSTRAINTS[key] = [
-            constraint.JointVelocityConstraint(np.column_stack([-vel, vel])),
-            constraint.JointAccelerationConstraint(np.column_stack([-acc, acc])),
-        ]
-    return _CONSTRAINTS[key]
+def _constraints(dof: int, settings, cables) -> topp.JointLimits:
+    """toppra's joint velocity and acceleration constraints for these limits, as their arrays
+    (:class:`.topp.JointLimits`: toppra's objects only where toppra's own loops run)."""
+    vel, acc = _limits(dof, settings, cables)
+    return topp.JointLimits(np.column_stack([-vel, vel]), np.column_stack([-acc, acc]))
 
 
 def rate_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings, cables) -> tuple[float, float, float]:

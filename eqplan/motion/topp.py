@@ -13,7 +13,9 @@ The same library holds the C2 spline of the fastest timing (:file:`spline.c`: sc
 :func:`spline_coefficients`, :func:`spline_at`, :func:`spline_largest`.
 
 Without a compiler, with ``EQPLAN_NO_JIT`` set, or when the build fails (logged once), toppra itself runs
-(and scipy's spline).
+(and scipy's spline).  toppra is imported only then, or when a caller passes toppra's own constraints:
+its package imports ``matplotlib.pyplot`` and ``scipy.interpolate`` (about 1.7 s on this project's VM),
+which the compiled passes do not need.
 """
 
 from __future__ import annotations
@@ -23,10 +25,9 @@ import functools
 import logging
 import os
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
-import toppra.algorithm as algo
-import toppra.constraint as constraint
 
 from ..kinematics.evaluate import checked_address, compile_library, work_folder
 
@@ -34,12 +35,8 @@ log = logging.getLogger(__name__)
 
 SOURCES = [Path(__file__).with_name("topp.c"), Path(__file__).with_name("spline.c")]
 FLAGS = ["-O2"]
-#: eq_topp's return codes -> toppra's.
-_CODES = {
-    1: algo.ParameterizationReturnCode.FailUncontrollable,
-    2: algo.ParameterizationReturnCode.FailUncontrollable,
-    3: algo.ParameterizationReturnCode.ErrUnknown,
-}
+#: eq_topp's return codes -> the names of toppra's ``ParameterizationReturnCode``.
+_CODES = {1: "FailUncontrollable", 2: "FailUncontrollable", 3: "ErrUnknown"}
 _P = ctypes.c_void_p
 
 
@@ -49,6 +46,22 @@ class ToppError(RuntimeError):
     def __init__(self, code):
         super().__init__(code.value)
         self.code = code
+
+
+class JointLimits(NamedTuple):
+    """toppra's joint velocity and joint acceleration constraints (the latter in its Interpolation
+    discretisation) as their arrays: what :func:`parametrise` needs, without importing toppra."""
+
+    vlim: np.ndarray
+    """(dof, 2) the lower and upper path-coordinate velocity limits."""
+    alim: np.ndarray
+    """(dof, 2) the lower and upper acceleration limits."""
+
+    def toppra(self) -> list:
+        """The same limits as toppra's two constraint objects (toppra imported here)."""
+        import toppra.constraint as constraint
+
+        return [constraint.JointVelocityConstraint(self.vlim), constraint.JointAccelerationConstraint(self.alim)]
 
 
 @functools.cache
@@ -115,8 +128,13 @@ def spline_largest(lib, x: np.ndarray, coef: np.ndarray) -> float:
 
 
 def _limits(constraints):
-    """``(vlim, alim)`` (dof, 2) when ``constraints`` are one joint velocity and one joint acceleration
-    constraint of toppra's (the latter in its Interpolation discretisation), else None."""
+    """``(vlim, alim)`` (dof, 2) when ``constraints`` are a :class:`JointLimits` or one joint velocity and
+    one joint acceleration constraint of toppra's (the latter in its Interpolation discretisation), else
+    None."""
+    if isinstance(constraints, JointLimits):
+        return np.ascontiguousarray(constraints.vlim, dtype=float), np.ascontiguousarray(constraints.alim, dtype=float)
+    import toppra.constraint as constraint
+
     vel = [c for c in constraints if type(c) is constraint.JointVelocityConstraint]
     acc = [c for c in constraints if type(c) is constraint.JointAccelerationConstraint]
     if len(constraints) != 2 or len(vel) != 1 or len(acc) != 1:
@@ -131,13 +149,17 @@ def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True, ends
     velocity ``ends[0]`` at the grid's first point to ``ends[1]`` at its last (from rest to rest by
     default; toppra's ``problem_data.sd_vec``); raises :class:`ToppError` when there is none.
 
-    ``constraints``: toppra's ``[JointVelocityConstraint, JointAccelerationConstraint]``, which the C
-    passes evaluate as toppra does; any other list, ``compiled=False``, or no compiled passes: toppra's own
-    loops."""
+    ``constraints``: a :class:`JointLimits`, or toppra's ``[JointVelocityConstraint,
+    JointAccelerationConstraint]``, which the C passes evaluate as toppra does; any other list,
+    ``compiled=False``, or no compiled passes: toppra's own loops."""
     grid = np.asarray(grid, dtype=float)
     lib = _library() if compiled else None
     limits = _limits(constraints) if lib is not None else None
     if limits is None:
+        import toppra.algorithm as algo
+
+        if isinstance(constraints, JointLimits):
+            constraints = constraints.toppra()
         solver = algo.TOPPRA(constraints, path, gridpoints=grid, solver_wrapper="seidel")
         solver.compute_parameterization(float(ends[0]), float(ends[1]))
         data = solver.problem_data
@@ -158,7 +180,9 @@ def parametrise(constraints, path, grid: np.ndarray, compiled: bool = True, ends
     out = [checked_address(x, np.float64) for x in (K, xs, us, work)] + [checked_address(iwork, np.intc)]
     code = lib.eq_topp(n, dof, *inputs, float(ends[0]) ** 2, float(ends[1]), *out)
     if code:
-        raise ToppError(_CODES[code])
+        import toppra.algorithm as algo
+
+        raise ToppError(getattr(algo.ParameterizationReturnCode, _CODES[code]))
     return np.sqrt(xs)
 
 
