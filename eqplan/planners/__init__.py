@@ -109,8 +109,8 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     for ``qp``); bad ones raise :class:`eqplan.errors.OptionsError`.
     motion: also time the motion (the problem's ``[motion]``, see
     :func:`retime`); ``motion_time_s`` in the summary.
-    Building and compiling the models (once per arm and process) and importing toppra (once per
-    process) is timed apart: ``summary["setup_time_s"]``, with what the planner built of them
+    Building and compiling the models (once per arm and process) and importing the motion's modules
+    (once per process) is timed apart: ``summary["setup_time_s"]``, with what the planner built of them
     while planning (its ``info["program_build_s"]``, seconds per build);
     ``solve_time_s`` is the planning alone.  Thread-safe: many threads may plan at once.
 
@@ -129,8 +129,8 @@ def solve(problem: Problem, planner: str = "qp", *, motion: bool = True, **optio
     spec = _spec(planner)
     opts = planner_options(planner, **options)
     t0 = time.perf_counter()
-    # the executed curve's module, which every plan's dense checks use, loads toppra (and its plotting):
-    # 0.5-0.8 s once per process, set-up rather than the first plan's planning time
+    # the executed curve's module, which every plan's dense checks use: imported once per process, set-up
+    # rather than the first plan's planning time (toppra itself only where its own loops run, .motion.topp)
     from ..motion import timing  # noqa: F401
 
     if spec.prepare is not None:
