@@ -26,8 +26,8 @@ from __future__ import annotations
 
 from ..lazy import lazy_exports
 
-# imported on first use (PEP 562): a problem file's settings (.settings) load without toppra and
-# its plotting imports (about 1 s), so that a bad file is refused at once
+# imported on first use (PEP 562): a problem file's settings (.settings) load without the timing's
+# modules, so that a bad file is refused at once
 _EXPORTS = {
     "TIMINGS": ".settings",
     "MotionSettings": ".settings",

@@ -597,7 +597,7 @@ def check_path(
             held = np.repeat(problem.start.reshape(1, -1).astype(float), len(nodes), axis=0)
             info["node_lines_below_margin"] = []
             return PathCheck(None, [], info, why, {}, held, list(range(len(nodes))))
-    from ..motion.timing import ExecutedCurve  # here: toppra loads with the first plan, not with the CLI
+    from ..motion.timing import ExecutedCurve  # here: the motion modules load with the first plan, not with the CLI
 
     executed = ExecutedCurve(nodes, problem.motion, problem.node_time, problem.arm.joint_limit)
     crossing = failing_pieces(clear, executed)
