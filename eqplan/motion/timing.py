@@ -102,11 +102,18 @@ def _rest(q: np.ndarray, n: int):
     return np.repeat(q[None], n, 0), np.zeros((n, len(q))), np.zeros((n, len(q)))
 
 
+_CONSTRAINTS: dict[tuple, topp.JointLimits] = {}
+
+
 def _constraints(dof: int, settings, cables) -> topp.JointLimits:
     """toppra's joint velocity and acceleration constraints for these limits, as their arrays
-    (:class:`.topp.JointLimits`: toppra's objects only where toppra's own loops run)."""
-    vel, acc = _limits(dof, settings, cables)
-    return topp.JointLimits(np.column_stack([-vel, vel]), np.column_stack([-acc, acc]))
+    (:class:`.topp.JointLimits`: toppra's objects only where toppra's own loops run); built once per
+    limits (16 us a build, against a fastest timing's few milliseconds)."""
+    key = (dof, settings.max_velocity, settings.max_acceleration, None if cables is None else cables.cables)
+    if key not in _CONSTRAINTS:
+        vel, acc = _limits(dof, settings, cables)
+        _CONSTRAINTS[key] = topp.JointLimits(np.column_stack([-vel, vel]), np.column_stack([-acc, acc]))
+    return _CONSTRAINTS[key]
 
 
 def rate_ratios(q: np.ndarray, dq: np.ndarray, ddq: np.ndarray | None, settings, cables) -> tuple[float, float, float]:
