@@ -419,6 +419,26 @@ def test_an_ompl_attempt_ends_at_its_budget_of_checks(monkeypatch):
     assert path is None and stats["status"] != "Exact solution" and stats["validity_checks"] == 1
 
 
+def test_a_mode_whose_search_finds_no_path_is_not_tried_at_a_finer_resolution(monkeypatch):
+    """A finer resolution checks motions more densely and cannot find a path that a coarser one's search did
+    not: with a budget of one check the first cushioned attempt finds none, the finer cushioned attempt
+    is skipped (no OMPL run: no validity checks) and the certified attempt, another mode, still runs."""
+    from eqplan.planners import approach
+    from eqplan.planners.node_solver import Limits
+
+    p, goal = _sphere_on_the_line()
+    clear = BodyClearance(p)
+    monkeypatch.setattr(approach, "CHECKS", 1)
+    runs = []
+    real = approach._rrt_connect
+    monkeypatch.setattr(approach, "_rrt_connect", lambda *a: runs.append(a[-2:]) or real(*a))
+    attempts = (("cushioned", 0.01), ("cushioned", 0.0025), ("certified", 0.01))
+    path, stats = approach.sampled_path(clear, np.zeros(p.arm.dof), goal[None], Limits(p, QPOptions()), attempts)
+    assert path is None and runs == [(0.01, False), (0.01, True)]
+    assert [s["status"].startswith("skipped") for s in stats] == [False, True, False]
+    assert stats[1]["resolution"] == 0.0025 and "validity_checks" not in stats[1]
+
+
 @pytest.mark.parametrize("variant", [False, True])
 def test_the_generator_builds_what_it_promises(variant):
     """Each kind's instance (and its variant's: tilted openings, other plates, slides and starts): the known

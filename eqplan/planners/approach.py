@@ -301,13 +301,26 @@ def sampled_path(clear, start, goals, limits, attempts=ATTEMPTS) -> tuple[np.nda
     """OMPL's RRTConnect from ``start`` to any of ``goals`` (G, 2N) (see :func:`_rrt_connect`), in the
     ``attempts`` in turn (motion checks, resolution; default :data:`ATTEMPTS`): the first path whose lines
     are all certified, shortcut (:func:`.insertion.shortcut`), or None; and each attempt's statistics.  A
-    path with a few lines that are not is repaired first (:func:`_repaired`)."""
+    path with a few lines that are not is repaired first (:func:`_repaired`).
+
+    A finer resolution only checks the motions more densely: it helps where a path was found and then
+    failed the certificate, not where the search found none.  So after an attempt of a mode that ends
+    without a path, the later attempts of that mode are skipped (their statistics say so): an unseen
+    pipes problem's nlp approach spent 6.8 s on the second one before the certified attempt found a path.
+    """
     from .insertion import shortcut
 
     cushioned = clear.with_margin(clear.margin + CUSHION)
     stats = []
+    searched_out: set[str] = set()  # the modes whose search ended without a path
     for mode, resolution in attempts:
+        if mode in searched_out:
+            skipped = "skipped: no path at a coarser resolution"
+            stats.append({"status": skipped, "certified": mode == "certified", "resolution": resolution})
+            continue
         path, done = _rrt_connect(clear, cushioned, start, goals, limits, resolution, mode == "certified")
+        if path is None:
+            searched_out.add(mode)
         stats.append(done)
         bad = [] if path is None else failing_lines(clear, path)
         if bad:
