@@ -420,8 +420,8 @@ def test_an_ompl_attempt_ends_at_its_budget_of_checks(monkeypatch):
 
 
 def test_a_mode_whose_search_finds_no_path_is_not_tried_at_a_finer_resolution(monkeypatch):
-    """A finer resolution checks motions more densely and cannot find a path that a coarser one's search did
-    not: with a budget of one check the first cushioned attempt finds none, the finer cushioned attempt
+    """A finer resolution checks motions more densely, so it is not tried where a coarser one's search found no
+    path: with a budget of one check the first cushioned attempt finds none, the finer cushioned attempt
     is skipped (no OMPL run: no validity checks) and the certified attempt, another mode, still runs."""
     from eqplan.planners import approach
     from eqplan.planners.node_solver import Limits

@@ -303,8 +303,9 @@ def sampled_path(clear, start, goals, limits, attempts=ATTEMPTS) -> tuple[np.nda
     are all certified, shortcut (:func:`.insertion.shortcut`), or None; and each attempt's statistics.  A
     path with a few lines that are not is repaired first (:func:`_repaired`).
 
-    A finer resolution only checks the motions more densely: it helps where a path was found and then
-    failed the certificate, not where the search found none.  So after an attempt of a mode that ends
+    A finer resolution only checks the motions more densely (it accepts fewer of them): it helps where a
+    path was found and then failed the certificate, not where the search found none, which the stricter
+    checks make no likelier to succeed in the same budget.  So after an attempt of a mode that ends
     without a path, the later attempts of that mode are skipped (their statistics say so): an unseen
     pipes problem's nlp approach spent 6.8 s on the second one before the certified attempt found a path.
     """
