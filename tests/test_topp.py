@@ -69,6 +69,7 @@ def test_planning_and_timing_import_neither_toppra_nor_matplotlib():
     """toppra's package imports matplotlib.pyplot and scipy.interpolate (seconds of a process's start);
     a plan and its task and fastest timings need none of them while the compiled passes are there (three
     waypoints: the fastest timing's task part is two pieces, which TOPP-RA times, not one straight line)."""
+    import os
     import subprocess
     import sys
 
@@ -85,7 +86,8 @@ def test_planning_and_timing_import_neither_toppra_nor_matplotlib():
         "eqplan.retime(traj, timing='fastest')\n"
         "print(sorted(m for m in ('toppra', 'matplotlib', 'scipy.interpolate') if m in sys.modules))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    env = {k: v for k, v in os.environ.items() if k != "EQPLAN_NO_JIT"}  # the compiled passes, as by default
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]", out.stdout
 
