@@ -123,7 +123,6 @@ class BodyClearance:
                 self.groups.append((kernel, index.astype(int), par, radius, centre, extent))
         self.self_pairs = self_pairs(self.links) if self.scene.self_collision and self.links > SELF_GAP else None
         library = library_of(self.arm)
-        self._library = library
         self.compiled = None if library is None else PackedScene(library, self)
         """The same clearance in one C call per configuration (:mod:`.compiled_clearance`), or None (no
         compiler): then through numpy."""
@@ -157,13 +156,13 @@ class BodyClearance:
         :data:`~eqplan.kinematics.evaluate.SMALL_BATCH`, which the body model evaluates row by row in
         CasADi's virtual machine, about 23 us a row) is one call of the compiled body model that the
         clearance already loads (:meth:`.compiled_clearance.ClearanceLibrary.bodies`, about 11 us a row
-        with the Jacobian it also computes).  Both evaluate the same expressions without fused
-        multiply-adds: the same values to the bit (tested)."""
+        with the Jacobian it also computes), when the clearance is compiled.  Both evaluate the same
+        expressions without fused multiply-adds: the same values to the bit (tested)."""
         q = np.asarray(q, dtype=float).reshape(-1, self.arm.dof)
-        if self._library is None or len(q) > SMALL_BATCH:
+        if self.compiled is None or len(q) > SMALL_BATCH:
             return self.body.centres(q)
         count = self.body.count
-        return self._library.bodies(q)[:, : 3 * count].reshape(len(q), count, 3)
+        return self.compiled.lib.bodies(q)[:, : 3 * count].reshape(len(q), count, 3)
 
     # ---------------------------------------------------------------- pairs
     def pairs(self, centres: np.ndarray, within: float | None) -> list[Pairs]:
