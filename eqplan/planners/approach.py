@@ -374,17 +374,16 @@ def _pushed(clear, q: np.ndarray, limits) -> np.ndarray | None:
     :data:`PUSH_AIM`: each step a QP (DAQP) that lifts the linearised clearance of every pair within
     :data:`PUSH_NEAR` of the aim to the margin plus :data:`PUSH_AIM` (the half left to round-off and to
     the linearisation), :data:`PUSH_STEPS` steps at most; None when it does not get there."""
-    import qpsolvers
+    from .node_solver import QPBackend
 
     aim, enough = clear.margin + PUSH_AIM, clear.margin + 0.5 * PUSH_AIM
     n = len(q)
+    step = QPBackend("daqp", n)
     for _ in range(PUSH_STEPS):
         values, grads = clear.linearise(q, aim + PUSH_NEAR)
         if not len(values) or values.min() >= enough:
             return q
-        x = qpsolvers.solve_qp(
-            np.eye(n), np.zeros(n), -grads, values - aim, lb=limits.lb - q, ub=limits.ub - q, solver="daqp"
-        )
+        x = step(np.eye(n), np.zeros(n), limits.lb - q, limits.ub - q, G=-grads, hh=values - aim)
         if x is None:
             return None
         q = np.clip(q + x, limits.lb, limits.ub)
