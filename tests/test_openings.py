@@ -523,6 +523,31 @@ def test_a_crossing_below_the_jump_size_is_planned_away_backwards():
     assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
 
 
+@pytest.mark.parametrize("standoffs_only", [False, True])
+def test_a_sweep_that_dips_between_the_watched_points_is_smoothed_off_it(monkeypatch, standoffs_only):
+    """tests/data/sweep_path.toml (a path feasible by construction, with no slowing): the smoothed path keeps
+    the margin at every watched point, but its executed curve from node 17 to node 18 dips below the margin
+    between them.  The repair smooths the path again with that piece's worst point watched: ``ok``, no
+    slowing, every node on target (1e-12 m, 1e-10 deg on the chain) and every motion row over the margin.
+    Moving the piece's ends to standoffs alone (the repair before) keeps the margin too, but the one node
+    it moves makes the timing need slowing by more than 1.2x."""
+    import eqplan.planners.qp as qp
+
+    if standoffs_only:
+        monkeypatch.setattr(qp, "_resmoothed", lambda problem, solver, nodes, bad, failing: (nodes, bad))
+    problem = eqplan.load_problem(ROOT / "tests" / "data" / "sweep_path.toml")
+    traj = eqplan.solve(problem, "qp")
+    assert 18 in traj.plan.info["repaired_nodes"]
+    assert traj.measured.pos_err_m.max() <= 1e-12 and traj.measured.dir_err_deg.max() <= 1e-10
+    assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
+    if standoffs_only:
+        assert traj.plan.info["repaired_nodes"] == [18]
+        assert traj.motion.slowdown > 1.2
+    else:
+        assert traj.status is eqplan.Status.OK, traj.plan.message
+        assert traj.motion.slowdown == 1.0
+
+
 #: The two ways IPOPT's answer (every node on target and clear) can fail its path: ``(status, message,
 #: unreachable nodes)`` that the forced certificate reports.
 PATH_FAILURES = {

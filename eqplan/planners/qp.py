@@ -327,23 +327,78 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
     """Nodes whose executed curve to the next is not certified, moved off the obstacles.
 
     Two consecutive nodes that both hug a convex obstacle at the margin have a motion between them that
-    cuts into it (the chord of a curve around it).  Both ends of each such piece (not the first node,
-    whose approach is planned) are moved within the task's null space to :data:`REPAIR_STANDOFFS` over
-    the margin in turn (:func:`.insertion.standoff`), until the piece is certified.  Returns
-    ``(nodes, [repaired node indices])``.
+    cuts into it (the chord of a curve around it); a piece that sweeps fast past an obstacle can dip
+    below the margin between the smoothing's watched points.  Two repairs (never of the first node,
+    whose approach is planned):
+
+    * the path smoothed again (:func:`.smoothing.smooth_path`) with the worst point of each such piece
+      (:func:`.smoothing.worst_points`) watched over the cushioned margin, in up to
+      :data:`REPAIR_ROUNDS` rounds while pieces fail (each adds their worst points): the nodes move
+      together, so the timing stays as smooth as before;
+    * both ends of each such piece moved within the task's null space to :data:`REPAIR_STANDOFFS` over
+      the margin in turn (:func:`.insertion.standoff`), until the piece is certified: a node alone
+      moves, which may make the timing need slowing.
+
+    The smoothed path is kept when every piece is certified and its timing needs no more slowing than
+    before (or than the standoffs', or the standoffs leave a piece uncertified).  Returns ``(nodes,
+    [moved node indices])``.
     """
-    from ..motion.timing import ExecutedCurve
+    from ..motion.timing import ExecutedCurve, time_task
     from .approach import failing_pieces
+
+    box = problem.arm.joint_limit
+    body = solver.clear.body
+
+    def failing(q):
+        return failing_pieces(body, ExecutedCurve(q, problem.motion, problem.node_time, box))
+
+    def slowdown(q):
+        return time_task(q, problem.node_time, problem.motion).slowdown
+
+    bad = failing(nodes)
+    if not bad:
+        return nodes.copy(), []
+    smoothed, left = _resmoothed(problem, solver, nodes, bad, failing)
+    before = max(1.0, slowdown(nodes))
+    if not left and slowdown(smoothed) <= before:
+        return smoothed, np.flatnonzero(np.any(smoothed != nodes, axis=1)).tolist()
+    off, moved = _standoffs(problem, solver, nodes, bad, failing)
+    if not left and (failing(off) or slowdown(smoothed) <= slowdown(off)):
+        return smoothed, np.flatnonzero(np.any(smoothed != nodes, axis=1)).tolist()
+    return off, moved
+
+
+def _resmoothed(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[np.ndarray, list]:
+    """:func:`repair_crossings`'s smoothing with the failing pieces' worst points watched: ``(nodes,
+    pieces still failing)``."""
+    from ..motion.timing import ExecutedCurve
+    from .smoothing import smooth_path, worst_points
+
+    box = problem.arm.joint_limit
+    watch: dict[int, np.ndarray] = {}
+    q = nodes
+    for _ in range(REPAIR_ROUNDS):
+        curve = ExecutedCurve(q, problem.motion, problem.node_time, box)
+        for k, fracs in worst_points(solver.clear.body, curve, bad).items():
+            watch[k] = np.union1d(watch.get(k, fracs), fracs)
+        q, _ = smooth_path(problem, solver, q, solver.opts, watch=watch)
+        bad = failing(q)
+        if not bad:
+            break
+    return q, bad
+
+
+def _standoffs(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[np.ndarray, list]:
+    """:func:`repair_crossings`'s standoffs: ``(nodes, [moved node indices])``."""
     from .insertion import standoff
 
     tg = problem.targets
-    body = solver.clear.body
     margin = solver.clear.margin
-    box = problem.arm.joint_limit
     q = nodes.copy()
     moved: set[int] = set()
     for extra in REPAIR_STANDOFFS:
-        bad = failing_pieces(body, ExecutedCurve(q, problem.motion, problem.node_time, box))
+        if extra != REPAIR_STANDOFFS[0]:
+            bad = failing(q)
         if not bad:
             break
         for j in sorted({j for k in bad for j in (k, k + 1) if j > 0}):
@@ -364,6 +419,9 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
                     moved.add(j)
     return q, sorted(moved)
 
+
+#: Rounds of :func:`repair_crossings`'s smoothing, each watching the worst points of the pieces still failing.
+REPAIR_ROUNDS = 3
 
 #: Clearances over the margin [m] that :func:`repair_crossings` moves the ends of an uncertified piece to.
 REPAIR_STANDOFFS = (0.005, 0.012, 0.025)

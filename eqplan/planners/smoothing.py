@@ -88,11 +88,17 @@ NODE_HALVINGS = 2
 CONVERGE_STEPS = 100
 
 
-def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = False) -> tuple[np.ndarray, dict]:
+def smooth_path(
+    problem, solver, nodes: np.ndarray, opts, *, first_free: bool = False, watch: dict | None = None
+) -> tuple[np.ndarray, dict]:
     """``nodes`` (K, 2N) smoothed as the module says; returns ``(nodes, info)``.
 
     first_free: the first node moves too, pulled lightly towards the start (:data:`START`): its
     approach must then be planned for the node returned.
+    watch: ``{piece: fractions}``, more points of the executed curve to watch (:func:`worst_points`:
+    where a piece's certificate failed).  Each is held over the cushioned margin in the merit too, not
+    only in the rows, since a point between the margin and the cushion may be what the certificate
+    could not prove.
     """
     from ..motion.timing import time_task
 
@@ -104,7 +110,7 @@ def smooth_path(problem, solver, nodes: np.ndarray, opts, *, first_free: bool = 
     # each node's rate and acceleration as fractions of the limits, at the task's own node times
     rates = (1.0 / (settings.max_velocity * node_time), 1.0 / (settings.max_acceleration * node_time**2))
     start = problem.start.reshape(-1) if first_free else None
-    path = _Path(problem, solver, start, rates)
+    path = _Path(problem, solver, start, rates, watch)
     q = nodes.copy()
     merit, clear = path.merit(q)
     info = {"slowdown_before": slowdown(q), "merit_before": merit, "iterations": 0, "accepted": 0}
@@ -158,6 +164,22 @@ def _descend(path, q, merit, tol, slowdown, info) -> tuple[np.ndarray, float]:
     return q, merit
 
 
+#: Evenly spaced points of a piece (its two nodes included) at which :func:`worst_points` measures it.
+SCAN = 33
+
+
+def worst_points(body, curve, pieces) -> dict[int, np.ndarray]:
+    """``{piece: [fraction]}``: the point of each of ``pieces`` of ``curve`` (an
+    :class:`~eqplan.motion.timing.ExecutedCurve`) with the least clearance, of :data:`SCAN` evenly
+    spaced ones without the two nodes (watched anyway): the ``watch`` of :func:`smooth_path` for pieces
+    whose certificate failed."""
+    pieces = np.asarray(pieces, dtype=int)
+    fracs = np.linspace(0.0, 1.0, SCAN)[1:-1]
+    configs = curve.at(np.repeat(pieces, len(fracs)), np.tile(fracs, len(pieces)))
+    c = body.along(body.centres(configs), np.inf).reshape(len(pieces), len(fracs))
+    return {int(k): fracs[[int(np.argmin(row))]] for k, row in zip(pieces, c, strict=True)}
+
+
 def smooth_with_first(problem, solver, nodes: np.ndarray, opts, quick, had_quick) -> tuple[np.ndarray, dict, object]:
     """:func:`smooth_path` with the first node free, unless that costs the first node its quick approach.
 
@@ -180,7 +202,7 @@ def smooth_with_first(problem, solver, nodes: np.ndarray, opts, quick, had_quick
 class _Path:
     """The QP of one iteration and the merit it lowers, for one problem's nodes."""
 
-    def __init__(self, problem, solver, start, rates: tuple[float, float]):
+    def __init__(self, problem, solver, start, rates: tuple[float, float], watch: dict | None = None):
         nodes, dof = problem.targets.nodes, problem.arm.dof
         self.solver, self.targets, self.start = solver, problem.targets, start
         self.settings, self.node_time, self.box = problem.motion, problem.node_time, problem.arm.joint_limit
@@ -195,6 +217,15 @@ class _Path:
         self.limits = (problem.motion.max_velocity, problem.motion.max_acceleration)
         self.rates_capped = False
         """The second round: the executed curve's extreme rates bounded (:func:`smooth_path`)."""
+        watch = watch or {}
+        pieces = np.repeat(np.arange(nodes - 1), len(FRACTIONS))
+        fracs = np.tile(FRACTIONS, max(nodes - 1, 0))
+        self.pieces = np.concatenate([pieces, np.repeat(list(watch), [len(v) for v in watch.values()])]).astype(int)
+        self.fracs = np.concatenate([fracs, *(np.asarray(v, dtype=float) for v in watch.values())])
+        # what each sample's clearance is held over in the merit: the margin, and for the watched points of
+        # failed certificates the cushioned margin (the nodes first, then the pieces' points)
+        self.aim = np.full(nodes - self.first + len(self.fracs), solver.clear.body.margin)
+        self.aim[nodes - self.first + len(fracs) :] += CUSHION
 
     def _rates(self, q: np.ndarray) -> tuple[np.ndarray, object]:
         """The executed curve's extreme rates as fractions of their limits (signed), and their gradient
@@ -226,18 +257,18 @@ class _Path:
         from ..motion.timing import ExecutedCurve
 
         curve = ExecutedCurve(q, self.settings, self.node_time, self.box)
-        pieces = np.repeat(np.arange(len(q) - 1), len(FRACTIONS))
-        fracs = np.tile(FRACTIONS, len(q) - 1)
+        pieces, fracs = self.pieces, self.fracs
         configs = np.vstack([q[self.first :], curve.at(pieces, fracs)]) if len(q) > 1 else q[self.first :]
         weights = [((k, 1.0),) for k in range(self.first, len(q))]
         weights += [((int(i), 1.0 - t), (int(i) + 1, float(t))) for i, t in zip(pieces, fracs, strict=True)]
         return configs, weights
 
     def _depths(self, q: np.ndarray) -> np.ndarray:
-        """How far each sample of :meth:`_samples` is below the margin itself [m] (0: not)."""
+        """How far each sample of :meth:`_samples` is below the margin itself [m] (0: not); a watched point
+        of a failed certificate, below the cushioned margin."""
         body = self.solver.clear.body
-        c = body.along(body.centres(self._samples(q)[0]), body.margin)
-        return np.where(np.isfinite(c), np.maximum(body.margin - c, 0.0), 0.0)
+        c = body.along(body.centres(self._samples(q)[0]), float(self.aim.max()))
+        return np.where(np.isfinite(c), np.maximum(self.aim - c, 0.0), 0.0)
 
     def merit(self, q: np.ndarray) -> tuple[float, bool]:
         """The joint motion plus :data:`PENALTY` times the depths of :meth:`_depths` (the cushion is only
