@@ -339,9 +339,10 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
       the margin in turn (:func:`.insertion.standoff`), until the piece is certified: a node alone
       moves, which may make the timing need slowing.
 
-    The smoothed path is kept when every piece is certified and its timing needs no more slowing than
-    before (or than the standoffs', or the standoffs leave a piece uncertified).  Returns ``(nodes,
-    [moved node indices])``.
+    The second smoothing is tried only where the timing needs no slowing (a smoothing that stalled short
+    of it would stall again, at the cost of its iterations: 6 s (qp) and 23 s (nlp) more on an unseen
+    arc).  Its path is kept when every piece is certified and its timing needs no slowing (or no more
+    than the standoffs', or they leave a piece uncertified).  Returns ``(nodes, [moved node indices])``.
     """
     from ..motion.timing import ExecutedCurve, time_task
     from .approach import failing_pieces
@@ -358,9 +359,10 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
     bad = failing(nodes)
     if not bad:
         return nodes.copy(), []
+    if slowdown(nodes) > 1.0:  # the smoothing stalled short of the timing: a second one would stall too
+        return _standoffs(problem, solver, nodes, bad, failing)
     smoothed, left = _resmoothed(problem, solver, nodes, bad, failing)
-    before = max(1.0, slowdown(nodes))
-    if not left and slowdown(smoothed) <= before:
+    if not left and slowdown(smoothed) <= 1.0:
         return smoothed, np.flatnonzero(np.any(smoothed != nodes, axis=1)).tolist()
     off, moved = _standoffs(problem, solver, nodes, bad, failing)
     if not left and (failing(off) or slowdown(smoothed) <= slowdown(off)):
