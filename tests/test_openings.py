@@ -534,16 +534,18 @@ def test_a_sweep_that_dips_between_the_watched_points_is_smoothed_off_it(monkeyp
     import eqplan.planners.qp as qp
 
     if standoffs_only:
-        monkeypatch.setattr(qp, "_resmoothed", lambda problem, solver, nodes, bad, failing: (nodes, bad))
+        monkeypatch.setattr(qp, "_resmoothed", lambda problem, solver, nodes, bad, failing: (nodes, 1, bad))
     problem = eqplan.load_problem(ROOT / "tests" / "data" / "sweep_path.toml")
     traj = eqplan.solve(problem, "qp")
-    assert 18 in traj.plan.info["repaired_nodes"]
+    repair = traj.plan.info["repair"]
+    assert repair["pieces"] == [17] and repair["left"] == []
     assert traj.measured.pos_err_m.max() <= 1e-12 and traj.measured.dir_err_deg.max() <= 1e-10
     assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
     if standoffs_only:
-        assert traj.plan.info["repaired_nodes"] == [18]
+        assert repair["by"] == "standoffs" and repair["nodes"] == [18]
         assert traj.motion.slowdown > 1.2
     else:
+        assert repair["by"] == "smoothing"
         assert traj.status is eqplan.Status.OK, traj.plan.message
         assert traj.motion.slowdown == 1.0
 

@@ -514,10 +514,10 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
         smooth, plan.info["smoothing"], given = smooth_with_first(
             problem, solver, flat, qp_opts, quick, lambda: quick(flat[0]) is not None
         )
-        flat, moved = repair_crossings(problem, solver, smooth)  # never the first node: ``given`` holds
+        flat, repair = repair_crossings(problem, solver, smooth)  # never the first node: ``given`` holds
         plan.active = flat.reshape(plan.active.shape)
-        if moved:
-            plan.info["repaired_nodes"] = moved
+        if repair:
+            plan.info["repair"] = repair
     if given is None and 0 not in plan.unreachable_nodes:
         given = _quick_approach(problem, body, solver, plan.active[0].reshape(-1), seed_approach)
     checked = check_path(problem, body, plan.active, plan.unreachable_nodes, solver.limits, solver, given, connect)

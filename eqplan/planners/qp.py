@@ -342,7 +342,10 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
     The second smoothing is tried only where the timing needs no slowing (a smoothing that stalled short
     of it would stall again, at the cost of its iterations: 6 s (qp) and 23 s (nlp) more on an unseen
     arc).  Its path is kept when every piece is certified and its timing needs no slowing (or no more
-    than the standoffs', or they leave a piece uncertified).  Returns ``(nodes, [moved node indices])``.
+    than the standoffs', or they leave a piece uncertified).  Returns ``(nodes, report)``: ``{}`` when
+    every piece was certified, else the pieces that were not (``pieces``), the repair kept (``by``:
+    ``"smoothing"``, with its ``rounds``, or ``"standoffs"``, with the ``nodes`` moved) and the pieces
+    it leaves uncertified (``left``; :func:`.approach.check_path` then plans connections).
     """
     from ..motion.timing import ExecutedCurve, time_task
     from .approach import failing_pieces
@@ -358,28 +361,35 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
 
     bad = failing(nodes)
     if not bad:
-        return nodes.copy(), []
+        return nodes.copy(), {}
+
+    def standoffs():
+        off, moved = _standoffs(problem, solver, nodes, bad, failing)
+        return off, {"pieces": bad, "by": "standoffs", "nodes": moved, "left": failing(off)}
+
     if slowdown(nodes) > 1.0:  # the smoothing stalled short of the timing: a second one would stall too
-        return _standoffs(problem, solver, nodes, bad, failing)
-    smoothed, left = _resmoothed(problem, solver, nodes, bad, failing)
+        return standoffs()
+    smoothed, rounds, left = _resmoothed(problem, solver, nodes, bad, failing)
+    again = {"pieces": bad, "by": "smoothing", "rounds": rounds, "left": left}
     if not left and slowdown(smoothed) <= 1.0:
-        return smoothed, np.flatnonzero(np.any(smoothed != nodes, axis=1)).tolist()
-    off, moved = _standoffs(problem, solver, nodes, bad, failing)
-    if not left and (failing(off) or slowdown(smoothed) <= slowdown(off)):
-        return smoothed, np.flatnonzero(np.any(smoothed != nodes, axis=1)).tolist()
-    return off, moved
+        return smoothed, again
+    off, report = standoffs()
+    if not left and (report["left"] or slowdown(smoothed) <= slowdown(off)):
+        return smoothed, again
+    return off, report
 
 
-def _resmoothed(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[np.ndarray, list]:
+def _resmoothed(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[np.ndarray, int, list]:
     """:func:`repair_crossings`'s smoothing with the failing pieces' worst points watched: ``(nodes,
-    pieces still failing)``."""
+    rounds, pieces still failing)``."""
     from ..motion.timing import ExecutedCurve
     from .smoothing import smooth_path, worst_points
 
     box = problem.arm.joint_limit
     watch: dict[int, np.ndarray] = {}
-    q = nodes
-    for _ in range(REPAIR_ROUNDS):
+    q, rounds = nodes, 0
+    while rounds < REPAIR_ROUNDS:
+        rounds += 1
         curve = ExecutedCurve(q, problem.motion, problem.node_time, box)
         for k, fracs in worst_points(solver.clear.body, curve, bad).items():
             watch[k] = np.union1d(watch.get(k, fracs), fracs)
@@ -387,7 +397,7 @@ def _resmoothed(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple
         bad = failing(q)
         if not bad:
             break
-    return q, bad
+    return q, rounds, bad
 
 
 def _standoffs(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[np.ndarray, list]:
@@ -695,7 +705,9 @@ def _plan_qp(problem: Problem, opts: QPOptions, with_path: bool, tension: Tensio
             better, info["restarts"] = marches.restart(problem, solver, slowdown, opts, tol, limit, rng, smooth)
             if better is not None:
                 out, info["smoothing"], first_approach = better
-        out, info["repaired_nodes"] = repair_crossings(problem, solver, out)
+        out, repair = repair_crossings(problem, solver, out)
+        if repair:
+            info["repair"] = repair
     approach, crossing, no_approach, connections, held = None, [], "", {}, []
     if solver.clear is not None and with_path:
         # connections only where nothing but the box and the clearance binds the motion between nodes (a
