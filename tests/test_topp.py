@@ -65,10 +65,11 @@ def test_the_limits_as_arrays_give_toppras_profile_to_the_bit():
         np.testing.assert_array_equal(topp.parametrise(limits, path, grid, compiled=False), expected)
 
 
-def test_planning_and_timing_import_neither_toppra_nor_matplotlib():
-    """toppra's package imports matplotlib.pyplot and scipy.interpolate (seconds of a process's start);
-    a plan and its task and fastest timings need none of them while the compiled passes are there (three
-    waypoints: the fastest timing's task part is two pieces, which TOPP-RA times, not one straight line)."""
+def test_planning_and_timing_import_neither_toppra_nor_matplotlib_nor_scipy():
+    """toppra's package imports matplotlib.pyplot and scipy.interpolate (seconds of a process's start), and
+    qpsolvers and scipy.linalg cost 0.3-0.6 s more; a free-space plan (DAQP, called directly) and its task
+    and fastest timings need none of them while the compiled passes are there (three waypoints: the
+    fastest timing's task part is two pieces, which TOPP-RA times, not one straight line)."""
     import os
     import subprocess
     import sys
@@ -84,7 +85,7 @@ def test_planning_and_timing_import_neither_toppra_nor_matplotlib():
         "traj = eqplan.solve(problem_from_dict({'arm': arm, 'task': task}), 'qp')\n"
         "assert traj.summary['status'] == 'ok', traj.summary['status']\n"
         "eqplan.retime(traj, timing='fastest')\n"
-        "print(sorted(m for m in ('toppra', 'matplotlib', 'scipy.interpolate') if m in sys.modules))\n"
+        "print(sorted(m for m in ('toppra', 'matplotlib', 'scipy', 'qpsolvers') if m in sys.modules))\n"
     )
     env = {k: v for k, v in os.environ.items() if k != "EQPLAN_NO_JIT"}  # the compiled passes, as by default
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)

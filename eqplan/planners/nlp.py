@@ -80,7 +80,6 @@ from .nlp_rows import joined
 from .node_solver import NodeSolver
 from .options import at_least, check_types, one_of, positive
 from .qp import QPOptions, plan_qp, prepare_qp, repair_crossings
-from .smoothing import smooth_with_first
 
 log = logging.getLogger(__name__)
 
@@ -510,6 +509,8 @@ def _check_path(problem: Problem, opts: NLPOptions, body, plan: Plan, seed_appro
 
         def quick(q0):
             return _quick_approach(problem, body, solver, q0, seed_approach)
+
+        from .smoothing import smooth_with_first  # qpsolvers and scipy.sparse: only here
 
         smooth, plan.info["smoothing"], given = smooth_with_first(
             problem, solver, flat, qp_opts, quick, lambda: quick(flat[0]) is not None

@@ -35,8 +35,6 @@ import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
-import qpsolvers
-from scipy import sparse
 
 from ..constraints import Constraint, Kind, by_kind, intersect_bounds, named, node_constraints
 from ..kinematics.directions import slerp, tangent_basis
@@ -158,9 +156,13 @@ class QPBackend:
         self.solver = solver
         self.direct = solver == "daqp"
         self.settings = _SOLVER_SETTINGS.get(solver, {})
-        self.sparse = solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
+        self.sparse = False  # DAQP's matrices are dense
         self.solves = 0
-        if self.direct:
+        if not self.direct:  # qpsolvers and scipy only here (0.3 s of a plan's start): DAQP needs neither
+            import qpsolvers
+
+            self.sparse = solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers
+        else:
             import daqp
 
             self._daqp = functools.partial(daqp.solve, primal_tol=DAQP_PRIMAL_TOL)
@@ -190,6 +192,9 @@ class QPBackend:
         return x if flag > 0 else None
 
     def _solve_qpsolvers(self, h, g, lb, ub, G, hh, A, b):
+        import qpsolvers
+        from scipy import sparse
+
         if self.sparse:
             h = sparse.csc_matrix(h)
             G = None if G is None else sparse.csc_matrix(G)

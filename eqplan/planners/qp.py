@@ -92,8 +92,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import qpsolvers
-from scipy.linalg.lapack import dgesv
 
 from ..constraints.tension import TensionLimit, plan_within_margins
 from ..enclosure import Enclosures
@@ -108,7 +106,6 @@ from .compiled_loop import LoopState, loop_of
 from .insertion import insert
 from .node_solver import LOOP_LIMITS, RESTART_DRAWS, NodeSolver
 from .options import at_least, check_types, one_of, positive
-from .smoothing import smooth_with_first
 
 log = logging.getLogger(__name__)
 
@@ -164,8 +161,11 @@ class QPOptions:
         check_types(self)
         one_of(self, "limits", LIMIT_MODES)
         one_of(self, "predictor", tuple(PREDICTORS))
-        if self.solver not in qpsolvers.available_solvers:
-            one_of(self, "solver", tuple(qpsolvers.available_solvers))
+        if self.solver != "daqp":  # a dependency, called directly (node_solver.QPBackend): no qpsolvers import
+            import qpsolvers
+
+            if self.solver not in qpsolvers.available_solvers:
+                one_of(self, "solver", tuple(qpsolvers.available_solvers))
         if not 0 <= self.posture_weight <= 1:
             one_of(self, "posture_weight", ("a number in [0, 1]",))
         positive(self, "pos_tol", "dir_tol_deg", "damping", "max_step", "max_rate")
@@ -318,6 +318,8 @@ def _smooth(problem, solver, nodes: np.ndarray, opts: QPOptions, approach):
     def quick(q0):
         found = plan_approach(problem, solver.clear.body, q0, solver.limits, solver, target, sampling=False)
         return found if found.ok else None
+
+    from .smoothing import smooth_with_first  # qpsolvers and scipy.sparse: only in a scene
 
     out, info, moved = smooth_with_first(problem, solver, nodes, opts, quick, lambda: approach is not None)
     return out, info, moved if not np.array_equal(out[0], nodes[0]) else approach
@@ -503,8 +505,17 @@ def in_task_space(jac: np.ndarray, q: np.ndarray, guess: np.ndarray) -> np.ndarr
     m.flat[::7] += PREDICTOR_DAMPING
     # LAPACK's dgesv, as numpy.linalg.solve calls it (the same answer bit for bit) without numpy's checks
     # (half the time); the guess unchanged when it fails, as in nodeloop.c
-    _, _, y, info = dgesv(m, jac @ (guess - q))
+    _, _, y, info = _dgesv()(m, jac @ (guess - q))
     return guess if info else q + jac.T @ y
+
+
+@functools.cache
+def _dgesv():
+    """scipy's LAPACK ``dgesv``, imported on first use: scipy.linalg costs 0.25 s of a plan's start, and the
+    compiled node loop (the free arc's usual path) never calls it."""
+    from scipy.linalg.lapack import dgesv
+
+    return dgesv
 
 
 def _extrapolate(history: list, k: int, degree: int):
