@@ -366,8 +366,8 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
         return nodes.copy(), {}
 
     def standoffs():
-        off, moved = _standoffs(problem, solver, nodes, bad, failing)
-        return off, {"pieces": bad, "by": "standoffs", "nodes": moved, "left": failing(off)}
+        off, moved, left = _standoffs(problem, solver, nodes, bad, failing)
+        return off, {"pieces": bad, "by": "standoffs", "nodes": moved, "left": left}
 
     if slowdown(nodes) > 1.0:  # the smoothing stalled short of the timing: a second one would stall too
         return standoffs()
@@ -402,8 +402,8 @@ def _resmoothed(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple
     return q, rounds, bad
 
 
-def _standoffs(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[np.ndarray, list]:
-    """:func:`repair_crossings`'s standoffs: ``(nodes, [moved node indices])``."""
+def _standoffs(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[np.ndarray, list, list]:
+    """:func:`repair_crossings`'s standoffs: ``(nodes, [moved node indices], pieces still failing)``."""
     from .insertion import standoff
 
     tg = problem.targets
@@ -411,10 +411,6 @@ def _standoffs(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[
     q = nodes.copy()
     moved: set[int] = set()
     for extra in REPAIR_STANDOFFS:
-        if extra != REPAIR_STANDOFFS[0]:
-            bad = failing(q)
-        if not bad:
-            break
         for j in sorted({j for k in bad for j in (k, k + 1) if j > 0}):
             off = standoff(solver, q[j], tg.positions[j], tg.directions[j], margin + extra)
             if off is not None:
@@ -431,7 +427,10 @@ def _standoffs(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[
                 if ok and solver.clear.free(q2):
                     q[j] = q2
                     moved.add(j)
-    return q, sorted(moved)
+        bad = failing(q)
+        if not bad:
+            break
+    return q, sorted(moved), bad
 
 
 #: Rounds of :func:`repair_crossings`'s smoothing, each watching the worst points of the pieces still failing.
