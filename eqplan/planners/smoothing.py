@@ -20,7 +20,9 @@ ends, :data:`REST`), plus, with ``f = 0``, a light pull of the first node toward
 watched samples are the moving nodes and :data:`FRACTIONS` of every piece of the curve that the
 motion executes (:class:`eqplan.motion.timing.ExecutedCurve`), each moving with its piece's two
 nodes (the chord's weights, to first order): a piece that cuts into an obstacle is pushed off it, so
-consecutive nodes stay on one side of it.
+consecutive nodes stay on one side of it.  A piece can still dip below the margin between its watched
+points (a fast sweep past an obstacle); :func:`eqplan.planners.qp.repair_crossings` then smooths again
+with the worst point of each such piece watched too (``watch``, :func:`worst_points`).
 
 After the QP every node is converged back onto its target to the planner's tolerance with its exact
 clearance at least the margin (a node for which that fails tries half its move, then stays); the
