@@ -534,7 +534,7 @@ def test_a_sweep_that_dips_between_the_watched_points_is_smoothed_off_it(monkeyp
     import eqplan.planners.qp as qp
 
     if standoffs_only:
-        monkeypatch.setattr(qp, "_resmoothed", lambda problem, solver, nodes, bad, failing: (nodes, 1, bad))
+        monkeypatch.setattr(qp, "_resmoothed", lambda problem, solver, nodes, executed, bad, curve: (nodes, 1, bad))
     problem = eqplan.load_problem(ROOT / "tests" / "data" / "sweep_path.toml")
     traj = eqplan.solve(problem, "qp")
     repair = traj.plan.info["repair"]

@@ -355,13 +355,17 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
     box = problem.arm.joint_limit
     body = solver.clear.body
 
+    def curve(q):
+        return ExecutedCurve(q, problem.motion, problem.node_time, box)
+
     def failing(q):
-        return failing_pieces(body, ExecutedCurve(q, problem.motion, problem.node_time, box))
+        return failing_pieces(body, curve(q))
 
     def slowdown(q):
         return time_task(q, problem.node_time, problem.motion).slowdown
 
-    bad = failing(nodes)
+    executed = curve(nodes)
+    bad = failing_pieces(body, executed)
     if not bad:
         return nodes.copy(), {}
 
@@ -371,32 +375,34 @@ def repair_crossings(problem, solver, nodes: np.ndarray):
 
     if slowdown(nodes) > 1.0:  # the smoothing stalled short of the timing: a second one would stall too
         return standoffs()
-    smoothed, rounds, left = _resmoothed(problem, solver, nodes, bad, failing)
+    smoothed, rounds, left = _resmoothed(problem, solver, nodes, executed, bad, curve)
     again = {"pieces": bad, "by": "smoothing", "rounds": rounds, "left": left}
-    if not left and slowdown(smoothed) <= 1.0:
+    if left:
+        return standoffs()
+    slower = slowdown(smoothed)
+    if slower <= 1.0:
         return smoothed, again
     off, report = standoffs()
-    if not left and (report["left"] or slowdown(smoothed) <= slowdown(off)):
-        return smoothed, again
-    return off, report
+    return (smoothed, again) if report["left"] or slower <= slowdown(off) else (off, report)
 
 
-def _resmoothed(problem, solver, nodes: np.ndarray, bad: list, failing) -> tuple[np.ndarray, int, list]:
-    """:func:`repair_crossings`'s smoothing with the failing pieces' worst points watched: ``(nodes,
-    rounds, pieces still failing)``."""
-    from ..motion.timing import ExecutedCurve
+def _resmoothed(problem, solver, nodes: np.ndarray, executed, bad: list, curve) -> tuple[np.ndarray, int, list]:
+    """:func:`repair_crossings`'s smoothing with the failing pieces' worst points watched, from ``nodes``
+    (their executed curve ``executed``, whose pieces ``bad`` fail; ``curve(q)``: the executed curve of
+    ``q``): ``(nodes, rounds, pieces still failing)``."""
+    from .approach import failing_pieces
     from .smoothing import smooth_path, worst_points
 
-    box = problem.arm.joint_limit
+    body = solver.clear.body
     watch: dict[int, np.ndarray] = {}
     q, rounds = nodes, 0
     while rounds < REPAIR_ROUNDS:
         rounds += 1
-        curve = ExecutedCurve(q, problem.motion, problem.node_time, box)
-        for k, fracs in worst_points(solver.clear.body, curve, bad).items():
+        for k, fracs in worst_points(body, executed, bad).items():
             watch[k] = np.union1d(watch.get(k, fracs), fracs)
         q, _ = smooth_path(problem, solver, q, solver.opts, watch=watch)
-        bad = failing(q)
+        executed = curve(q)
+        bad = failing_pieces(body, executed)
         if not bad:
             break
     return q, rounds, bad
