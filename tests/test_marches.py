@@ -70,3 +70,31 @@ def test_a_march_reaches_every_node_in_turn_or_stops_at_the_first_jump(problem):
         assert e.pos_err <= tol["pos_tol"] and e.dir_err <= tol["dir_tol"]
         assert solver.clear.free(q)
     assert marches.march(solver, tg, start, opts, tol, 0.0, np.random.default_rng(0)) == (None, 1)
+
+
+BACKWARD = ROOT / "tests" / "data" / "backward_path.toml"
+
+
+@pytest.mark.parametrize("ways", [("forward",), marches.WAYS])
+def test_a_march_backward_from_the_last_node_follows_the_task_where_no_forward_one_does(monkeypatch, ways):
+    """tests/data/backward_path.toml (feasible by construction with no slowing): every complete march from
+    node 0 forward needs the task timing slowed (7.87x or more measured; the plan stays ``too_fast`` at more
+    than 5x with the forward marches alone). Marched backward from the last node, the nodes follow the task
+    at 1.24x before their smoothing; their first node has no quick approach, so it is sampled, and the plan
+    is ``ok`` with no slowing: every node on target on the chain (1e-12 m, 1e-10 deg) and every motion row
+    (``control_period`` 0.002 s) over the margin, the sampled approach included."""
+    monkeypatch.setattr(marches, "WAYS", ways)
+    problem = eqplan.load_problem(BACKWARD)
+    traj = eqplan.solve(problem, "qp")
+    restarts = traj.plan.info["restarts"]
+    assert restarts["slowdown_before"] > 5.0
+    if ways == ("forward",):
+        assert traj.status is eqplan.Status.TOO_FAST and traj.motion.slowdown > 5.0
+        assert restarts["way"] == "forward" and not restarts["accepted"]
+        return
+    assert traj.status is eqplan.Status.OK, traj.plan.message
+    assert traj.motion.slowdown == 1.0
+    assert restarts["way"] == "backward" and restarts["sampled_approach"] and restarts["accepted"]
+    assert traj.plan.info["approach"]["method"] not in ("straight", "retraction")
+    assert traj.measured.pos_err_m.max() <= 1e-12 and traj.measured.dir_err_deg.max() <= 1e-10
+    assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
