@@ -3,6 +3,8 @@ gets its nodes marched again from random starts, and keeps a march that follows 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -98,3 +100,22 @@ def test_a_march_backward_from_the_last_node_follows_the_task_where_no_forward_o
     assert traj.plan.info["approach"]["method"] not in ("straight", "retraction")
     assert traj.measured.pos_err_m.max() <= 1e-12 and traj.measured.dir_err_deg.max() <= 1e-10
     assert traj.summary["min_clearance_motion_m"] >= problem.scene.margin
+
+
+def test_a_backward_march_whose_sampled_approach_fails_is_not_taken(monkeypatch):
+    """With every sampled approach failing (by monkeypatch; the quick ones are real), the backward march
+    chosen on tests/data/backward_path.toml has no approach, and no march with a quick one needs less
+    slowing than the plan (the forward ones need 7.87x or more against 5.16x): the restarts keep the plan,
+    which stays ``too_fast`` (more than 5x), and nothing is smoothed."""
+    real = marches.plan_approach
+
+    def no_sampled(*args, sampling=True, **kwargs):
+        found = real(*args, sampling=False, **kwargs)
+        return found if found.ok or not sampling else dataclasses.replace(found, method="refused", ok=False)
+
+    monkeypatch.setattr(marches, "plan_approach", no_sampled)
+    traj = eqplan.solve(eqplan.load_problem(BACKWARD), "qp")
+    restarts = traj.plan.info["restarts"]
+    assert restarts["way"] == "backward" and restarts["sampled_approach"] is False
+    assert not restarts["accepted"] and "slowdown_after" not in restarts
+    assert traj.status is eqplan.Status.TOO_FAST and traj.motion.slowdown > 5.0
