@@ -143,7 +143,7 @@ def restart(
             found.append(_March(need, way, draw, new, quick if quick.ok else None))
             if need <= 1.0:
                 break
-    best = _with_approach(problem, solver, found, slowdown, info)
+    best = _with_approach(problem, solver, target, found, slowdown, info)
     if best is None:
         info["accepted"] = False
         return None, info
@@ -182,12 +182,13 @@ class _March:
     approach: object
 
 
-def _with_approach(problem, solver, found: list[_March], slowdown: float, info: dict) -> _March | None:
+def _with_approach(problem, solver, target, found: list[_March], slowdown: float, info: dict) -> _March | None:
     """The march to smooth: the one that needs the least slowing, when that is no more than ``slowdown``
     (a smoothing costs seconds on a long task, and nlp's two qp seeds each pay it).  A backward march's
     first node without a quick approach gets a sampled one (:func:`.approach.plan_approach`, once per
     restart: a failed search costs seconds); when none is found, the best march that has a quick approach
-    is taken instead.  Records the choice in ``info``."""
+    is taken instead; target: node 0's ``(p, a)``, for the approach's retraction.  Records the choice in
+    ``info``."""
     found = sorted(found, key=lambda m: m.need)  # stable: the first drawn of equal needs
     if not found:
         return None
@@ -196,8 +197,6 @@ def _with_approach(problem, solver, found: list[_March], slowdown: float, info: 
         return None
     best = found[0]
     if best.approach is None:
-        tg = problem.targets
-        target = (tg.positions[0], tg.directions[0])
         sampled = plan_approach(problem, solver.clear.body, best.nodes[0], solver.limits, solver, target)
         info["sampled_approach"] = sampled.ok
         if sampled.ok:
