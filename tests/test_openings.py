@@ -550,6 +550,30 @@ def test_a_sweep_that_dips_between_the_watched_points_is_smoothed_off_it(monkeyp
         assert traj.motion.slowdown == 1.0
 
 
+def test_a_sealed_box_never_holds_the_arms_base(monkeypatch):
+    """A sealed box is built around the node's sweep, so an arm with a wide joint box (25 deg, margin 2.5 cm)
+    can get a box of metres that holds its base, and with it the whole start body and a way to the target
+    (seed 27000 did: qp planned it ``ok``). Such a draw is made again: the base (the world's origin) lies
+    outside the box's hull (its walls' extents in their common frame), and both planners refuse the target
+    as closed in."""
+    monkeypatch.setitem(openings.ARM, "joint_limit_deg", 25.0)
+    monkeypatch.setattr(openings, "MARGIN", 0.025)
+    monkeypatch.setattr(openings, "NODE_CLEARANCE", 0.035)
+    problem = openings.problem(openings.generate("box_opening", 27000, sealed=True), name="sealed_wide")
+    rotation = np.asarray(problem.scene.obstacles[0].rotation)
+    corners = []
+    for ob in problem.scene.obstacles:
+        assert ob.kind == "box" and np.allclose(ob.rotation, rotation, atol=1e-12)  # one frame for all walls
+        centre = rotation.T @ np.asarray(ob.center)
+        corners += [centre - 0.5 * np.asarray(ob.size), centre + 0.5 * np.asarray(ob.size)]
+    lo, hi = np.min(corners, axis=0), np.max(corners, axis=0)
+    assert not np.all((lo <= 0.0) & (0.0 <= hi)), (lo, hi)
+    for planner in ("qp", "nlp"):
+        traj = eqplan.solve(problem, planner, motion=False)
+        assert traj.status is eqplan.Status.UNREACHABLE
+        assert traj.plan.info["refused_nodes"]["0"].startswith("closed in")
+
+
 #: The two ways IPOPT's answer (every node on target and clear) can fail its path: ``(status, message,
 #: unreachable nodes)`` that the forced certificate reports.
 PATH_FAILURES = {
