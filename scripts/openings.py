@@ -10,7 +10,7 @@ approach (densely sampled), so that every sample keeps :data:`NODE_CLEARANCE` fr
 and the instance is drawn again if the finished scene breaks that anywhere.  ``sealed`` variants
 close the box's opening (an unreachable target), and are drawn again when the closed box holds the
 arm's base (a large box of an arm with a wide joint box can: the whole arm is then inside, and its
-target reachable).  ``generate(..., variant=True)`` varies the construction
+target may be reached).  ``generate(..., variant=True)`` varies the construction
 beyond the default problems: the opening's plane tilted up to 25 deg from the tip's axis, other plate
 thicknesses, slide lengths and depths, and random starts.
 
@@ -181,7 +181,7 @@ def _build(kind: str, loc, node_loc, origin, frame, depth, rng, sealed: bool, pl
         if sealed:
             base = -origin @ frame  # the arm's base in the frame's coordinates
             if u0 - t <= base[0] <= u1 + t and v0 - t <= base[1] <= v1 + t and -plate / 2 <= base[2] <= back + t:
-                return None  # a closed box around the base holds the whole arm: its target is reachable
+                return None  # a closed box around the base holds the whole arm: its target may be reached
             front = [_box(origin, frame, (u0 - t, v0 - t, -plate / 2), (u1 + t, v1 + t, plate / 2))]
         else:
             front = _plate_with_hole(origin, frame, hole, e, -plate / 2, plate / 2)
