@@ -456,9 +456,9 @@ def test_nlp_counts_building_its_program_while_planning_as_set_up(monkeypatch):
     p = eqplan.problem.problem_from_dict({**data, "scene": scene}, name="far")
     make = nlp._make
 
-    def slow_make(*args):
+    def slow_make(*args, **kwargs):
         time.sleep(0.5)
-        return make(*args)
+        return make(*args, **kwargs)
 
     monkeypatch.setattr(nlp, "_solvers", {})  # this process has built no program yet
     monkeypatch.setattr(nlp, "_make", slow_make)

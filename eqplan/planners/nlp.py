@@ -155,13 +155,15 @@ TENSION_REGULARISATION = 1e-9
 RESTORATION_ITERATIONS = 50
 
 _solvers: dict[tuple, tuple[ca.Function, dict, dict]] = {}
-#: Builds of NLPs are serialised; each built solver has its own lock (see :func:`_build`).
-_build_lock = threading.Lock()
+#: Builds of NLPs are serialised (re-entrant: a program is built on another, :func:`_with_tensions`); each
+#: built solver has its own lock (see :func:`_build`).
+_build_lock = threading.RLock()
 
 
-def _build(problem: Problem, opts: NLPOptions, spent: list | None = None):
+def _build(problem: Problem, opts: NLPOptions, spent: list | None = None, constraints: list | None = None):
     """``(solver, bounds, form)`` for the problem's arm and node count, built once per process; the
-    seconds spent building it (on the first call) appended to ``spent``.
+    seconds spent building it (on the first call) appended to ``spent``.  ``constraints``: the program's
+    (default: the planner's, :func:`~eqplan.constraints.node_constraints`).
 
     ``form["lock"]`` serialises the calls of one solver: IPOPT's statistics
     are read from the solver's memory after the call, which another thread's
@@ -170,11 +172,12 @@ def _build(problem: Problem, opts: NLPOptions, spent: list | None = None):
     """
     arm = problem.arm
     nodes = problem.targets.nodes
-    key = (arm, nodes, opts.max_iter, opts.ipopt_tol, opts.pos_tol, cache_key(node_constraints(problem, opts)))
+    constraints = node_constraints(problem, opts) if constraints is None else constraints
+    key = (arm, nodes, opts.max_iter, opts.ipopt_tol, opts.pos_tol, cache_key(constraints))
     with _build_lock:
         if key not in _solvers:
             t0 = time.perf_counter()
-            _solvers[key] = _make(problem, opts)
+            _solvers[key] = _make(problem, opts, constraints=constraints)
             if spent is not None:
                 spent.append(time.perf_counter() - t0)
         return _solvers[key]
@@ -208,12 +211,18 @@ def _ipopt_options(opts: NLPOptions) -> dict:
     }
 
 
-def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None = None):
-    """The NLP of ``problem``; ``clearance``: ``(body, pairs per node)`` adds ``clearance >= margin``
-    for each pair (:class:`eqplan.constraints.clearance.BodyClearance`) to the scene-free program of the
-    arm and node count (:func:`_with_rows`; ``spent``: as :func:`_build`'s)."""
+def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None = None, constraints=None):
+    """The NLP of ``problem`` with ``constraints`` (default: the planner's); ``clearance``: ``(body, pairs
+    per node)`` adds ``clearance >= margin`` for each pair (:class:`eqplan.constraints.clearance.BodyClearance`)
+    to the scene-free program of the arm and node count (:func:`_with_rows`; ``spent``: as :func:`_build`'s).
+    A tension limit joins the program of the other constraints (:func:`_with_tensions`)."""
     if clearance is not None:
         return _with_rows(problem, opts, *clearance, spent)
+    constraints = node_constraints(problem, opts) if constraints is None else constraints
+    limit = named(constraints, "tension")
+    if limit is not None:
+        free = _build(problem, opts, constraints=[c for c in constraints if c is not limit])
+        return _with_tensions(free, limit, problem.targets.nodes, opts)
     arm = problem.arm
     nodes, dof = problem.targets.nodes, arm.dof
 
@@ -225,7 +234,6 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None
     # direction: tan(phi/2) times the error direction (2 rows); 0 only at a = a_t, unbounded near -a_t
     rows = [] if least_squares else [t[:3, 3] - p_t, (basis @ t[:3, 2]) / (1 + ca.dot(t[:3, 2], a_t))]
     rows.append(ca.dot(t[:3, 2], a_t))
-    constraints = node_constraints(problem, opts)
     bounds_of, node_rows, coupled = _by_kind(constraints)
     rows += [c.symbolic(q) for c in node_rows]
     residual = ca.sumsqr(ca.vertcat(t[:3, 3] - p_t, t[:3, 2] - a_t))
@@ -245,17 +253,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None
     g = ca.vec(g_all)
     for c in coupled:
         g = ca.vertcat(g, *(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes)))
-    # --- the tension limit: each node's tensions are unknowns, in equilibrium, within their bounds
-    limit = named(constraints, "tension")
-    unknowns = ca.vec(x)
-    if limit is not None:
-        tens = ca.MX.sym("T", limit.count, nodes)
-        qs, ts = ca.SX.sym("q", dof), ca.SX.sym("t", limit.count)
-        held = ca.Function("equilibrium", [qs, ts], [limit.equilibrium(qs, ts)]).map(nodes, "serial")
-        g = ca.vertcat(g, ca.vec(held(x, tens)))
-        f = f + TENSION_REGULARISATION * ca.sumsqr(tens / limit.cap)  # a unique distribution per node
-        unknowns = ca.vertcat(unknowns, ca.vec(tens))
-    nlp = {"x": unknowns, "p": ca.vec(par), "f": f, "g": g}
+    nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
     # SX evaluates about 2x faster than MX; expanding costs 1-2 s, once per arm and node count
     solver = ca.nlpsol("trajectory", "ipopt", nlp, dict(_ipopt_options(opts), expand=True))
     # --- constraint bounds per node: 5 equalities, a . a_t >= 0, relaxed limits
@@ -271,20 +269,69 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None
         bounds["ubg"] = np.concatenate([bounds["ubg"], np.tile(c.upper, nodes - 1)])
     lb, ub = intersect_bounds(bounds_of, dof)
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
-    if limit is not None:  # equilibrium rows (2N per node), then the tensions' bounds
-        rows = dof * nodes
-        bounds["lbg"] = np.concatenate([bounds["lbg"], np.zeros(rows)])
-        bounds["ubg"] = np.concatenate([bounds["ubg"], np.zeros(rows)])
-        t_lo, t_hi = limit.tension_bounds()
-        bounds["lbx"] = np.concatenate([bounds["lbx"], np.tile(t_lo, nodes)])
-        bounds["ubx"] = np.concatenate([bounds["ubx"], np.tile(t_hi, nodes)])
-    form = {
-        "least_squares": least_squares,
-        "lock": threading.Lock(),
-        "clearance_rows": 0,
-        "tensions": limit,
-    }
+    form = {"least_squares": least_squares, "lock": threading.Lock(), "clearance_rows": 0, "tensions": None}
     return solver, bounds, form
+
+
+def _with_tensions(free: tuple, limit: TensionLimit, nodes: int, opts: NLPOptions):
+    """The program ``free`` (``(solver, bounds, form)`` of :func:`_build`, without the tension limit) with
+    each node's tensions as unknowns after all the angles, held in equilibrium (2N rows a node, after the
+    program's own) within their bounds, and ``TENSION_REGULARISATION |t / cap|^2`` added to the objective
+    (a unique distribution per node).
+
+    Nothing of the whole program is expanded or derived symbolically: IPOPT's derivatives are the free
+    program's own functions with one node's equilibrium derivatives (its Jacobian, and the upper triangle
+    of its multipliers' Hessian, derived once in SX) mapped over the nodes and placed in their blocks.
+    Expanding the whole program instead took 45 s and several GB for the 5 x 6 arm's 101 nodes (its
+    serialised solver: 3 GB), the derivatives of one node 0.25 s.
+    """
+    program, free_bounds, free_form = free
+    f_fun, g_fun = program.get_function("nlp_f"), program.get_function("nlp_g")
+    grad_f, jac_g, hess_l = (program.get_function(n) for n in ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l"))
+    nq, npar, ng = f_fun.size1_in(0), f_fun.size1_in(1), g_fun.size1_out(0)
+    dof, m = nq // nodes, limit.count
+    nt = m * nodes
+    # --- one node's equilibrium and its derivatives, mapped over the nodes
+    q, t, lam = ca.SX.sym("q", dof), ca.SX.sym("t", m), ca.SX.sym("lam", dof)
+    e = limit.equilibrium(q, t)
+    h = ca.triu(ca.hessian(ca.dot(lam, e), ca.vertcat(q, t))[0])
+    held = ca.Function("equilibrium", [q, t], [e]).map(nodes, "serial")
+    jacs = ca.Function("equilibrium_jac", [q, t], [e, ca.jacobian(e, q), ca.jacobian(e, t)]).map(nodes, "serial")
+    hessians = ca.Function("equilibrium_hess", [q, t, lam], [h[:dof, :dof], h[:dof, dof:], h[dof:, dof:]])
+    hessians = hessians.map(nodes, "serial")
+
+    def blocks(mapped, width):  # the nodes' blocks (side by side in a map's output) on a diagonal
+        return ca.diagcat(*ca.horzsplit(mapped, width))
+
+    # --- the program: x = (the angles, node by node; the tensions, node by node)
+    x, p = ca.MX.sym("x", nq + nt), ca.MX.sym("p", npar)
+    xq, xt = x[:nq], x[nq:]
+    angles, tensions = ca.reshape(xq, dof, nodes), ca.reshape(xt, m, nodes)
+    weight = TENSION_REGULARISATION / float(limit.cap) ** 2
+    f = f_fun(xq, p) + weight * ca.sumsqr(xt)
+    g = ca.vertcat(g_fun(xq, p), ca.vec(held(angles, tensions)))
+    f0, df0 = grad_f(xq, p)
+    gradient = ca.Function("tension_grad_f", [x, p], [f0 + weight * ca.sumsqr(xt), ca.vertcat(df0, 2 * weight * xt)])
+    g0, jac0 = jac_g(xq, p)
+    e_all, jq, jt = jacs(angles, tensions)
+    jac = ca.vertcat(ca.horzcat(jac0, ca.MX(ng, nt)), ca.horzcat(blocks(jq, dof), blocks(jt, m)))
+    jacobian = ca.Function("tension_jac_g", [x, p], [ca.vertcat(g0, ca.vec(e_all)), jac])
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng + dof * nodes)
+    hqq, hqt, htt = hessians(angles, tensions, ca.reshape(lam_g[ng:], dof, nodes))
+    top = ca.horzcat(hess_l(xq, p, lam_f, lam_g[:ng]) + blocks(hqq, dof), blocks(hqt, m))
+    bottom = ca.horzcat(ca.MX(nt, nq), blocks(htt, m) + 2 * weight * lam_f * ca.MX.eye(nt))
+    hessian = ca.Function("tension_hess_lag", [x, p, lam_f, lam_g], [ca.vertcat(top, bottom)])
+    derivatives = {"grad_f": gradient, "jac_g": jacobian, "hess_lag": hessian}
+    nlp = {"x": x, "p": p, "f": f, "g": g}
+    solver = ca.nlpsol("trajectory", "ipopt", nlp, dict(_ipopt_options(opts), expand=False, **derivatives))
+    t_lo, t_hi = limit.tension_bounds()
+    bounds = {
+        "lbg": np.concatenate([free_bounds["lbg"], np.zeros(dof * nodes)]),
+        "ubg": np.concatenate([free_bounds["ubg"], np.zeros(dof * nodes)]),
+        "lbx": np.concatenate([free_bounds["lbx"], np.tile(t_lo, nodes)]),
+        "ubx": np.concatenate([free_bounds["ubx"], np.tile(t_hi, nodes)]),
+    }
+    return solver, bounds, dict(free_form, lock=threading.Lock(), tensions=limit)
 
 
 def _with_rows(problem: Problem, opts: NLPOptions, body: BodyClearance, near: list, spent: list | None = None):
