@@ -97,3 +97,86 @@ def test_jacobians_finite_at_straight_arm():
         f = arm.paper_jacobian_function
         assert np.all(np.isfinite(np.asarray(f(np.zeros(2 * segments))[2])))
         assert np.all(np.isfinite(np.asarray(arm.jacobian_function(np.zeros(2 * segments))[2])))
+
+
+def assert_program_derivatives(solver, split: int, seed: int, scale: float = 0.2) -> None:
+    """IPOPT's gradient, Jacobian and Hessian of ``nlp``'s program ``solver`` (its own ``nlp_grad_f``,
+    ``nlp_jac_g`` and ``nlp_hess_l``, assembled from one node's derivatives) equal CasADi's own derivatives
+    of the program's ``f`` and ``g`` (the whole graph differentiated and expanded), at a random point
+    (the variables before ``split``: angles within ``scale`` rad; after it: tensions of 2-50 N), random
+    parameters and multipliers.  Tolerance 1e-12 relative to the largest entry of each block (the
+    variables before and after ``split``): the same sums in another order (about 1e-16 each)."""
+    import casadi as ca
+
+    f_fun, g_fun = solver.get_function("nlp_f"), solver.get_function("nlp_g")
+    nx, npar, ng = f_fun.size1_in(0), f_fun.size1_in(1), g_fun.size1_out(0)
+    x, p, lf, lg = ca.MX.sym("x", nx), ca.MX.sym("p", npar), ca.MX.sym("lf"), ca.MX.sym("lg", ng)
+    f, g = f_fun(x, p), g_fun(x, p)
+    own = [ca.gradient(f, x), ca.jacobian(g, x), ca.triu(ca.hessian(lf * f + ca.dot(lg, g), x)[0])]
+    reference = ca.Function("reference", [x, p, lf, lg], own).expand()
+    rng = np.random.default_rng(seed)
+    xv = np.concatenate([rng.uniform(-scale, scale, split), rng.uniform(2.0, 50.0, nx - split)])
+    pv, lfv, lgv = rng.normal(size=npar), 0.7, rng.normal(size=ng)
+    mine = (
+        solver.get_function("nlp_grad_f")(xv, pv)[1],
+        solver.get_function("nlp_jac_g")(xv, pv)[1],
+        solver.get_function("nlp_hess_l")(xv, pv, lfv, lgv),
+    )
+    parts = [slice(0, split), slice(split, None)] if split < nx else [slice(None)]
+    for want, got in zip(reference(xv, pv, lfv, lgv), mine, strict=True):
+        want, got = np.asarray(ca.densify(want)), np.asarray(ca.densify(got))
+        assert got.shape == want.shape
+        for r in parts if want.shape[0] == nx else [slice(None)]:
+            for c in parts if want.shape[1] == nx else [slice(None)]:
+                assert np.abs(got[r, c] - want[r, c]).max() <= 1e-12 * np.abs(want[r, c]).max(), (r, c)
+
+
+@pytest.mark.parametrize(
+    ("segments", "joints", "options"),
+    [(3, 3, {}), (3, 3, {"max_rate": 0.5, "limits": "relaxed"}), (2, 3, {"max_rate": 0.5})],
+)
+def test_nlps_program_has_casadis_own_derivatives(segments, joints, options, monkeypatch):
+    """``nlp``'s program (:func:`eqplan.planners.nlp._mapped_derivatives`): the task as constraints (3 x 3)
+    with the rate limit between nodes and the relaxed limit's row, and the task's least squares (2 x 3)."""
+    from eqplan.planners import nlp
+
+    from .conftest import make_problem
+
+    arm = make_problem(segments, joints).arm
+    frames = arm.fk_chain(random_active(np.random.default_rng(4), arm, 5, limit=np.radians(10)))
+    task = {"kind": "waypoints", "points": frames[:, :3, 3].tolist(), "direction": [0.0, 0.0, 1.0], "node_time": 1.0}
+    problem = make_problem(segments, joints, task=task)
+    monkeypatch.setattr(nlp, "_solvers", {})  # built here, and not kept for later tests
+    solver, bounds, form = nlp._build(problem, nlp.NLPOptions(**options))
+    assert form["least_squares"] == (arm.dof < 5) and len(bounds["lbx"]) == 5 * arm.dof
+    assert_program_derivatives(solver, 5 * arm.dof, seed=segments)
+
+
+def test_a_nonlinear_row_between_nodes_expands_nlps_program(monkeypatch):
+    """A row between nodes that is not linear (``|q - q_prev|^2 <= 0.01``) would put Hessian blocks across
+    two nodes: the program is then expanded whole, and its derivatives are CasADi's own still."""
+    import casadi as ca
+
+    import eqplan.constraints as constraints
+    from eqplan.constraints import Constraint, Kind
+    from eqplan.planners import nlp
+
+    from .conftest import make_problem
+
+    arm = make_problem(3, 3).arm
+    frames = arm.fk_chain(random_active(np.random.default_rng(6), arm, 4, limit=np.radians(10)))
+    task = {"kind": "waypoints", "points": frames[:, :3, 3].tolist(), "direction": [0.0, 0.0, 1.0], "node_time": 1.0}
+    problem = make_problem(3, 3, task=task)
+
+    def step(problem, opts):
+        g = lambda q, prev: ca.sumsqr(q - prev)  # noqa: E731
+        return Constraint("step", Kind.COUPLED_ROW, g, np.array([-np.inf]), np.array([0.01]), arm.dof, None)
+
+    answers = []
+    mapped = nlp._mapped_derivatives
+    monkeypatch.setattr(nlp, "_mapped_derivatives", lambda *a: answers.append(mapped(*a)) or answers[-1])
+    monkeypatch.setattr(constraints, "BUILDERS", [*constraints.BUILDERS, step])
+    monkeypatch.setattr(nlp, "_solvers", {})  # built here, and not kept for later tests
+    solver, bounds, _ = nlp._build(problem, nlp.NLPOptions())
+    assert answers == [None] and len(bounds["lbg"]) == solver.get_function("nlp_g").size1_out(0)
+    assert_program_derivatives(solver, 4 * arm.dof, seed=6)

@@ -253,16 +253,14 @@ def test_an_arm_no_cable_can_hold(planner, tmp_path, capsys):
 
 
 def test_nlps_tension_program_has_casadis_own_derivatives(monkeypatch):
-    """``nlp``'s program under a cap (:func:`eqplan.planners.nlp._with_tensions`) assembles IPOPT's
-    derivatives from one node's, mapped over the nodes; they equal CasADi's own derivatives of the
-    program's ``f`` and ``g`` (the whole graph differentiated and expanded) at a random point with random
-    multipliers, and ``g``'s last rows are each node's equilibrium by the statics model.  Tolerance 1e-12
-    relative to the largest entry of each block (angles, tensions; the tensions' own block is only the
-    regularisation, 1e-9 of the objective): the same sums taken in another order (about 1e-16 each)."""
-    import casadi as ca
-
+    """``nlp``'s program under a cap (:func:`eqplan.planners.nlp._with_tensions`): its derivatives are
+    CasADi's own (:func:`.test_jacobians.assert_program_derivatives`; the tensions' own block is only the
+    regularisation, 1e-9 of the objective, so it is compared apart), and ``g``'s last rows are each
+    node's equilibrium by the statics model (1e-12 relative)."""
     from eqplan.constraints import named, node_constraints
     from eqplan.planners import nlp
+
+    from .test_jacobians import assert_program_derivatives
 
     free = _problem()
     problem = dataclasses.replace(free, cables=dataclasses.replace(free.cables, max_tension=60.0))
@@ -271,36 +269,14 @@ def test_nlps_tension_program_has_casadis_own_derivatives(monkeypatch):
     monkeypatch.setattr(nlp, "_solvers", {})  # built here, and not kept for later tests
     solver, bounds, _ = nlp._build(problem, opts)
     nodes, dof, m = problem.targets.nodes, problem.arm.dof, limit.count
-    f_fun, g_fun = solver.get_function("nlp_f"), solver.get_function("nlp_g")
-    nx, npar, ng = f_fun.size1_in(0), f_fun.size1_in(1), g_fun.size1_out(0)
+    g_fun = solver.get_function("nlp_g")
+    nx, npar, ng = g_fun.size1_in(0), g_fun.size1_in(1), g_fun.size1_out(0)
     assert nx == nodes * (dof + m) and len(bounds["lbg"]) == ng and len(bounds["lbx"]) == nx
-    x, p, lf, lg = ca.MX.sym("x", nx), ca.MX.sym("p", npar), ca.MX.sym("lf"), ca.MX.sym("lg", ng)
-    f, g = f_fun(x, p), g_fun(x, p)
-    lagrangian = lf * f + ca.dot(lg, g)
-    derivatives = [ca.gradient(f, x), ca.jacobian(g, x), ca.triu(ca.hessian(lagrangian, x)[0])]
-    reference = ca.Function("reference", [x, p, lf, lg], derivatives).expand()
-
-    rng = np.random.default_rng(17)
-    angles = rng.uniform(-0.2, 0.2, (nodes, dof))
-    tensions = rng.uniform(2.0, 50.0, (nodes, m))
+    assert_program_derivatives(solver, nodes * dof, seed=17)
+    rng = np.random.default_rng(18)
+    angles, tensions = rng.uniform(-0.2, 0.2, (nodes, dof)), rng.uniform(2.0, 50.0, (nodes, m))
     xv = np.concatenate([angles.reshape(-1), tensions.reshape(-1)])
-    pv = rng.normal(size=npar)
-    lfv, lgv = 0.7, rng.normal(size=ng)
-    grad, jac, hess = (np.asarray(ca.densify(v)) for v in reference(xv, pv, lfv, lgv))
-    mine = (
-        solver.get_function("nlp_grad_f")(xv, pv)[1],
-        solver.get_function("nlp_jac_g")(xv, pv)[1],
-        solver.get_function("nlp_hess_l")(xv, pv, lfv, lgv),
-    )
-    nq = nodes * dof  # the angles come first, then the tensions
-    for want, got in zip((grad, jac, hess), mine, strict=True):
-        got = np.asarray(ca.densify(got))
-        assert got.shape == want.shape
-        split = [slice(0, nq), slice(nq, None)]
-        for r in split if want.shape[0] == nx else [slice(None)]:
-            for c in split if want.shape[1] == nx else [slice(None)]:
-                assert np.abs(got[r, c] - want[r, c]).max() <= 1e-12 * np.abs(want[r, c]).max(), (r, c)
-    rows = np.asarray(g_fun(xv, pv)).reshape(-1)[ng - nodes * dof :].reshape(nodes, dof)
+    rows = np.asarray(g_fun(xv, rng.normal(size=npar))).reshape(-1)[ng - nodes * dof :].reshape(nodes, dof)
     for k in range(nodes):
         assert np.abs(rows[k] - limit.model.equilibrium(angles[k], tensions[k])[0]).max() <= 1e-12 * np.abs(rows).max()
 

@@ -254,8 +254,11 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None
     for c in coupled:
         g = ca.vertcat(g, *(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes)))
     nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
-    # SX evaluates about 2x faster than MX; expanding costs 1-2 s, once per arm and node count
-    solver = ca.nlpsol("trajectory", "ipopt", nlp, dict(_ipopt_options(opts), expand=True))
+    derivatives = _mapped_derivatives(node, coupled, x, par, least_squares)
+    if derivatives is None:  # a nonlinear row between nodes: the whole program expanded (SX: 1-2 s, 5 x 6, 101)
+        solver = ca.nlpsol("trajectory", "ipopt", nlp, dict(_ipopt_options(opts), expand=True))
+    else:
+        solver = ca.nlpsol("trajectory", "ipopt", nlp, dict(_ipopt_options(opts), expand=False, **derivatives))
     # --- constraint bounds per node: 5 equalities, a . a_t >= 0, relaxed limits
     eq = 0 if least_squares else TASK_ROWS
     lo = [0.0] * eq + [0.0]
@@ -271,6 +274,74 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None
     bounds["lbx"], bounds["ubx"] = np.tile(lb, nodes), np.tile(ub, nodes)
     form = {"least_squares": least_squares, "lock": threading.Lock(), "clearance_rows": 0, "tensions": None}
     return solver, bounds, form
+
+
+def _blocks(mapped, width: int):
+    """The blocks that a map's output holds side by side (each ``width`` wide), on a diagonal."""
+    return ca.diagcat(*ca.horzsplit(mapped, width))
+
+
+def _mapped_derivatives(node: ca.Function, coupled: list, x: ca.MX, par: ca.MX, least_squares: bool) -> dict | None:
+    """IPOPT's gradient, Jacobian and Hessian of :func:`_make`'s program (angles ``x`` (2N, nodes), parameters
+    ``par``) from one node's derivatives, derived once in SX and mapped over the nodes, placed in their
+    blocks (``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag``); None when a row between nodes is not
+    linear (its Hessian would span two nodes: the caller expands the whole program instead).
+
+    The program's own functions (:func:`_with_rows`, :func:`_with_tensions`) are these.  Deriving the
+    expanded program took 1.9 s for the 5 x 6 arm's 101 nodes (its serialised solver: 178 MB, as slow
+    to load), one node's derivatives take milliseconds; IPOPT evaluates the same operations either way.
+    """
+    dof, nodes = x.shape
+    q = ca.SX.sym("q", dof)
+    p_t, a_t, basis = ca.SX.sym("p_t", 3), ca.SX.sym("a_t", 3), ca.SX.sym("B", 6)
+    rows, residual = node(q, p_t, a_t, basis)
+    lam, sigma = ca.SX.sym("lam", rows.numel()), ca.SX.sym("sigma")
+    lagrangian = ca.dot(lam, rows) + (sigma * residual if least_squares else 0)
+    jac_one = [rows, ca.jacobian(rows, q), residual, ca.gradient(residual, q)]
+    jac_one = ca.Function("node_jac", [q, p_t, a_t, basis], jac_one)
+    hess_one = ca.Function("node_hess", [q, p_t, a_t, basis, lam, sigma], [ca.triu(ca.hessian(lagrangian, q)[0])])
+    pairs = []  # each row between nodes: its Jacobians in the node and in the one before it (constant)
+    for c in coupled if nodes > 1 else []:
+        q_prev = ca.SX.sym("q_prev", dof)
+        r = c.symbolic(q, q_prev)
+        mu = ca.SX.sym("mu", r.numel())
+        if ca.hessian(ca.dot(mu, r), ca.vertcat(q_prev, q))[0].nnz():
+            return None
+        pairs.append((r.numel(), ca.Function("pair_jac", [q, q_prev], [ca.jacobian(r, q), ca.jacobian(r, q_prev)])))
+
+    xv, pv = ca.vec(x), ca.vec(par)
+    targets = (par[0:3, :], par[3:6, :], par[6:12, :])
+    g_rows, jac_rows, res, res_grad = jac_one.map(nodes, "serial")(x, *targets)
+    # --- the objective and its gradient: the task's least squares, or the joint motion from the start
+    if least_squares:
+        f, grad = ca.sum2(res), ca.vec(res_grad)
+    else:
+        diffs = ca.horzcat(x[:, 0] - par[12:, 0], x[:, 1:] - x[:, :-1])
+        f, grad = ca.sumsqr(diffs), ca.vec(2 * (diffs - ca.horzcat(diffs[:, 1:], ca.MX(dof, 1))))
+    gradient = ca.Function("nlp_grad_f", [xv, pv], [f, grad])
+    # --- the rows and their Jacobian: each node's, then each row between nodes for every pair in turn
+    g, jac = [ca.vec(g_rows)], [_blocks(jac_rows, dof)]
+    for (height, pair), c in zip(pairs, coupled, strict=True):
+        j_now, j_prev = pair.map(nodes - 1, "serial")(x[:, 1:], x[:, :-1])
+        g.append(ca.vertcat(*(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes))))
+        zeros = ca.MX(height * (nodes - 1), dof)
+        jac.append(ca.horzcat(zeros, _blocks(j_now, dof)) + ca.horzcat(_blocks(j_prev, dof), zeros))
+    jacobian = ca.Function("nlp_jac_g", [xv, pv], [ca.vertcat(*g), ca.vertcat(*jac)])
+    # --- the Lagrangian's Hessian (upper triangle): each node's rows (and residual), the joint motion's
+    ng = sum(v.numel() for v in g)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+    per_node = ca.reshape(lam_g[: rows.numel() * nodes], rows.numel(), nodes)
+    hess = _blocks(hess_one.map(nodes, "serial")(x, *targets, per_node, ca.repmat(lam_f, 1, nodes)), dof)
+    if not least_squares:  # 2 (T kron I): T tridiagonal, 2 on its diagonal (1 at the last node), -1 beside it
+        n = dof * nodes
+        diag = np.full(n, 2.0)
+        diag[n - dof :] = 1.0
+        r = np.concatenate([np.arange(n), np.arange(n - dof)])
+        c = np.concatenate([np.arange(n), np.arange(dof, n)])
+        v = np.concatenate([2.0 * diag, np.full(n - dof, -2.0)])
+        hess = hess + lam_f * ca.DM(ca.Sparsity.triplet(n, n, r.tolist(), c.tolist()), v[np.lexsort((r, c))])
+    hessian = ca.Function("nlp_hess_l", [xv, pv, lam_f, lam_g], [hess])
+    return {"grad_f": gradient, "jac_g": jacobian, "hess_lag": hessian}
 
 
 def _with_tensions(free: tuple, limit: TensionLimit, nodes: int, opts: NLPOptions):
