@@ -287,8 +287,8 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x: ca.MX, par: ca.MX, 
     blocks (``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag``); None when a row between nodes is not
     linear (its Hessian would span two nodes: the caller expands the whole program instead).
 
-    The program's own functions (:func:`_with_rows`, :func:`_with_tensions`) are these.  Deriving the
-    expanded program took 1.9 s for the 5 x 6 arm's 101 nodes (its serialised solver: 178 MB, as slow
+    :func:`_with_rows` and :func:`_with_tensions` build on these functions.  Deriving the expanded
+    program took 1.9 s for the 5 x 6 arm's 101 nodes (its serialised solver: 178 MB, as slow
     to load), one node's derivatives take milliseconds; IPOPT evaluates the same operations either way.
     """
     dof, nodes = x.shape
@@ -336,10 +336,10 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x: ca.MX, par: ca.MX, 
         n = dof * nodes
         diag = np.full(n, 2.0)
         diag[n - dof :] = 1.0
-        r = np.concatenate([np.arange(n), np.arange(n - dof)])
-        c = np.concatenate([np.arange(n), np.arange(dof, n)])
+        i = np.concatenate([np.arange(n), np.arange(n - dof)])  # each entry's row, then its column
+        j = np.concatenate([np.arange(n), np.arange(dof, n)])
         v = np.concatenate([2.0 * diag, np.full(n - dof, -2.0)])
-        hess = hess + lam_f * ca.DM(ca.Sparsity.triplet(n, n, r.tolist(), c.tolist()), v[np.lexsort((r, c))])
+        hess = hess + lam_f * ca.DM(ca.Sparsity.triplet(n, n, i.tolist(), j.tolist()), v[np.lexsort((i, j))])
     hessian = ca.Function("nlp_hess_l", [xv, pv, lam_f, lam_g], [hess])
     return {"grad_f": gradient, "jac_g": jacobian, "hess_lag": hessian}
 
@@ -371,9 +371,6 @@ def _with_tensions(free: tuple, limit: TensionLimit, nodes: int, opts: NLPOption
     hessians = ca.Function("equilibrium_hess", [q, t, lam], [h[:dof, :dof], h[:dof, dof:], h[dof:, dof:]])
     hessians = hessians.map(nodes, "serial")
 
-    def blocks(mapped, width):  # the nodes' blocks (side by side in a map's output) on a diagonal
-        return ca.diagcat(*ca.horzsplit(mapped, width))
-
     # --- the program: x = (the angles, node by node; the tensions, node by node)
     x, p = ca.MX.sym("x", nq + nt), ca.MX.sym("p", npar)
     xq, xt = x[:nq], x[nq:]
@@ -385,12 +382,12 @@ def _with_tensions(free: tuple, limit: TensionLimit, nodes: int, opts: NLPOption
     gradient = ca.Function("tension_grad_f", [x, p], [f0 + weight * ca.sumsqr(xt), ca.vertcat(df0, 2 * weight * xt)])
     g0, jac0 = jac_g(xq, p)
     e_all, jq, jt = jacs(angles, tensions)
-    jac = ca.vertcat(ca.horzcat(jac0, ca.MX(ng, nt)), ca.horzcat(blocks(jq, dof), blocks(jt, m)))
+    jac = ca.vertcat(ca.horzcat(jac0, ca.MX(ng, nt)), ca.horzcat(_blocks(jq, dof), _blocks(jt, m)))
     jacobian = ca.Function("tension_jac_g", [x, p], [ca.vertcat(g0, ca.vec(e_all)), jac])
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng + dof * nodes)
     hqq, hqt, htt = hessians(angles, tensions, ca.reshape(lam_g[ng:], dof, nodes))
-    top = ca.horzcat(hess_l(xq, p, lam_f, lam_g[:ng]) + blocks(hqq, dof), blocks(hqt, m))
-    bottom = ca.horzcat(ca.MX(nt, nq), blocks(htt, m) + 2 * weight * lam_f * ca.MX.eye(nt))
+    top = ca.horzcat(hess_l(xq, p, lam_f, lam_g[:ng]) + _blocks(hqq, dof), _blocks(hqt, m))
+    bottom = ca.horzcat(ca.MX(nt, nq), _blocks(htt, m) + 2 * weight * lam_f * ca.MX.eye(nt))
     hessian = ca.Function("tension_hess_lag", [x, p, lam_f, lam_g], [ca.vertcat(top, bottom)])
     derivatives = {"grad_f": gradient, "jac_g": jacobian, "hess_lag": hessian}
     nlp = {"x": x, "p": p, "f": f, "g": g}
