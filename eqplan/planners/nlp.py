@@ -254,7 +254,7 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None
     for c in coupled:
         g = ca.vertcat(g, *(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes)))
     nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
-    derivatives = _mapped_derivatives(node, coupled, x, par, least_squares)
+    derivatives = _mapped_derivatives(node, coupled, x, par, f, g, least_squares)
     if derivatives is None:  # a nonlinear row between nodes: the whole program expanded (SX: 1-2 s, 5 x 6, 101)
         solver = ca.nlpsol("trajectory", "ipopt", nlp, dict(_ipopt_options(opts), expand=True))
     else:
@@ -281,11 +281,12 @@ def _blocks(mapped, width: int):
     return ca.diagcat(*ca.horzsplit(mapped, width))
 
 
-def _mapped_derivatives(node: ca.Function, coupled: list, x: ca.MX, par: ca.MX, least_squares: bool) -> dict | None:
+def _mapped_derivatives(node: ca.Function, coupled: list, x, par, f, g, least_squares: bool) -> dict | None:
     """IPOPT's gradient, Jacobian and Hessian of :func:`_make`'s program (angles ``x`` (2N, nodes), parameters
-    ``par``) from one node's derivatives, derived once in SX and mapped over the nodes, placed in their
-    blocks (``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag``); None when a row between nodes is not
-    linear (its Hessian would span two nodes: the caller expands the whole program instead).
+    ``par``, objective ``f``, rows ``g``: each node's, then each row between nodes for every pair in turn)
+    from one node's derivatives, derived once in SX and mapped over the nodes, placed in their blocks
+    (``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag``); None when a row between nodes is not linear
+    (its Hessian would span two nodes: the caller expands the whole program instead).
 
     :func:`_with_rows` and :func:`_with_tensions` build on these functions.  Deriving the expanded
     program took 1.9 s for the 5 x 6 arm's 101 nodes (its serialised solver: 178 MB, as slow
@@ -297,8 +298,7 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x: ca.MX, par: ca.MX, 
     rows, residual = node(q, p_t, a_t, basis)
     lam, sigma = ca.SX.sym("lam", rows.numel()), ca.SX.sym("sigma")
     lagrangian = ca.dot(lam, rows) + (sigma * residual if least_squares else 0)
-    jac_one = [rows, ca.jacobian(rows, q), residual, ca.gradient(residual, q)]
-    jac_one = ca.Function("node_jac", [q, p_t, a_t, basis], jac_one)
+    jac_one = ca.Function("node_jac", [q, p_t, a_t, basis], [ca.jacobian(rows, q), ca.gradient(residual, q)])
     hess_one = ca.Function("node_hess", [q, p_t, a_t, basis, lam, sigma], [ca.triu(ca.hessian(lagrangian, q)[0])])
     pairs = []  # each row between nodes: its Jacobians in the node and in the one before it (constant)
     for c in coupled if nodes > 1 else []:
@@ -311,25 +311,23 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x: ca.MX, par: ca.MX, 
 
     xv, pv = ca.vec(x), ca.vec(par)
     targets = (par[0:3, :], par[3:6, :], par[6:12, :])
-    g_rows, jac_rows, res, res_grad = jac_one.map(nodes, "serial")(x, *targets)
-    # --- the objective and its gradient: the task's least squares, or the joint motion from the start
+    jac_rows, res_grad = jac_one.map(nodes, "serial")(x, *targets)
+    # --- the objective's gradient: the task's least squares, or the joint motion from the start
     if least_squares:
-        f, grad = ca.sum2(res), ca.vec(res_grad)
+        grad = ca.vec(res_grad)
     else:
         diffs = ca.horzcat(x[:, 0] - par[12:, 0], x[:, 1:] - x[:, :-1])
-        f, grad = ca.sumsqr(diffs), ca.vec(2 * (diffs - ca.horzcat(diffs[:, 1:], ca.MX(dof, 1))))
+        grad = ca.vec(2 * (diffs - ca.horzcat(diffs[:, 1:], ca.MX(dof, 1))))
     gradient = ca.Function("nlp_grad_f", [xv, pv], [f, grad])
-    # --- the rows and their Jacobian: each node's, then each row between nodes for every pair in turn
-    g, jac = [ca.vec(g_rows)], [_blocks(jac_rows, dof)]
-    for (height, pair), c in zip(pairs, coupled, strict=True):
+    # --- the rows' Jacobian: each node's, then each row between nodes for every pair in turn
+    jac = [_blocks(jac_rows, dof)]
+    for height, pair in pairs:
         j_now, j_prev = pair.map(nodes - 1, "serial")(x[:, 1:], x[:, :-1])
-        g.append(ca.vertcat(*(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes))))
         zeros = ca.MX(height * (nodes - 1), dof)
         jac.append(ca.horzcat(zeros, _blocks(j_now, dof)) + ca.horzcat(_blocks(j_prev, dof), zeros))
-    jacobian = ca.Function("nlp_jac_g", [xv, pv], [ca.vertcat(*g), ca.vertcat(*jac)])
+    jacobian = ca.Function("nlp_jac_g", [xv, pv], [g, ca.vertcat(*jac)])
     # --- the Lagrangian's Hessian (upper triangle): each node's rows (and residual), the joint motion's
-    ng = sum(v.numel() for v in g)
-    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
     per_node = ca.reshape(lam_g[: rows.numel() * nodes], rows.numel(), nodes)
     hess = _blocks(hess_one.map(nodes, "serial")(x, *targets, per_node, ca.repmat(lam_f, 1, nodes)), dof)
     if not least_squares:  # 2 (T kron I): T tridiagonal, 2 on its diagonal (1 at the last node), -1 beside it
