@@ -8,10 +8,13 @@ only fail when a derivative is wrong.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from eqplan import Arm
+from eqplan.kinematics import evaluate
 from eqplan.planners.base import tip_model
 
 from .conftest import random_active
@@ -132,13 +135,24 @@ def assert_program_derivatives(solver, split: int, seed: int, scale: float = 0.2
 
 
 @pytest.mark.parametrize(
-    ("segments", "joints", "options"),
-    [(3, 3, {}), (3, 3, {"max_rate": 0.5, "limits": "relaxed"}), (2, 3, {"max_rate": 0.5})],
+    ("segments", "joints", "options", "compiled"),
+    [
+        (3, 3, {}, False),
+        (3, 3, {}, True),
+        (3, 3, {"max_rate": 0.5, "limits": "relaxed"}, False),
+        (2, 3, {"max_rate": 0.5}, False),
+        (2, 3, {"max_rate": 0.5}, True),
+    ],
 )
-def test_nlps_program_has_casadis_own_derivatives(segments, joints, options, monkeypatch):
+def test_nlps_program_has_casadis_own_derivatives(segments, joints, options, compiled, monkeypatch):
     """``nlp``'s program (:func:`eqplan.planners.nlp._mapped_derivatives`): the task as constraints (3 x 3)
-    with the rate limit between nodes and the relaxed limit's row, and the task's least squares (2 x 3)."""
+    with the rate limit between nodes and the relaxed limit's row, and the task's least squares (2 x 3);
+    one node's derivatives in CasADi's VM, and compiled (as for long programs, ``COMPILED_WORK``)."""
     from eqplan.planners import nlp
+
+    names = []
+    monkeypatch.setattr(nlp, "compiled", lambda f: names.append(f.name()) or evaluate.compiled(f))
+    monkeypatch.setattr(nlp, "COMPILED_WORK", 0 if compiled else math.inf)
 
     from .conftest import make_problem
 
@@ -150,6 +164,7 @@ def test_nlps_program_has_casadis_own_derivatives(segments, joints, options, mon
     solver, bounds, form = nlp._build(problem, nlp.NLPOptions(**options))
     assert form["least_squares"] == (arm.dof < 5) and len(bounds["lbx"]) == 5 * arm.dof
     assert_program_derivatives(solver, 5 * arm.dof, seed=segments)
+    assert names == (["node_jac", "node_hess"] if compiled else [])
 
 
 def test_a_nonlinear_row_between_nodes_expands_nlps_program(monkeypatch):

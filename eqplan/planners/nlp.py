@@ -71,6 +71,7 @@ from ..constraints.clearance_rows import prepare as prepare_rows
 from ..constraints.tension import TensionLimit, plan_within_margins
 from ..interrupt import interruptible
 from ..kinematics.directions import tangent_basis
+from ..kinematics.evaluate import compiled
 from ..kinematics.reach import ReachBounds
 from ..problem import Problem
 from .approach import Approach, check_path, failing_lines, plan_approach
@@ -153,6 +154,14 @@ TENSION_REGULARISATION = 1e-9
 #: (``box_opening`` seed 5007) both ``qp`` guesses spent 500 iterations so (15 s each) before the start
 #: guess solved in 13; with this bound each ends after 83 and the plan, the same, takes 1.3-3.4 s.
 RESTORATION_ITERATIONS = 50
+
+#: One node's derivatives (:func:`_mapped_derivatives`) are compiled (and kept in the disk cache) when
+#: evaluating them for all nodes takes at least this many of CasADi's VM instructions, about 1 ms (5 ns
+#: each, measured): the 5 x 6 arm's take 18,400 a node, so its 101-node arc evaluates them in 10 ms per
+#: IPOPT iteration in the VM and 1.0 ms compiled (its plan 0.19 s against 0.06 s, the same nodes to the
+#: bit), for 2.2 s of compilation once per arm.  A few nodes' evaluations cost microseconds: a one-node
+#: plan would only pay the compilation.
+COMPILED_WORK = 200_000
 
 _solvers: dict[tuple, tuple[ca.Function, dict, dict]] = {}
 #: Builds of NLPs are serialised (re-entrant: a program is built on another, :func:`_with_tensions`); each
@@ -300,6 +309,8 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x, par, f, g, least_sq
     lagrangian = ca.dot(lam, rows) + (sigma * residual if least_squares else 0)
     jac_one = ca.Function("node_jac", [q, p_t, a_t, basis], [ca.jacobian(rows, q), ca.gradient(residual, q)])
     hess_one = ca.Function("node_hess", [q, p_t, a_t, basis, lam, sigma], [ca.triu(ca.hessian(lagrangian, q)[0])])
+    if nodes * (jac_one.n_instructions() + hess_one.n_instructions()) >= COMPILED_WORK:
+        jac_one, hess_one = compiled(jac_one), compiled(hess_one)
     pairs = []  # each row between nodes: its Jacobians in the node and in the one before it (constant)
     for c in coupled if nodes > 1 else []:
         q_prev = ca.SX.sym("q_prev", dof)
