@@ -299,7 +299,8 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x, par, f, g, least_sq
 
     :func:`_with_rows` and :func:`_with_tensions` build on these functions.  Deriving the expanded
     program took 1.9 s for the 5 x 6 arm's 101 nodes (its serialised solver: 178 MB, as slow
-    to load), one node's derivatives take milliseconds; IPOPT evaluates the same operations either way.
+    to load), one node's derivatives take milliseconds; IPOPT evaluates the same operations either way
+    (compiled for a long program, :data:`COMPILED_WORK`).
     """
     dof, nodes = x.shape
     q = ca.SX.sym("q", dof)
