@@ -150,12 +150,11 @@ def test_nlps_program_has_casadis_own_derivatives(segments, joints, options, com
     one node's derivatives in CasADi's VM, and compiled (as for long programs, ``COMPILED_WORK``)."""
     from eqplan.planners import nlp
 
+    from .conftest import make_problem
+
     names = []
     monkeypatch.setattr(nlp, "compiled", lambda f: names.append(f.name()) or evaluate.compiled(f))
     monkeypatch.setattr(nlp, "COMPILED_WORK", 0 if compiled else math.inf)
-
-    from .conftest import make_problem
-
     arm = make_problem(segments, joints).arm
     frames = arm.fk_chain(random_active(np.random.default_rng(4), arm, 5, limit=np.radians(10)))
     task = {"kind": "waypoints", "points": frames[:, :3, 3].tolist(), "direction": [0.0, 0.0, 1.0], "node_time": 1.0}
