@@ -259,11 +259,10 @@ def _make(problem: Problem, opts: NLPOptions, clearance=None, spent: list | None
     # fewer angles than task rows: the task is the objective (least squares), not a constraint
     f = ca.sum2(res_all) if least_squares else ca.sumsqr(diffs)
     # --- constraints: the task's, the rate limit between nodes, the clearance of each node's near pairs
-    g = ca.vec(g_all)
-    for c in coupled:
-        g = ca.vertcat(g, *(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes)))
+    between = [ca.vertcat(*(c.symbolic(x[:, k], x[:, k - 1]) for k in range(1, nodes))) for c in coupled]
+    g = ca.vertcat(ca.vec(g_all), *between)
     nlp = {"x": ca.vec(x), "p": ca.vec(par), "f": f, "g": g}
-    derivatives = _mapped_derivatives(node, coupled, x, par, f, g, least_squares)
+    derivatives = _mapped_derivatives(node, coupled, between, x, par, f, least_squares)
     if derivatives is None:  # a nonlinear row between nodes: the whole program expanded (SX: 1-2 s, 5 x 6, 101)
         solver = ca.nlpsol("trajectory", "ipopt", nlp, dict(_ipopt_options(opts), expand=True))
     else:
@@ -290,10 +289,10 @@ def _blocks(mapped, width: int):
     return ca.diagcat(*ca.horzsplit(mapped, width))
 
 
-def _mapped_derivatives(node: ca.Function, coupled: list, x, par, f, g, least_squares: bool) -> dict | None:
+def _mapped_derivatives(node: ca.Function, coupled: list, between: list, x, par, f, least_squares: bool):
     """IPOPT's gradient, Jacobian and Hessian of :func:`_make`'s program (angles ``x`` (2N, nodes), parameters
-    ``par``, objective ``f``, rows ``g``: each node's, then each row between nodes for every pair in turn)
-    from one node's derivatives, derived once in SX and mapped over the nodes, placed in their blocks
+    ``par``, objective ``f``; its rows: each node's, then ``between``, each of ``coupled`` for every pair
+    of nodes in turn) from one node's derivatives, derived once in SX and mapped over the nodes, placed in their blocks
     (``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag``); None when a row between nodes is not linear
     (its Hessian would span two nodes: the caller expands the whole program instead).
 
@@ -308,7 +307,8 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x, par, f, g, least_sq
     rows, residual = node(q, p_t, a_t, basis)
     lam, sigma = ca.SX.sym("lam", rows.numel()), ca.SX.sym("sigma")
     lagrangian = ca.dot(lam, rows) + (sigma * residual if least_squares else 0)
-    jac_one = ca.Function("node_jac", [q, p_t, a_t, basis], [ca.jacobian(rows, q), ca.gradient(residual, q)])
+    jac_one = [rows, ca.jacobian(rows, q), ca.gradient(residual, q)]  # the rows too: nlp_jac_g returns them
+    jac_one = ca.Function("node_jac", [q, p_t, a_t, basis], jac_one)
     hess_one = ca.Function("node_hess", [q, p_t, a_t, basis, lam, sigma], [ca.triu(ca.hessian(lagrangian, q)[0])])
     if nodes * (jac_one.n_instructions() + hess_one.n_instructions()) >= COMPILED_WORK:
         jac_one, hess_one = compiled(jac_one), compiled(hess_one)
@@ -323,7 +323,7 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x, par, f, g, least_sq
 
     xv, pv = ca.vec(x), ca.vec(par)
     targets = (par[0:3, :], par[3:6, :], par[6:12, :])
-    jac_rows, res_grad = jac_one.map(nodes, "serial")(x, *targets)
+    g_rows, jac_rows, res_grad = jac_one.map(nodes, "serial")(x, *targets)
     # --- the objective's gradient: the task's least squares, or the joint motion from the start
     if least_squares:
         grad = ca.vec(res_grad)
@@ -337,6 +337,7 @@ def _mapped_derivatives(node: ca.Function, coupled: list, x, par, f, g, least_sq
         j_now, j_prev = pair.map(nodes - 1, "serial")(x[:, 1:], x[:, :-1])
         zeros = ca.MX(height * (nodes - 1), dof)
         jac.append(ca.horzcat(zeros, _blocks(j_now, dof)) + ca.horzcat(_blocks(j_prev, dof), zeros))
+    g = ca.vertcat(ca.vec(g_rows), *between)
     jacobian = ca.Function("nlp_jac_g", [xv, pv], [g, ca.vertcat(*jac)])
     # --- the Lagrangian's Hessian (upper triangle): each node's rows (and residual), the joint motion's
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
